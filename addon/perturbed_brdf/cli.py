@@ -1,0 +1,59 @@
+"""``perturbed-brdf``: the headless jobs (reports, benchmarks, and later bake and render).
+
+Each subcommand imports what it needs when it runs, so ``--help`` is instant.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _sine_report(args: argparse.Namespace) -> int:
+    from .reports import sine_report
+    r = sine_report.write(Path(args.out), with_cost=not args.no_cost)
+    bad = [c["id"] for c in r["claims"] if not c["reproduced"]]
+    print(f"sine report written to {args.out}/sine_report.md (+ .json, sine_error.png, radiance_error.png)")
+    print(f"paper claims reproduced: {len(r['claims']) - len(bad)}/{len(r['claims'])}"
+          + (f" (not: {', '.join(bad)})" if bad else ""))
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    """The main job. Until the comparison report exists it is the sine report."""
+    args.out = str(Path(args.out) / "sine")
+    return _sine_report(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="perturbed-brdf", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("sine-report", help="the paper's accuracy table, plots and cost per evaluation",
+                       description="Reproduce the paper's accuracy claims on dense grids; write "
+                                   "sine_report.md/.json, sine_error.png and radiance_error.png.")
+    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--no-cost", action="store_true", help="skip the compiled cost benchmark")
+    p.set_defaults(func=_sine_report)
+
+    p = sub.add_parser("report", help="the main job (what ./run report runs)")
+    p.add_argument("--out", default="out", help="output folder (default: out)")
+    p.add_argument("--no-cost", action="store_true", help="skip the compiled cost benchmark")
+    p.set_defaults(func=_report)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("perturbed-brdf: interrupted", file=sys.stderr)
+        return 130
+    except OSError as e:
+        print(f"perturbed-brdf: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

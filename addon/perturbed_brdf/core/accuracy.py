@@ -1,0 +1,170 @@
+"""Accuracy of the sine approximations: on sin itself and on the shaded specular radiance.
+
+These are the numbers the sine report prints and the ``auto`` choice of approximation uses.
+All reference values are float64 ``sqrt`` on dense grids. For float32 evaluation the
+reference is the float64 sine of the float32-rounded input, so that the method's own error is
+measured and not the rounding of cos g itself (which alone costs up to 2.4e-4 in sin near 1).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import brdf, sines
+
+GRID = 2_000_001  # points per dense grid
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One accuracy claim of the paper, on ``variable`` ("cos" or "sin2") in [lo, hi]."""
+
+    id: str
+    method: str
+    variable: str
+    lo: float
+    hi: float
+    metric: str  # "max_rel" or "max_abs"
+    paper: float
+    lo_open: bool = False  # the paper's range excludes lo
+
+
+PAPER_CLAIMS: tuple[Claim, ...] = (
+    Claim("cubic_r1", "cubic", "cos", 0.0, 0.89, "max_rel", 0.0154),
+    Claim("cubic_r2", "cubic", "cos", 0.89, 0.99, "max_rel", 0.017, lo_open=True),
+    Claim("cubic_r3", "cubic", "cos", 0.99, 0.9998, "max_abs", 0.013, lo_open=True),
+    Claim("heron4_s_gt_0.002", "heron4", "sin2", 0.002, 1.0, "max_rel", 0.0022, lo_open=True),
+    Claim("heron2_s_gt_0.005", "heron2", "sin2", 0.005, 1.0, "max_rel", 0.002, lo_open=True),
+    Claim("heron2_s_0.0003_0.005", "heron2", "sin2", 0.0003, 0.005, "max_rel", 0.013),
+)
+
+#: a claim "max error <= X" reproduces when ours is <= X, with 1 % slack for the printed rounding
+REPRODUCE_SLACK = 1.01
+
+
+def _cos_grid(variable: str, lo: float, hi: float, lo_open: bool, n: int = GRID) -> np.ndarray:
+    x = np.linspace(lo, hi, n)
+    if lo_open:
+        x = x[1:]
+    return x if variable == "cos" else np.sqrt(1.0 - x)  # S = sin^2 -> c = sqrt(1 - S)
+
+
+def measure(method: str, variable: str, lo: float, hi: float, metric: str,
+            lo_open: bool = False, dtype=np.float64) -> float:
+    """Max relative or absolute error of ``method`` on the dense grid of ``variable`` in [lo, hi]."""
+    c = _cos_grid(variable, lo, hi, lo_open).astype(dtype)
+    cd = c.astype(np.float64)
+    ref = np.sqrt((1.0 - cd) * (1.0 + cd))
+    err = np.abs(sines.sin_from_cos(c, method, dtype).astype(np.float64) - ref)
+    if metric == "max_abs":
+        return float(err.max())
+    ok = ref > 0
+    return float((err[ok] / ref[ok]).max())
+
+
+def claim_results() -> list[dict]:
+    """Each paper claim beside our measurement and a verdict (errors as fractions)."""
+    out = []
+    for cl in PAPER_CLAIMS:
+        m = measure(cl.method, cl.variable, cl.lo, cl.hi, cl.metric, cl.lo_open)
+        out.append({"id": cl.id, "method": cl.method, "variable": cl.variable,
+                    "lo": cl.lo, "hi": cl.hi, "lo_open": cl.lo_open, "metric": cl.metric,
+                    "paper": cl.paper, "measured": m,
+                    "reproduced": bool(m <= cl.paper * REPRODUCE_SLACK)})
+    return out
+
+
+def heron4_closed_form_vs_iterations() -> float:
+    """Max |eq. (8) - four plain Heron steps from 1/4| over S in [0, 1] (the paper: identical)."""
+    s = np.linspace(0.0, 1.0, GRID)
+    x = np.full_like(s, 0.25)
+    for _ in range(4):
+        x = 0.5 * (x + s / x)
+    closed = sines.eval_heron4(np.sqrt(1.0 - s))
+    return float(np.max(np.abs(closed - x)))
+
+
+def highlight_cos_grid(dtype=np.float64) -> np.ndarray:
+    """cos g for g in [0, HIGHLIGHT_MAX_DEG], uniform in angle plus a fine grid near g = 0."""
+    g = np.concatenate([np.linspace(0.0, sines.HIGHLIGHT_MAX_DEG, GRID // 2),
+                        np.geomspace(1e-4, 2.0, 20001)])
+    return np.cos(np.radians(g)).astype(dtype)
+
+
+def method_errors(method: str) -> dict:
+    """Max errors of one method: full range, highlight range, relative above S = 3e-4; f64 and f32."""
+    out: dict = {}
+    full = np.cos(np.radians(np.linspace(0.0, 90.0, GRID)))
+    for tag, dtype in (("", np.float64), ("_f32", np.float32)):
+        for rng, c in (("", full), ("_highlight", highlight_cos_grid())):
+            cx = c.astype(dtype)
+            cd = cx.astype(np.float64)
+            ref = np.sqrt((1.0 - cd) * (1.0 + cd))
+            err = np.abs(sines.sin_from_cos(cx, method, dtype).astype(np.float64) - ref)
+            out[f"max_abs_error{rng}{tag}"] = float(err.max())
+            sel = ref * ref >= 3e-4
+            out[f"max_rel_error{rng}{tag}"] = float((err[sel] / ref[sel]).max())
+    return out
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[bool]:
+    """True for each (cost, error) point that no other point dominates (<= both, < one)."""
+    flags = []
+    for i, (c, e) in enumerate(points):
+        flags.append(not any((c2 <= c and e2 <= e and (c2 < c or e2 < e))
+                             for j, (c2, e2) in enumerate(points) if j != i))
+    return flags
+
+
+# ---------------------------------------------------------------------------------------
+# Radiance error
+
+
+def _angle_grid_deg(hi: float) -> np.ndarray:
+    return np.unique(np.concatenate([np.linspace(0.0, hi, 1201), np.geomspace(1e-3, min(hi, 5.0), 400)]))
+
+
+def radiance_error_curve(method: str, exponent: float, g_deg: np.ndarray,
+                         dg_max_deg: float = 30.0, dtype=np.float64) -> np.ndarray:
+    """For each base angle g: worst |specular(method) - specular(exact)| over offsets
+    dg in [0, dg_max] and both signs, with sin dg exact (the map stores it or is exact)."""
+    dg = np.radians(_angle_grid_deg(dg_max_deg)).astype(dtype)[None, :]
+    cg = np.cos(np.radians(g_deg)).astype(dtype)[:, None]
+    cdg, sdg = np.cos(dg), np.sin(dg)
+    worst = np.zeros(cg.shape[0])
+    with np.errstate(all="ignore"):
+        s_ref = sines.sin_from_cos(cg, "exact", np.float64)
+        s_apx = sines.sin_from_cos(cg, method, dtype).astype(np.float64)
+        for sign in (1.0, -1.0):
+            ref = np.clip(brdf.angle_sum(cg, s_ref, cdg, sdg, sign), 0, 1) ** exponent
+            apx = np.clip(brdf.angle_sum(cg, s_apx, cdg, sdg, sign), 0, 1) ** exponent
+            worst = np.maximum(worst, np.abs(apx - ref).max(axis=1))
+    return worst
+
+
+def worst_radiance_error(method: str, exponent: float, dg_max_deg: float = 30.0) -> float:
+    """Worst specular error (light strength 1) of ``method`` over every base angle that can
+    be visible, g in [0, g_vis(n) + dg_max], and offsets up to ``dg_max_deg``."""
+    g_vis = np.degrees(np.arccos(255.0 ** (-1.0 / max(exponent, 1.0))))
+    g = _angle_grid_deg(min(90.0, g_vis + dg_max_deg))
+    return float(radiance_error_curve(method, exponent, g, dg_max_deg).max())
+
+
+def auto_sine(exponent: float, budget: float = 0.5 / 255, dg_max_deg: float = 30.0,
+              candidates: tuple[str, ...] | None = None) -> tuple[str, dict]:
+    """The cheapest approximation (``Ops.cost``) whose worst radiance error is within ``budget``.
+
+    Returns the name and the reasoning: each candidate's cost and worst error. ``exact``
+    always qualifies up to float rounding, so a choice always exists.
+    """
+    names = candidates or sines.SINE_NAMES
+    rows = []
+    for name in names:
+        m = sines.get(name)
+        rows.append({"sine": name, "cost": m.ops.cost(),
+                     "worst_error": worst_radiance_error(name, exponent, dg_max_deg)})
+    ok = [r for r in rows if r["worst_error"] <= budget or r["sine"] == "exact"]
+    best = min(ok, key=lambda r: (r["cost"], r["worst_error"]))
+    return best["sine"], {"exponent": exponent, "budget": budget, "dg_max_deg": dg_max_deg,
+                          "chosen": best["sine"], "candidates": rows}

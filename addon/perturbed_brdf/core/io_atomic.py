@@ -1,0 +1,41 @@
+"""Write files so that nothing is lost: a temporary file beside the target, then a rename.
+
+An interrupted run leaves the old file (or none), never a partial one.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+
+@contextlib.contextmanager
+def atomic_path(target: os.PathLike | str, suffix: str | None = None) -> Iterator[Path]:
+    """Yield a temporary path in the target's folder; rename it onto ``target`` on success.
+
+    ``suffix`` keeps the extension (writers that pick the format from it need it).
+    """
+    target = Path(target)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or target.suffix,
+                               dir=target.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, target)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def atomic_write_text(target: os.PathLike | str, text: str) -> None:
+    with atomic_path(target) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+
+
+def atomic_save_figure(fig, target: os.PathLike | str, **kwargs) -> None:
+    """Save a matplotlib figure atomically."""
+    with atomic_path(target) as tmp:
+        fig.savefig(tmp, **{"dpi": 110, **kwargs})

@@ -1,0 +1,1 @@
+"""Headless reports (numpy, matplotlib, a C compiler); never imported by the Blender add-on."""
