@@ -36,6 +36,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-cost", action="store_true", help="skip the compiled cost benchmark")
     p.set_defaults(func=_sine_report)
 
+    from .jobs import bake as bake_job
+    p = sub.add_parser("bake", help="bake cosine-offset maps from height or normal maps",
+                       description="Bake cosine-offset maps from height or normal maps.",
+                       epilog=bake_job.EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    bake_job.add_arguments(p)
+    p.set_defaults(func=bake_job.run)
+
     p = sub.add_parser("report", help="the main job (what ./run report runs)")
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--no-cost", action="store_true", help="skip the compiled cost benchmark")

@@ -1,0 +1,336 @@
+"""Baking: height or normal maps to cosine-offset maps, in bands of rows (bounded memory).
+
+Conventions
+-----------
+* Tangent space is OpenGL's: +x = +U (right), +y = +V (up in the image, i.e. towards row 0),
+  +z out of the surface. DirectX maps have y flipped; ``convention="directx"`` undoes it.
+* ``strength`` is the height difference, in texel widths, of a full-range step: going from
+  height 0 to height 1 rises ``strength`` texels. Heights are the file's values scaled to
+  [0, 1] for integer types and taken as they are for float types.
+* Map layouts (channels in order, R G B A). Signed values (the tilt direction) are stored as
+  ``(v + 1) / 2`` in every format, like a normal map, so one decode works for all formats:
+
+  ========== ============================== ==========================================
+  layout     channels                       for
+  ========== ============================== ==========================================
+  cos        cos dg                         the paper's one-channel map (isotropic)
+  cos_sin    cos dg, sin dg                 isotropic with sin dg stored, not approximated
+  cos_tilt   cos dg, dx, dy (unit tilt)     the signed method (sin dg approximated)
+  cos_sin_tilt  cos dg, sin dg, dx, dy      signed or exact with nothing approximated
+  ========== ============================== ==========================================
+
+The file's metadata (``ImageDescription``, JSON after ``perturbed_brdf ``) records layout,
+source, strength, filter, edges, convention and encoding; ``load_offset_map`` reads it back.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field, asdict
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import brdf
+from .imageio import AtomicWriter, FORMATS, ImageError, Reader, format_for
+
+LAYOUTS: dict[str, tuple[str, ...]] = {
+    "cos": ("cos",),
+    "cos_sin": ("cos", "sin"),
+    "cos_tilt": ("cos", "dx", "dy"),
+    "cos_sin_tilt": ("cos", "sin", "dx", "dy"),
+}
+SIGNED = {"dx", "dy"}
+FILTERS = ("central", "sobel", "scharr")
+EDGES = ("wrap", "clamp")
+CONVENTIONS = ("opengl", "directx")
+NORMAL_ENCODINGS = ("rgb", "zzero", "xy")
+FORMAT_VERSION = 1
+BAND_ROWS = 256
+
+_SMOOTH = {"central": None, "sobel": (1.0, 2.0, 1.0), "scharr": (3.0, 10.0, 3.0)}
+
+
+@dataclass
+class BakeOptions:
+    """Everything that decides a bake; recorded in the output's metadata."""
+
+    source: str = "height"  # "height" or "normal"
+    strength: float = 1.0
+    filter: str = "central"
+    edges: str = "wrap"
+    convention: str = "opengl"
+    normal_encoding: str = "rgb"
+    channel: int | None = None  # height channel; None: mean of the colour channels
+    layout: str = "cos_sin_tilt"
+    format: str | None = None  # None: from the output extension
+
+    def validate(self) -> None:
+        def pick(name, value, allowed):
+            if value not in allowed:
+                raise ImageError(f"unknown {name} {value!r}; choose one of {', '.join(allowed)}")
+        pick("source", self.source, ("height", "normal"))
+        pick("filter", self.filter, FILTERS)
+        pick("edges", self.edges, EDGES)
+        pick("convention", self.convention, CONVENTIONS)
+        pick("normal encoding", self.normal_encoding, NORMAL_ENCODINGS)
+        pick("layout", self.layout, tuple(LAYOUTS))
+        if not (math.isfinite(self.strength) and self.strength > 0):
+            raise ImageError(f"strength must be a positive number, not {self.strength}")
+
+
+@dataclass
+class BakeResult:
+    input: str
+    output: str
+    width: int
+    height: int
+    normal_output: str | None = None
+    warnings: list[str] = field(default_factory=list)
+    invalid_texels: int = 0
+
+
+# ---------------------------------------------------------------------------------------
+# Pure array functions
+
+
+def normals_from_height(h: np.ndarray, strength: float, filter: str = "central",
+                        edges: str = "wrap", halo: bool = False) -> np.ndarray:
+    """Unit OpenGL tangent-space normals (rows, width, 3) from heights (rows, width).
+
+    With ``halo=True`` the first and last rows of ``h`` are neighbours only (a band read with
+    one extra row above and below) and the result has two rows fewer.
+    """
+    h = np.asarray(h, dtype=np.float32)
+    if not halo:
+        pad = "wrap" if edges == "wrap" else "edge"
+        h = np.pad(h, ((1, 1), (0, 0)), mode=pad)
+    mode = "wrap" if edges == "wrap" else "edge"
+    hp = np.pad(h, ((0, 0), (1, 1)), mode=mode)  # columns
+    # d/du: +u = +column; d/dv: +v = up = previous row
+    du = (hp[:, 2:] - hp[:, :-2]) * 0.5
+    dv = (h[:-2, :] - h[2:, :]) * 0.5
+    smooth = _SMOOTH[filter]
+    if smooth is None:
+        du = du[1:-1]
+    else:
+        a, b, c = smooth
+        s = a + b + c
+        du = (a * du[:-2] + b * du[1:-1] + c * du[2:]) / s
+        dvp = np.pad(dv, ((0, 0), (1, 1)), mode=mode)
+        dv = (a * dvp[:, :-2] + b * dvp[:, 1:-1] + c * dvp[:, 2:]) / s
+    k = np.float32(strength)
+    n = np.stack([-k * du, -k * dv, np.ones_like(du)], axis=-1)
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def decode_normals(rgb: np.ndarray, convention: str = "opengl",
+                   encoding: str = "rgb") -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals and a mask of texels that cannot be normals (made flat) from map values.
+
+    ``rgb``: ``x, y = 2 v - 1``; ``zzero``: blue holds z in [0, 1]; ``xy``: z is derived.
+    """
+    v = np.asarray(rgb, dtype=np.float32)
+    x = 2.0 * v[..., 0] - 1.0
+    y = 2.0 * v[..., 1] - 1.0
+    if convention == "directx":
+        y = -y
+    if encoding == "xy":
+        z = np.sqrt(np.clip(1.0 - x * x - y * y, 0.0, None))
+    elif encoding == "zzero":
+        z = v[..., 2]
+    else:
+        z = 2.0 * v[..., 2] - 1.0
+    n = np.stack([x, y, z], axis=-1)
+    with np.errstate(all="ignore"):
+        length = np.linalg.norm(n, axis=-1)
+        bad = ~np.isfinite(length) | (length < 1e-6) | ~(z > 0)  # xy outside the disc: z = 0
+        n = np.where(bad[..., None], np.array([0.0, 0.0, 1.0], np.float32),
+                     n / np.where(bad, 1.0, length)[..., None])
+    return n.astype(np.float32), bad
+
+
+def encode_layout(n: np.ndarray, layout: str) -> np.ndarray:
+    """Map channels (..., k) of unit tangent-space normals for ``layout``."""
+    tx = brdf.texels_from_normal(n, np.float32)
+    values = {"cos": tx.cos, "sin": tx.sin, "dx": tx.tilt[..., 0], "dy": tx.tilt[..., 1]}
+    chans = [values[c] if c not in SIGNED else (values[c] + 1.0) * 0.5 for c in LAYOUTS[layout]]
+    return np.stack(chans, axis=-1).astype(np.float32)
+
+
+def decode_layout(px: np.ndarray, layout: str) -> brdf.Texels:
+    """Texels from a map's channels (the inverse of ``encode_layout``; missing parts derived).
+
+    ``cos`` alone gives sin = sqrt(1 - cos^2) and no tilt (unit x); used by readers of maps.
+    """
+    names = LAYOUTS[layout]
+    ch = {c: px[..., i].astype(np.float64) for i, c in enumerate(names)}
+    cos = np.clip(ch["cos"], -1.0, 1.0)
+    sin = ch["sin"] if "sin" in ch else np.sqrt((1 - cos) * (1 + cos))
+    if "dx" in ch:
+        d = np.stack([2 * ch["dx"] - 1, 2 * ch["dy"] - 1], -1)
+        d = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+    else:
+        d = np.zeros(cos.shape + (2,))
+        d[..., 0] = 1.0
+    normal = np.concatenate([d * sin[..., None], cos[..., None]], -1)
+    return brdf.Texels(normal, cos, sin, d)
+
+
+# ---------------------------------------------------------------------------------------
+# Quantization of cos near 1
+
+
+def cos_step_near_one(fmt: str) -> float:
+    """Spacing of representable values just below 1 in the format's storage."""
+    pixel_type = FORMATS[fmt][1]
+    return {"uint8": 1 / 255, "uint16": 1 / 65535, "half": 2.0 ** -11,
+            "float": 2.0 ** -24}[pixel_type]
+
+
+def quantization_angle_error_deg(fmt: str) -> float:
+    """Worst error of the offset angle from storing cos dg in ``fmt``: cos in (1 - q/2, 1]
+    rounds to 1, so offsets up to arccos(1 - q/2) read back as zero."""
+    return math.degrees(math.acos(1.0 - cos_step_near_one(fmt) / 2.0))
+
+
+# ---------------------------------------------------------------------------------------
+# Files
+
+
+def _check_paths(src: Path, dst: Path, extra: Path | None) -> None:
+    for out in [dst] + ([extra] if extra else []):
+        if src.exists() and out.exists() and os.path.samefile(src, out) or \
+                src.resolve() == out.resolve():
+            raise ImageError(f"{out}: output path is the input file; refusing to overwrite it")
+        folder = out.parent
+        if not folder.is_dir():
+            raise ImageError(f"{out}: output folder {folder} does not exist")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise ImageError(f"{out}: output folder {folder} is not writable")
+        if out.is_dir():
+            raise ImageError(f"{out}: is a directory")
+    if extra is not None and dst.resolve() == extra.resolve():
+        raise ImageError(f"{dst}: the map and the normal output are the same file")
+
+
+def _band_with_halo(r: Reader, y0: int, y1: int, edges: str, ch: tuple[int, int]) -> np.ndarray:
+    h = r.info.height
+    lo, hi = max(0, y0 - 1), min(h, y1 + 1)
+    band = r.rows(lo, hi, *ch)
+    if y0 == 0:
+        top = r.rows(h - 1, h, *ch) if edges == "wrap" else band[:1]
+        band = np.concatenate([top, band])
+    if y1 == h:
+        bottom = r.rows(0, 1, *ch) if edges == "wrap" else band[-1:]
+        band = np.concatenate([band, bottom])
+    return band
+
+
+def _height_channels(info, channel: int | None) -> tuple[tuple[int, int], bool]:
+    """(channel range to read, whether to average it); alpha is never height."""
+    colour = [i for i in range(info.nchannels) if i != info.alpha_channel]
+    if channel is not None:
+        if channel == info.alpha_channel or not 0 <= channel < info.nchannels:
+            raise ImageError(f"{info.path}: channel {channel} is not a colour channel "
+                             f"(the image has {info.nchannels}, alpha at {info.alpha_channel})")
+        return (channel, channel + 1), False
+    colour = colour[:3]
+    return (colour[0], colour[-1] + 1), len(colour) > 1
+
+
+def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
+              normal_out: os.PathLike | str | None = None,
+              progress: Callable[[float], None] | None = None,
+              band_rows: int = BAND_ROWS) -> BakeResult:
+    """Bake one map file. Raises ``ImageError`` (one line, names the file) on any problem;
+    then neither output exists (nor was an existing one changed)."""
+    opts.validate()
+    src, dst = Path(src), Path(dst)
+    nout = Path(normal_out) if normal_out else None
+    fmt = format_for(dst, opts.format)
+    nfmt = format_for(nout, None if nout.suffix.lower() != ".exr" else "exr") if nout else None
+    _check_paths(src, dst, nout)
+    with Reader(src) as r:
+        info = r.info
+        if info.width < 2 or info.height < 2:
+            raise ImageError(f"{src}: image is {info.width}x{info.height}; at least 2x2 is needed")
+        if opts.source == "normal" and info.nchannels - (info.alpha_channel >= 0) < (2 if opts.normal_encoding == "xy" else 3):
+            raise ImageError(f"{src}: a normal map needs 3 colour channels "
+                             f"({info.nchannels} found; use --normal-encoding xy for 2)")
+        meta = {"perturbed_brdf": FORMAT_VERSION, "layout": opts.layout,
+                "channels": list(LAYOUTS[opts.layout]), "signed_encoding": "(v+1)/2",
+                "source": opts.source, "source_file": src.name, "convention_out": "opengl",
+                **{k: v for k, v in asdict(opts).items() if k not in ("layout", "format")},
+                "format": fmt}
+        layout_names = ["Y"] if len(LAYOUTS[opts.layout]) == 1 else ["R", "G", "B", "A"][:len(LAYOUTS[opts.layout])]
+        result = BakeResult(str(src), str(dst), info.width, info.height,
+                            str(nout) if nout else None)
+        with AtomicWriter(dst, info.width, info.height, layout_names, fmt, meta) as w, \
+                _maybe_writer(nout, info, nfmt, {**meta, "layout": "normal", "channels": ["x", "y", "z"],
+                                                  "signed_encoding": "(v+1)/2"}) as wn:
+            for y0 in range(0, info.height, band_rows):
+                y1 = min(info.height, y0 + band_rows)
+                if opts.source == "height":
+                    ch, average = _height_channels(info, opts.channel)
+                    band = _band_with_halo(r, y0, y1, opts.edges, ch)
+                    h = band.mean(axis=-1) if average else band[..., 0]
+                    if not np.all(np.isfinite(h)):
+                        bad = int(np.count_nonzero(~np.isfinite(h)))
+                        raise ImageError(f"{src}: height has NaN or Inf ({bad} texels near rows {y0}-{y1})")
+                    n = normals_from_height(h, opts.strength, opts.filter, opts.edges, halo=True)
+                else:
+                    rgb = r.rows(y0, y1, 0, min(3, info.nchannels))
+                    if rgb.shape[-1] == 2:
+                        rgb = np.concatenate([rgb, np.zeros_like(rgb[..., :1])], -1)
+                    n, bad = decode_normals(rgb, opts.convention, opts.normal_encoding)
+                    result.invalid_texels += int(bad.sum())
+                w.write_rows(encode_layout(n, opts.layout))
+                if wn is not None:
+                    wn.write_rows((n + 1.0) * 0.5)
+                if progress:
+                    progress(y1 / info.height)
+            if wn is not None:
+                wn.commit()
+            try:
+                w.commit()
+            except Exception:
+                if nout is not None:
+                    nout.unlink(missing_ok=True)
+                raise
+    if result.invalid_texels:
+        result.warnings.append(f"{src}: {result.invalid_texels} texels are not normals "
+                               f"(zero length, NaN or z <= 0) and were made flat")
+    if fmt == "png8":
+        result.warnings.append(
+            f"{dst}: 8-bit storage of cos dg reads offsets below "
+            f"{quantization_angle_error_deg(fmt):.2f} deg as flat (png16: "
+            f"{quantization_angle_error_deg('png16'):.3f} deg, half EXR: "
+            f"{quantization_angle_error_deg('exr-half'):.2f} deg, float EXR: "
+            f"{quantization_angle_error_deg('exr'):.4f} deg)")
+    return result
+
+
+class _NoWriter:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return None
+
+
+def _maybe_writer(path, info, fmt, meta):
+    if path is None:
+        return _NoWriter()
+    return AtomicWriter(path, info.width, info.height, ["R", "G", "B"], fmt, meta)
+
+
+def load_offset_map(path: os.PathLike | str) -> tuple[brdf.Texels, dict]:
+    """Read a baked map back: texels and the metadata it was written with."""
+    with Reader(path) as r:
+        meta = r.info.meta
+        if meta.get("perturbed_brdf") is None or meta.get("layout") not in LAYOUTS:
+            raise ImageError(f"{path}: not a perturbed_brdf offset map (no layout in its metadata)")
+        px = r.rows(0, r.info.height)
+    return decode_layout(px, meta["layout"]), meta

@@ -1,0 +1,215 @@
+"""Image I/O through OpenImageIO: band-wise reading and writing, metadata, atomic output.
+
+Inside a bpy process, import ``perturbed_brdf.blender.runtime`` first: it puts bpy's own
+OpenImageIO module first on ``sys.path`` (two OpenImageIO modules in one process break
+Cycles' oslquery). Everything here only does ``import OpenImageIO``.
+
+Alpha is always read and written *unassociated*: map channels are data, and OpenImageIO would
+otherwise divide RGB by alpha when reading a PNG with an alpha channel.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+META_ATTRIBUTE = "ImageDescription"  # kept by EXR, PNG and TIFF alike
+META_PREFIX = "perturbed_brdf "
+
+#: --format name -> (file extension, OpenImageIO pixel type)
+FORMATS: dict[str, tuple[str, str]] = {
+    "exr": (".exr", "float"),
+    "exr-half": (".exr", "half"),
+    "png16": (".png", "uint16"),
+    "tiff16": (".tif", "uint16"),
+    "png8": (".png", "uint8"),
+}
+_DEFAULT_BY_EXTENSION = {".exr": "exr", ".png": "png16", ".tif": "tiff16", ".tiff": "tiff16"}
+
+
+class ImageError(Exception):
+    """A one-line, user-facing problem with a file (the message names the file)."""
+
+
+def _oiio():
+    import OpenImageIO  # noqa: PLC0415 - imported late so bpy's module can be chosen first
+    return OpenImageIO
+
+
+def format_for(path: Path, name: str | None) -> str:
+    """The format name for an output path: explicit, or from the extension."""
+    ext = path.suffix.lower()
+    if name is None:
+        if ext not in _DEFAULT_BY_EXTENSION:
+            raise ImageError(f"{path}: cannot tell the format from the extension {ext or '(none)'}; "
+                             f"use .exr, .png, .tif or --format")
+        return _DEFAULT_BY_EXTENSION[ext]
+    if name not in FORMATS:
+        raise ImageError(f"unknown format {name!r}; choose one of {', '.join(FORMATS)}")
+    want = FORMATS[name][0]
+    if ext not in ((want,) if want != ".tif" else (".tif", ".tiff")):
+        raise ImageError(f"{path}: format {name} writes {want} files, not {ext or '(no extension)'}")
+    return name
+
+
+@dataclass
+class ImageInfo:
+    path: Path
+    width: int
+    height: int
+    nchannels: int
+    pixel_type: str
+    alpha_channel: int
+    channel_names: list[str]
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def is_float(self) -> bool:
+        return self.pixel_type in ("float", "half", "double")
+
+
+def _config():
+    oiio = _oiio()
+    cfg = oiio.ImageSpec()
+    cfg.attribute("oiio:UnassociatedAlpha", 1)
+    return cfg
+
+
+def _parse_meta(desc) -> dict:
+    if isinstance(desc, str) and desc.startswith(META_PREFIX):
+        try:
+            return json.loads(desc[len(META_PREFIX):])
+        except json.JSONDecodeError:
+            return {}
+    return {}
+
+
+class Reader:
+    """An open image, read in bands of scanlines as float32 (integer types scaled to [0, 1])."""
+
+    def __init__(self, path: os.PathLike | str):
+        path = Path(path)
+        if not path.exists():
+            raise ImageError(f"{path}: no such file")
+        if path.is_dir():
+            raise ImageError(f"{path}: is a directory, not an image")
+        if not os.access(path, os.R_OK):
+            raise ImageError(f"{path}: not readable (permission denied)")
+        oiio = _oiio()
+        inp = oiio.ImageInput.open(str(path), _config())
+        if inp is None:
+            msg = oiio.geterror().strip().splitlines()
+            raise ImageError(f"{path}: cannot be read as an image ({msg[0] if msg else 'unknown format'})")
+        self._inp = inp
+        s = inp.spec()
+        self.info = ImageInfo(path, s.width, s.height, s.nchannels, str(s.format),
+                              s.alpha_channel, list(s.channelnames),
+                              _parse_meta(s.getattribute(META_ATTRIBUTE)))
+        if s.width <= 0 or s.height <= 0:
+            raise ImageError(f"{path}: image has no pixels ({s.width}x{s.height})")
+
+    def rows(self, y0: int, y1: int, ch0: int = 0, ch1: int | None = None) -> np.ndarray:
+        """Rows [y0, y1) (top = 0) as a float32 array (rows, width, channels)."""
+        ch1 = self.info.nchannels if ch1 is None else ch1
+        a = self._inp.read_scanlines(0, 0, y0, y1, 0, ch0, ch1, "float")
+        if a is None or not isinstance(a, np.ndarray):
+            err = self._inp.geterror().strip().splitlines()
+            raise ImageError(f"{self.info.path}: read failed at rows {y0}-{y1} "
+                             f"({err[0] if err else 'truncated or corrupt file'})")
+        return np.asarray(a, dtype=np.float32).reshape(y1 - y0, self.info.width, ch1 - ch0)
+
+    def close(self) -> None:
+        if self._inp is not None:
+            self._inp.close()
+            self._inp = None
+
+    def __enter__(self) -> "Reader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class AtomicWriter:
+    """Writes an image in bands to a temporary file beside the target; ``commit`` renames it.
+
+    Until ``commit`` the target is untouched; ``abort`` (or an exception in a ``with``
+    block) removes the temporary file, so no partial output is ever left.
+    """
+
+    def __init__(self, path: os.PathLike | str, width: int, height: int, channels: list[str],
+                 fmt: str, meta: dict):
+        self.path = Path(path)
+        oiio = _oiio()
+        ext, pixel_type = FORMATS[fmt]
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=self.path.suffix or ext,
+                                   dir=self.path.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        spec = oiio.ImageSpec(width, height, len(channels), pixel_type)
+        spec.channelnames = tuple(channels)
+        spec.attribute(META_ATTRIBUTE, META_PREFIX + json.dumps(meta, sort_keys=True))
+        spec.attribute("oiio:UnassociatedAlpha", 1)
+        spec.attribute("oiio:ColorSpace", "Raw")  # data, not colour
+        if ext == ".exr":
+            spec.attribute("compression", "zip")
+        out = oiio.ImageOutput.create(str(self._tmp))
+        if out is None or not out.open(str(self._tmp), spec):
+            err = (out.geterror() if out is not None else oiio.geterror()).strip()
+            self._tmp.unlink(missing_ok=True)
+            raise ImageError(f"{self.path}: cannot be written ({err or 'unknown error'})")
+        self._out = out
+        self._next = 0
+        self.height = height
+
+    def write_rows(self, rows: np.ndarray) -> None:
+        y0 = self._next
+        y1 = y0 + rows.shape[0]
+        if not self._out.write_scanlines(y0, y1, 0, np.ascontiguousarray(rows, dtype=np.float32)):
+            raise ImageError(f"{self.path}: write failed ({self._out.geterror().strip()})")
+        self._next = y1
+
+    def commit(self) -> None:
+        if self._next != self.height:
+            raise ImageError(f"{self.path}: internal error: {self._next} of {self.height} rows written")
+        ok = self._out.close()
+        self._out = None
+        if ok is False:
+            self.abort()
+            raise ImageError(f"{self.path}: closing failed")
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        if self._out is not None:
+            self._out.close()
+            self._out = None
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> "AtomicWriter":
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is not None or self._out is not None:
+            self.abort()
+
+
+def read_image(path: os.PathLike | str) -> tuple[np.ndarray, ImageInfo]:
+    """The whole image as float32 (height, width, channels) and its info."""
+    with Reader(path) as r:
+        return r.rows(0, r.info.height), r.info
+
+
+def write_image(path: os.PathLike | str, pixels: np.ndarray, fmt: str | None = None,
+                meta: dict | None = None, channels: list[str] | None = None) -> None:
+    """Write a whole (height, width, channels) array atomically."""
+    path = Path(path)
+    px = pixels if pixels.ndim == 3 else pixels[..., None]
+    names = channels or ["R", "G", "B", "A"][: px.shape[2]] if px.shape[2] <= 4 else None
+    with AtomicWriter(path, px.shape[1], px.shape[0], names or [f"c{i}" for i in range(px.shape[2])],
+                      format_for(path, fmt), meta or {}) as w:
+        w.write_rows(px)
+        w.commit()
