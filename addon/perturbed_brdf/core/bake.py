@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, asdict
 from pathlib import Path
 from typing import Callable
@@ -106,23 +107,39 @@ def normals_from_height(h: np.ndarray, strength: float, filter: str = "central",
     if not halo:
         pad = "wrap" if edges == "wrap" else "edge"
         h = np.pad(h, ((1, 1), (0, 0)), mode=pad)
-    mode = "wrap" if edges == "wrap" else "edge"
-    hp = np.pad(h, ((0, 0), (1, 1)), mode=mode)  # columns
-    # d/du: +u = +column; d/dv: +v = up = previous row
-    du = (hp[:, 2:] - hp[:, :-2]) * 0.5
-    dv = (h[:-2, :] - h[2:, :]) * 0.5
+    wrap = edges == "wrap"
+    # d/du: +u = +column; d/dv: +v = up = previous row (slices, no padded copies)
+    du = np.empty_like(h)
+    np.subtract(h[:, 2:], h[:, :-2], out=du[:, 1:-1])
+    du[:, 0] = h[:, 1] - (h[:, -1] if wrap else h[:, 0])
+    du[:, -1] = (h[:, 0] if wrap else h[:, -1]) - h[:, -2]
+    du *= np.float32(0.5)
+    dv = (h[:-2] - h[2:]) * np.float32(0.5)
     smooth = _SMOOTH[filter]
     if smooth is None:
         du = du[1:-1]
     else:
-        a, b, c = smooth
-        s = a + b + c
-        du = (a * du[:-2] + b * du[1:-1] + c * du[2:]) / s
-        dvp = np.pad(dv, ((0, 0), (1, 1)), mode=mode)
-        dv = (a * dvp[:, :-2] + b * dvp[:, 1:-1] + c * dvp[:, 2:]) / s
-    k = np.float32(strength)
-    n = np.stack([-k * du, -k * dv, np.ones_like(du)], axis=-1)
-    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+        a, b, c = (np.float32(v / sum(smooth)) for v in smooth)
+        du = a * du[:-2] + b * du[1:-1] + c * du[2:]
+        left = np.roll(dv, 1, axis=1)
+        right = np.roll(dv, -1, axis=1)
+        if not wrap:
+            left[:, 0] = dv[:, 0]
+            right[:, -1] = dv[:, -1]
+        dv = a * left + b * dv + c * right
+    k = np.float32(-strength)
+    n = np.empty(du.shape + (3,), np.float32)
+    np.multiply(du, k, out=n[..., 0])
+    np.multiply(dv, k, out=n[..., 1])
+    inv = n[..., 2]
+    np.multiply(n[..., 0], n[..., 0], out=inv)
+    inv += n[..., 1] * n[..., 1]
+    inv += np.float32(1.0)
+    np.sqrt(inv, out=inv)
+    np.divide(np.float32(1.0), inv, out=inv)
+    n[..., 0] *= inv
+    n[..., 1] *= inv
+    return n
 
 
 def decode_normals(rgb: np.ndarray, convention: str = "opengl",
@@ -153,10 +170,28 @@ def decode_normals(rgb: np.ndarray, convention: str = "opengl",
 
 def encode_layout(n: np.ndarray, layout: str) -> np.ndarray:
     """Map channels (..., k) of unit tangent-space normals for ``layout``."""
-    tx = brdf.texels_from_normal(n, np.float32)
-    values = {"cos": tx.cos, "sin": tx.sin, "dx": tx.tilt[..., 0], "dy": tx.tilt[..., 1]}
-    chans = [values[c] if c not in SIGNED else (values[c] + 1.0) * 0.5 for c in LAYOUTS[layout]]
-    return np.stack(chans, axis=-1).astype(np.float32)
+    names = LAYOUTS[layout]
+    n = np.asarray(n, dtype=np.float32)
+    out = np.empty(n.shape[:-1] + (len(names),), np.float32)
+    out[..., 0] = n[..., 2]
+    if len(names) == 1:
+        return out
+    sin = np.hypot(n[..., 0], n[..., 1])
+    if "sin" in names:
+        out[..., 1] = sin
+    if "dx" in names:
+        flat = sin <= np.finfo(np.float32).tiny
+        sin[flat] = 1.0
+        i = names.index("dx")
+        dx, dy = out[..., i], out[..., i + 1]
+        np.divide(n[..., 0], sin, out=dx)
+        np.divide(n[..., 1], sin, out=dy)
+        dx[flat] = 1.0  # a flat texel has no tilt: (1, 0) by convention, as in brdf
+        dy[flat] = 0.0
+        for ch in (dx, dy):  # signed -> (v + 1) / 2
+            ch += np.float32(1.0)
+            ch *= np.float32(0.5)
+    return out
 
 
 def decode_layout(px: np.ndarray, layout: str) -> brdf.Texels:
@@ -215,17 +250,59 @@ def _check_paths(src: Path, dst: Path, extra: Path | None) -> None:
         raise ImageError(f"{dst}: the map and the normal output are the same file")
 
 
-def _band_with_halo(r: Reader, y0: int, y1: int, edges: str, ch: tuple[int, int]) -> np.ndarray:
-    h = r.info.height
-    lo, hi = max(0, y0 - 1), min(h, y1 + 1)
-    band = r.rows(lo, hi, *ch)
-    if y0 == 0:
-        top = r.rows(h - 1, h, *ch) if edges == "wrap" else band[:1]
-        band = np.concatenate([top, band])
-    if y1 == h:
-        bottom = r.rows(0, 1, *ch) if edges == "wrap" else band[-1:]
-        band = np.concatenate([band, bottom])
-    return band
+def _prefetched(read: Callable, spans: list[tuple[int, int]]):
+    """Yield ``read(*span)`` for each span, reading the next band while this one is used
+    (OpenImageIO decodes outside the GIL, so I/O and numpy overlap on two cores)."""
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        fut = pool.submit(read, *spans[0]) if spans else None
+        for i in range(len(spans)):
+            band = fut.result()
+            if i + 1 < len(spans):
+                fut = pool.submit(read, *spans[i + 1])
+            yield band
+
+
+class _HaloBands:
+    """Bands of rows with one halo row above and below, read strictly in order.
+
+    Sequential formats (PNG) restart decoding on any backward seek, so every row is read
+    once: the two rows a band shares with the next are kept. The wrap halo above row 0 is
+    the last row, read once up front (a full decode for PNG, a seek for EXR/TIFF).
+    """
+
+    def __init__(self, r: Reader, edges: str, ch: tuple[int, int]):
+        self.r, self.ch, self.wrap = r, ch, edges == "wrap"
+        self.next = 0
+        self.tail = None
+        self.first = None
+        self.last = None
+        self._pool = None
+        if self.wrap:  # read beside the first band, on the other core
+            self._pool = ThreadPoolExecutor(max_workers=1)
+            self.last = self._pool.submit(self._read_last)
+            self._pool.shutdown(wait=False)
+
+    def _read_last(self) -> np.ndarray:
+        h = self.r.info.height
+        with Reader(self.r.info.path) as r2:
+            return r2.rows(h - 1, h, *self.ch)
+
+    def band(self, y0: int, y1: int) -> np.ndarray:
+        h = self.r.info.height
+        stop = min(h, y1 + 1)
+        parts = [self.tail] if self.tail is not None else []
+        if stop > self.next:
+            parts.append(self.r.rows(self.next, stop, *self.ch))
+            self.next = stop
+        raw = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        self.tail = raw[-2:]
+        rows = [raw]
+        if y0 == 0:
+            self.first = raw[:1]
+            rows.insert(0, self.last.result() if self.wrap else raw[:1])
+        if y1 == h:
+            rows.append(self.first if self.wrap else raw[-1:])
+        return np.concatenate(rows) if len(rows) > 1 else raw
 
 
 def _height_channels(info, channel: int | None) -> tuple[tuple[int, int], bool]:
@@ -270,18 +347,21 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
         with AtomicWriter(dst, info.width, info.height, layout_names, fmt, meta) as w, \
                 _maybe_writer(nout, info, nfmt, {**meta, "layout": "normal", "channels": ["x", "y", "z"],
                                                   "signed_encoding": "(v+1)/2"}) as wn:
-            for y0 in range(0, info.height, band_rows):
-                y1 = min(info.height, y0 + band_rows)
+            if opts.source == "height":
+                ch, average = _height_channels(info, opts.channel)
+                read = _HaloBands(r, opts.edges, ch).band
+            else:
+                read = lambda y0, y1: r.rows(y0, y1, 0, min(3, info.nchannels))  # noqa: E731
+            spans = [(y0, min(info.height, y0 + band_rows)) for y0 in range(0, info.height, band_rows)]
+            for (y0, y1), band in zip(spans, _prefetched(read, spans)):
                 if opts.source == "height":
-                    ch, average = _height_channels(info, opts.channel)
-                    band = _band_with_halo(r, y0, y1, opts.edges, ch)
                     h = band.mean(axis=-1) if average else band[..., 0]
                     if not np.all(np.isfinite(h)):
                         bad = int(np.count_nonzero(~np.isfinite(h)))
                         raise ImageError(f"{src}: height has NaN or Inf ({bad} texels near rows {y0}-{y1})")
                     n = normals_from_height(h, opts.strength, opts.filter, opts.edges, halo=True)
                 else:
-                    rgb = r.rows(y0, y1, 0, min(3, info.nchannels))
+                    rgb = band
                     if rgb.shape[-1] == 2:
                         rgb = np.concatenate([rgb, np.zeros_like(rgb[..., :1])], -1)
                     n, bad = decode_normals(rgb, opts.convention, opts.normal_encoding)
