@@ -24,6 +24,7 @@ source, strength, filter, edges, convention and encoding; ``load_offset_map`` re
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -327,7 +328,7 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
     src, dst = Path(src), Path(dst)
     nout = Path(normal_out) if normal_out else None
     fmt = format_for(dst, opts.format)
-    nfmt = format_for(nout, None if nout.suffix.lower() != ".exr" else "exr") if nout else None
+    nfmt = format_for(nout, None) if nout else None
     _check_paths(src, dst, nout)
     with Reader(src) as r:
         info = r.info
@@ -392,17 +393,9 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
     return result
 
 
-class _NoWriter:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *exc):
-        return None
-
-
 def _maybe_writer(path, info, fmt, meta):
     if path is None:
-        return _NoWriter()
+        return contextlib.nullcontext()
     return AtomicWriter(path, info.width, info.height, ["R", "G", "B"], fmt, meta)
 
 
