@@ -8,4 +8,6 @@ settings.register_profile("project", deadline=None, max_examples=200,
 settings.load_profile("project")
 
 ROOT = Path(__file__).resolve().parents[1]
+# Third-party maps: ../shared/data/ntp beside the checkout (CI lays shared/ there too).
 SHARED_DATA = ROOT.parent / "shared" / "data" / "ntp"
+assert SHARED_DATA.is_dir(), f"test maps not found at {SHARED_DATA} (shared/ must sit beside the checkout)"

@@ -205,7 +205,9 @@ def test_quantization_table_is_what_the_storage_does():
 
 
 def test_png8_prints_the_angle_error(tmp_path):
-    p = cli("bake", SHARED_DATA / "squiggles.png", "-o", tmp_path / "o.png", "--format", "png8")
+    src = tmp_path / "h.png"
+    imageio.write_image(src, np.random.default_rng(2).random((16, 16, 1)).astype(np.float32), "png16")
+    p = cli("bake", src, "-o", tmp_path / "o.png", "--format", "png8")
     assert p.returncode == 0 and "3.59 deg" in p.stderr
 
 
