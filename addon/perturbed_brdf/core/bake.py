@@ -277,11 +277,10 @@ class _HaloBands:
         self.tail = None
         self.first = None
         self.last = None
-        self._pool = None
         if self.wrap:  # read beside the first band, on the other core
-            self._pool = ThreadPoolExecutor(max_workers=1)
-            self.last = self._pool.submit(self._read_last)
-            self._pool.shutdown(wait=False)
+            pool = ThreadPoolExecutor(max_workers=1)
+            self.last = pool.submit(self._read_last)
+            pool.shutdown(wait=False)
 
     def _read_last(self) -> np.ndarray:
         h = self.r.info.height
