@@ -27,7 +27,7 @@ from perturbed_brdf.core import bake, imageio
 def make_height(path: Path, size: int) -> None:
     """A 16-bit procedural height map, written in bands."""
     x = np.arange(size, dtype=np.float32) / size
-    with imageio.AtomicWriter(path, size, size, ["Y"], "png16", {}) as w:
+    with imageio.AtomicWriter(path, size, size, imageio.channel_names(1), "png16", {}) as w:
         for y0 in range(0, size, 512):
             y = (np.arange(y0, min(size, y0 + 512), dtype=np.float32) / size)[:, None]
             h = 0.5 + 0.25 * np.sin(40 * x[None, :] + 13 * y) * np.cos(29 * y - 7 * x[None, :])
@@ -39,7 +39,7 @@ def oiio_only(src: Path, dst: Path, channels: int) -> None:
     """What OpenImageIO alone needs: read every scanline, write a same-sized half EXR."""
     with imageio.Reader(src) as r:
         h, wdt = r.info.height, r.info.width
-        with imageio.AtomicWriter(dst, wdt, h, ["R", "G", "B", "A"][:channels], "exr-half", {}) as w:
+        with imageio.AtomicWriter(dst, wdt, h, imageio.channel_names(channels), "exr-half", {}) as w:
             for y0 in range(0, h, bake.BAND_ROWS):
                 y1 = min(h, y0 + bake.BAND_ROWS)
                 band = r.rows(y0, y1)

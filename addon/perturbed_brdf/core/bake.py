@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from . import brdf
-from .imageio import AtomicWriter, FORMATS, ImageError, Reader, format_for
+from .imageio import AtomicWriter, FORMATS, ImageError, Reader, channel_names, format_for
 
 LAYOUTS: dict[str, tuple[str, ...]] = {
     "cos": ("cos",),
@@ -341,10 +341,10 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
                 "source": opts.source, "source_file": src.name, "convention_out": "opengl",
                 **{k: v for k, v in asdict(opts).items() if k not in ("layout", "format")},
                 "format": fmt}
-        layout_names = ["Y"] if len(LAYOUTS[opts.layout]) == 1 else ["R", "G", "B", "A"][:len(LAYOUTS[opts.layout])]
         result = BakeResult(str(src), str(dst), info.width, info.height,
                             str(nout) if nout else None)
-        with AtomicWriter(dst, info.width, info.height, layout_names, fmt, meta) as w, \
+        with AtomicWriter(dst, info.width, info.height, channel_names(len(LAYOUTS[opts.layout])),
+                          fmt, meta) as w, \
                 _maybe_writer(nout, info, nfmt, {**meta, "layout": "normal", "channels": ["x", "y", "z"],
                                                   "signed_encoding": "(v+1)/2"}) as wn:
             if opts.source == "height":
@@ -395,7 +395,7 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
 def _maybe_writer(path, info, fmt, meta):
     if path is None:
         return contextlib.nullcontext()
-    return AtomicWriter(path, info.width, info.height, ["R", "G", "B"], fmt, meta)
+    return AtomicWriter(path, info.width, info.height, channel_names(3), fmt, meta)
 
 
 def load_offset_map(path: os.PathLike | str) -> tuple[brdf.Texels, dict]:

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .io_atomic import temp_beside
 
 META_ATTRIBUTE = "ImageDescription"  # kept by EXR, PNG and TIFF alike
 META_PREFIX = "perturbed_brdf "
@@ -29,6 +30,13 @@ FORMATS: dict[str, tuple[str, str]] = {
     "png8": (".png", "uint8"),
 }
 _DEFAULT_BY_EXTENSION = {".exr": "exr", ".png": "png16", ".tif": "tiff16", ".tiff": "tiff16"}
+
+
+def channel_names(n: int) -> list[str]:
+    """Channel names for ``n`` data channels: Y for one, then R G B A, else c0, c1, ..."""
+    if n == 1:
+        return ["Y"]
+    return ["R", "G", "B", "A"][:n] if n <= 4 else [f"c{i}" for i in range(n)]
 
 
 class ImageError(Exception):
@@ -146,10 +154,7 @@ class AtomicWriter:
         self.path = Path(path)
         oiio = _oiio()
         ext, pixel_type = FORMATS[fmt]
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=self.path.suffix or ext,
-                                   dir=self.path.parent)
-        os.close(fd)
-        self._tmp = Path(tmp)
+        self._tmp = temp_beside(self.path, self.path.suffix or ext)
         spec = oiio.ImageSpec(width, height, len(channels), pixel_type)
         spec.channelnames = tuple(channels)
         spec.attribute(META_ATTRIBUTE, META_PREFIX + json.dumps(meta, sort_keys=True))
@@ -208,8 +213,7 @@ def write_image(path: os.PathLike | str, pixels: np.ndarray, fmt: str | None = N
     """Write a whole (height, width, channels) array atomically."""
     path = Path(path)
     px = pixels if pixels.ndim == 3 else pixels[..., None]
-    names = channels or ["R", "G", "B", "A"][: px.shape[2]] if px.shape[2] <= 4 else None
-    with AtomicWriter(path, px.shape[1], px.shape[0], names or [f"c{i}" for i in range(px.shape[2])],
+    with AtomicWriter(path, px.shape[1], px.shape[0], channels or channel_names(px.shape[2]),
                       format_for(path, fmt), meta or {}) as w:
         w.write_rows(px)
         w.commit()

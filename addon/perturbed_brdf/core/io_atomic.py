@@ -11,6 +11,13 @@ from pathlib import Path
 from typing import Iterator
 
 
+def temp_beside(target: Path, suffix: str) -> Path:
+    """A new empty temporary file in ``target``'s folder (hidden, named after it)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix, dir=target.parent)
+    os.close(fd)
+    return Path(tmp)
+
+
 @contextlib.contextmanager
 def atomic_path(target: os.PathLike | str, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path in the target's folder; rename it onto ``target`` on success.
@@ -18,10 +25,7 @@ def atomic_path(target: os.PathLike | str, suffix: str | None = None) -> Iterato
     ``suffix`` keeps the extension (writers that pick the format from it need it).
     """
     target = Path(target)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or target.suffix,
-                               dir=target.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
+    tmp_path = temp_beside(target, suffix or target.suffix)
     try:
         yield tmp_path
         os.replace(tmp_path, target)
