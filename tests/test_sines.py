@@ -52,10 +52,18 @@ def test_float32_is_float32_and_close_to_float64(name):
     y32 = sines.sin_from_cos(c32, name, np.float32)
     assert y32.dtype == np.float32
     y64 = sines.sin_from_cos(c32.astype(np.float64), name, np.float64)
-    # float32 evaluation of the same formula: rounding only. Polynomials with large
-    # coefficients (the paper's range 3, up to 3e5) amplify it; bound relative to them.
-    scale = 3e5 if name == "cubic" else 1.0
-    assert np.max(np.abs(y32 - y64)) < 4e-6 * scale
+    # float32 evaluation of the same formula: rounding only, also for the paper's cubic
+    # (evaluated about each range's midpoint; printed Horner form was 3e-5 off in float32).
+    # Range bounds are float32-rounded, so inputs within 1e-6 of one may switch range.
+    table = sines.get(name).table
+    keep = np.ones(C64.shape, bool)
+    for b in getattr(table, "upper", ()) + getattr(table, "lower", ()):
+        t = c32.astype(np.float64)
+        x = (1 - t) if getattr(table, "variable", "c") == "u" else t
+        if hasattr(table, "lower"):
+            x = (1 - t) * (1 + t)
+        keep &= np.abs(x - b) > 1e-6
+    assert np.max(np.abs(y32 - y64)[keep]) < 2e-6
 
 
 def test_paper_cubic_is_the_published_polynomials():

@@ -43,6 +43,13 @@ def build_parser() -> argparse.ArgumentParser:
     bake_job.add_arguments(p)
     p.set_defaults(func=bake_job.run)
 
+    from .jobs import verify_osl
+    p = sub.add_parser("verify-osl", help="render test patterns with Cycles OSL; compare with the core per pixel",
+                       description=verify_osl.__doc__.splitlines()[0], epilog=verify_osl.EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    verify_osl.add_arguments(p)
+    p.set_defaults(func=verify_osl.run)
+
     p = sub.add_parser("report", help="the main job (what ./run report runs)")
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--no-cost", action="store_true", help="skip the compiled cost benchmark")

@@ -195,21 +195,25 @@ def encode_layout(n: np.ndarray, layout: str) -> np.ndarray:
     return out
 
 
-def decode_layout(px: np.ndarray, layout: str) -> brdf.Texels:
+def decode_layout(px: np.ndarray, layout: str, dtype=np.float64) -> brdf.Texels:
     """Texels from a map's channels (the inverse of ``encode_layout``; missing parts derived).
 
     ``cos`` alone gives sin = sqrt(1 - cos^2) and no tilt (unit x); used by readers of maps.
+    In float32 this is, operation for operation, what the OSL shader and the node group do.
     """
+    t = np.dtype(dtype).type
     names = LAYOUTS[layout]
-    ch = {c: px[..., i].astype(np.float64) for i, c in enumerate(names)}
-    cos = np.clip(ch["cos"], -1.0, 1.0)
-    sin = ch["sin"] if "sin" in ch else np.sqrt((1 - cos) * (1 + cos))
+    ch = {c: np.asarray(px[..., i], dtype) for i, c in enumerate(names)}
+    one = t(1.0)
+    cos = np.clip(ch["cos"], -one, one)
+    sin = ch["sin"] if "sin" in ch else np.sqrt((one - np.abs(cos)) * (one + np.abs(cos)))
     if "dx" in ch:
-        d = np.stack([2 * ch["dx"] - 1, 2 * ch["dy"] - 1], -1)
-        d = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+        d = np.stack([t(2) * ch["dx"] - one, t(2) * ch["dy"] - one], -1)
+        length = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+        d = d / np.maximum(length, t(1e-12))[..., None]
     else:
-        d = np.zeros(cos.shape + (2,))
-        d[..., 0] = 1.0
+        d = np.zeros(cos.shape + (2,), dtype)
+        d[..., 0] = one
     normal = np.concatenate([d * sin[..., None], cos[..., None]], -1)
     return brdf.Texels(normal, cos, sin, d)
 

@@ -64,21 +64,44 @@ class Ops:
 
 @dataclass(frozen=True)
 class PiecewiseCubic:
-    """``sin ~ ((a3 t + a2) t + a1) t + a0`` per range of ``t``.
+    """``sin ~ ((a3 x + a2) x + a1) x + a0`` with ``x = t - centre`` per range of ``t``.
 
     ``variable`` is ``"c"`` (the paper: t = cos g) or ``"u"`` (t = 1 - cos g, which keeps the
     cubic well conditioned near cos g = 1). ``upper`` holds the inclusive upper bound of each
-    range in ``t`` but the last; ``coeffs`` holds (a3, a2, a1, a0) per range.
+    range in ``t`` but the last; ``coeffs`` holds (a3, a2, a1, a0) per range; ``centres``
+    (default all 0) the point each range's cubic is expanded about.
     """
 
     variable: str
     upper: tuple[float, ...]
     coeffs: tuple[tuple[float, float, float, float], ...]
+    centres: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         assert self.variable in ("c", "u")
         assert len(self.coeffs) == len(self.upper) + 1
         assert list(self.upper) == sorted(self.upper)
+        if self.centres is None:
+            object.__setattr__(self, "centres", (0.0,) * len(self.coeffs))
+        assert len(self.centres) == len(self.coeffs)
+
+    def centred(self) -> "PiecewiseCubic":
+        """The same polynomials expanded about each range's midpoint (float64 Taylor shift).
+
+        In float32 the printed form of the paper's cubic cancels terms of size 1e2-1e5, so
+        its result depends on rounding details (a fused multiply-add or not gives answers
+        3e-5 apart in range 2); about the midpoint every term is of the size of the result.
+        """
+        lows = (0.0,) + tuple(self.upper)
+        highs = tuple(self.upper) + (1.0,)
+        coeffs, centres = [], []
+        for (a3, a2, a1, a0), c0, lo, hi in zip(self.coeffs, self.centres, lows, highs):
+            m = 0.5 * (lo + hi)
+            d = m - c0  # shift from the current centre
+            coeffs.append((a3, a2 + 3 * a3 * d, a1 + 2 * a2 * d + 3 * a3 * d * d,
+                           ((a3 * d + a2) * d + a1) * d + a0))
+            centres.append(m)
+        return PiecewiseCubic(self.variable, self.upper, tuple(coeffs), tuple(centres))
 
 
 @dataclass(frozen=True)
@@ -127,6 +150,9 @@ PAPER_CUBIC = PiecewiseCubic(
         (0.0, 0.0, 0.0, 0.0),
     ),
 )
+
+#: What the ``cubic`` method evaluates: the same polynomials about each range's midpoint.
+PAPER_CUBIC_CENTRED = PAPER_CUBIC.centred()
 
 
 def _paper_heron2_seeds() -> RangedSeed:
@@ -223,7 +249,8 @@ def eval_piecewise_cubic(c, table: PiecewiseCubic, dtype=np.float64) -> np.ndarr
     idx = np.searchsorted(np.asarray(table.upper, dtype=dtype), np.where(nan, dtype(0.0), t),
                           side="left")
     k = np.asarray(table.coeffs, dtype=dtype)[idx]
-    out = ((k[..., 0] * t + k[..., 1]) * t + k[..., 2]) * t + k[..., 3]
+    x = t - np.asarray(table.centres, dtype=dtype)[idx]
+    out = ((k[..., 0] * x + k[..., 1]) * x + k[..., 2]) * x + k[..., 3]
     return np.where(nan, dtype(np.nan), out)
 
 
@@ -291,9 +318,10 @@ def _make_methods() -> tuple[SineMethod, ...]:
                    Ops(mul=2, add=3, load=2, other=1), "paper",
                    f"table of {lut.samples} samples of sin over c, linear interpolation",
                    lut),
-        SineMethod("cubic", lambda c, dtype: eval_piecewise_cubic(c, PAPER_CUBIC, dtype),
-                   Ops(mul=3, add=3, cmp=3), "paper",
-                   "four-range piecewise cubic in c, published coefficients", PAPER_CUBIC),
+        SineMethod("cubic", lambda c, dtype: eval_piecewise_cubic(c, PAPER_CUBIC_CENTRED, dtype),
+                   Ops(mul=3, add=4, cmp=3), "paper",
+                   "four-range piecewise cubic in c, published coefficients (evaluated about "
+                   "each range's midpoint)", PAPER_CUBIC_CENTRED),
         SineMethod("heron4", eval_heron4, Ops(mul=12, add=6, div=1), "paper",
                    "four Heron steps from x0 = 1/4 in one division (eq. 8)"),
         SineMethod("heron2", lambda c, dtype: eval_ranged_seed(c, PAPER_HERON2, dtype),

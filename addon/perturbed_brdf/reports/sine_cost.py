@@ -33,12 +33,13 @@ def _f(x: float) -> str:
 def _piecewise_c(name: str, t: sines.PiecewiseCubic) -> str:
     var = "a" if t.variable == "c" else "(1.0f - a)"
     lines = [f"static float {name}(float c) {{", "    float a = fminf(fabsf(c), 1.0f);",
-             f"    float t = {var};", "    float k3, k2, k1, k0;"]
-    for i, (ub, k) in enumerate(zip(list(t.upper) + [None], t.coeffs)):
+             f"    float t = {var};", "    float k3, k2, k1, k0, m;"]
+    for i, (ub, k, c0) in enumerate(zip(list(t.upper) + [None], t.coeffs, t.centres)):
         cond = f"if (t <= {_f(ub)}) " if ub is not None else ""
         head = ("    " if i == 0 else "    else ") + cond
-        lines.append(f"{head}{{ k3 = {_f(k[0])}; k2 = {_f(k[1])}; k1 = {_f(k[2])}; k0 = {_f(k[3])}; }}")
-    lines += ["    return ((k3 * t + k2) * t + k1) * t + k0;", "}"]
+        lines.append(f"{head}{{ k3 = {_f(k[0])}; k2 = {_f(k[1])}; k1 = {_f(k[2])}; k0 = {_f(k[3])};"
+                     f" m = {_f(c0)}; }}")
+    lines += ["    float x = t - m;", "    return ((k3 * x + k2) * x + k1) * x + k0;", "}"]
     return "\n".join(lines)
 
 
@@ -76,7 +77,7 @@ def generate_c(n: int, repeats: int) -> str:
                 "static float m_lut(float c) { float a = fminf(fabsf(c), 1.0f);"
                 f" float x = a * {_f(lut.samples - 1)}; int i = (int)x; float f = x - (float)i;"
                 " float t0 = LUT[i]; return t0 + f * (LUT[i + 1] - t0); }"),
-        "cubic": _piecewise_c("m_cubic", sines.PAPER_CUBIC),
+        "cubic": _piecewise_c("m_cubic", sines.PAPER_CUBIC_CENTRED),
         "heron4": ("static float m_heron4(float c) { float a = fminf(fabsf(c), 1.0f);"
                    " float s = (1.0f - a) * (1.0f + a); float x1 = 0.125f + 2.0f * s;"
                    " float x1sq = x1 * x1; float r1 = x1sq + s; float r2 = x1sq * s;"

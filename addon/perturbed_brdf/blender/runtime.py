@@ -1,0 +1,123 @@
+"""The one home of the bpy / OSL quirks (DESIGN.md section 3).
+
+* ``oslquery`` (which Cycles' script-node update imports) and bpy's own ``OpenImageIO`` live in
+  bpy's bundled ``python/lib/python3.X/site-packages``, which the pip ``bpy`` module does not
+  put on ``sys.path``. A second OpenImageIO (the PyPI wheel) in the same process breaks
+  oslquery, so that folder must come *first*, before anything imports OpenImageIO.
+  ``setup()`` does this; call it right after ``import bpy`` in every bpy process.
+* A script node in internal mode compiles its Text datablock from a temporary file, so the
+  text must be self-contained (``core.osl_source.shader_source`` inlines the headers).
+* ``_cycles.osl_compile`` writes its errors to the C stdout/stderr; ``compile_osl`` captures
+  them so that callers can report them (and tests can require that there are none).
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import bpy
+
+
+def bundled_site_packages() -> Path:
+    """bpy's own site-packages (oslquery, OpenImageIO 3.0.9.x)."""
+    v = sys.version_info
+    return Path(bpy.utils.resource_path("LOCAL")) / "python" / "lib" / f"python{v.major}.{v.minor}" / "site-packages"
+
+
+def setup() -> None:
+    """Make oslquery importable and bpy's OpenImageIO the one that loads. Idempotent."""
+    sp = bundled_site_packages()
+    if sp.is_dir():
+        p = str(sp)
+        if p in sys.path:
+            sys.path.remove(p)
+        sys.path.insert(0, p)
+    oiio = sys.modules.get("OpenImageIO")
+    if oiio is not None and sp.is_dir() and not str(getattr(oiio, "__file__", "")).startswith(str(sp)):
+        raise RuntimeError("OpenImageIO was imported before perturbed_brdf.blender.runtime.setup(); "
+                           "a second OpenImageIO in a bpy process breaks Cycles' oslquery")
+
+
+@contextlib.contextmanager
+def _captured_fds():
+    """Capture what C code writes to fds 1 and 2 (Python's sys.stdout is not enough)."""
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = [os.dup(1), os.dup(2)]
+        log: list[str] = []
+        try:
+            os.dup2(tmp.fileno(), 1)
+            os.dup2(tmp.fileno(), 2)
+            yield log
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            tmp.seek(0)
+            log.append(tmp.read().decode("utf-8", "replace"))
+
+
+@dataclass
+class Compiled:
+    ok: bool
+    bytecode: str
+    log: str  # everything the compiler printed (empty on a clean compile)
+
+
+def compile_osl(source: str) -> Compiled:
+    """Compile OSL source text with Cycles' own compiler (``_cycles.osl_compile``)."""
+    import _cycles
+    with tempfile.TemporaryDirectory(prefix="pb_osl_") as d:
+        src, oso = Path(d) / "shader.osl", Path(d) / "shader.oso"
+        src.write_text(source + "\n", encoding="utf-8")
+        with _captured_fds() as log:
+            ok = bool(_cycles.osl_compile(str(src), str(oso)))
+        code = oso.read_text(encoding="utf-8") if ok and oso.is_file() else ""
+    return Compiled(ok and bool(code), code, log[0].strip())
+
+
+class ScriptError(RuntimeError):
+    """The OSL script node could not be compiled or got no sockets."""
+
+
+def script_node(tree: bpy.types.NodeTree, source: str, text_name: str,
+                name: str = "Perturbed BRDF") -> bpy.types.Node:
+    """A script node in internal mode running ``source`` (one self-contained text).
+
+    The Text datablock ``text_name`` is created or overwritten; the node's sockets come from
+    Cycles' own update (``cycles.osl.update_script_node``), run here so that it works headless.
+    """
+    setup()
+    import cycles.osl  # the Cycles add-on ships with bpy
+    text = bpy.data.texts.get(text_name) or bpy.data.texts.new(text_name)
+    if text.as_string() != source:
+        text.from_string(source)
+    node = tree.nodes.new("ShaderNodeScript")
+    node.name = node.label = name
+    node.mode = "INTERNAL"
+    node.script = text
+    update_script(node)
+    return node
+
+
+def update_script(node: bpy.types.Node) -> None:
+    """Recompile a script node's text and refresh its sockets; raise ScriptError on failure."""
+    setup()
+    import cycles.osl
+    messages: list[str] = []
+
+    def report(kind, msg):
+        messages.append(f"{'/'.join(sorted(kind))}: {msg}")
+    with _captured_fds() as log:
+        ok = cycles.osl.update_script_node(node, report)
+    if not ok or not node.inputs:
+        raise ScriptError(f"OSL script {node.script.name if node.script else '?'} failed to compile: "
+                          + "; ".join(messages) + ("\n" + log[0] if log[0].strip() else ""))

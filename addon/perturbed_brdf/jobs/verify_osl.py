@@ -1,0 +1,190 @@
+"""``perturbed-brdf verify-osl``: the OSL shader in Cycles against the numpy core, per pixel.
+
+Renders the test-pattern scene (``blender/pattern_scene.py``) for every method x sine
+approximation, from several views, and compares each pixel with ``brdf.shade`` + ``radiance``
+evaluated in float32 on the same inputs. Tolerance per exponent n: ``1e-4 + n * 1e-7``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+EPILOG = """\
+Writes DIR/verify_osl.json and DIR/verify_osl.md. Exit status 0 when every case is within
+tolerance with no NaN, 1 when one is not, 2 on bad arguments or a failed render.
+"""
+
+#: The material every case renders with (radiance normalised to light strength 1).
+MATERIAL = {"diffuse_color": (0.6, 0.5, 0.4), "specular_color": (1.0, 0.9, 0.8),
+            "ambient": 0.05, "strength": 1.0, "light_color": (1.0, 1.0, 1.0)}
+TOL_ABS, TOL_PER_N = 1e-4, 1e-7
+
+
+def tolerance(exponent: float, abs_tol: float = TOL_ABS, per_n: float = TOL_PER_N) -> float:
+    return abs_tol + exponent * per_n
+
+
+def case_list(methods, sines) -> list[tuple[str, str, str]]:
+    """(method, sine for sin g, sine for sin dg): every sine in both places, plus sin dg
+    from the map; classic uses no sine."""
+    out = []
+    for m in methods:
+        if m == "classic":
+            out.append((m, "exact", "exact"))
+            continue
+        out += [(m, s, s) for s in sines]
+        out.append((m, "exact", "map"))
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..core import brdf, patterns, sines
+    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--methods", nargs="+", default=list(brdf.METHODS), choices=brdf.METHODS)
+    p.add_argument("--sines", nargs="+", default=list(sines.SINE_NAMES), choices=sines.SINE_NAMES)
+    p.add_argument("--exponents", nargs="+", type=float, default=list(patterns.EXPONENTS))
+    p.add_argument("--views", nargs="+", default=list(patterns.VIEWS), choices=list(patterns.VIEWS))
+    p.add_argument("--quick", action="store_true",
+                   help="fewer texels and lights (what the test suite runs)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of the subcommand (runs bpy in this process)."""
+    out = Path(args.out)
+    try:
+        report = verify(out, backend="osl", methods=args.methods, sines=args.sines,
+                        exponents=args.exponents, views=args.views, quick=args.quick)
+    except (RuntimeError, OSError, ValueError) as e:
+        print(f"verify-osl: {e}", file=sys.stderr)
+        return 2
+    bad = [c for c in report["cases"] if not c["pass"]]
+    print(f"verify-osl: {len(report['cases']) - len(bad)}/{len(report['cases'])} cases within "
+          f"tolerance, max abs error {report['max_abs_error']:.3g}; wrote {out}/verify_osl.json, .md")
+    return 1 if bad else 0
+
+
+def quick_pattern():
+    from ..core import patterns
+    return dict(angles=(0.0, 0.5, 2, 7.5, 20, 45, 70, 89), tilts=8,
+                lights=((90, 0), (30, 120), (2, 0), (-5, 30), (-90, 0)))
+
+
+def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: bool = False,
+           stem: str = "verify_osl", tol_abs: float = TOL_ABS, tol_per_n: float = TOL_PER_N) -> dict:
+    """Render and compare; write ``out/<stem>.json`` and ``.md``; return the report."""
+    from ..blender import runtime  # noqa: F401 - sets up bpy's paths before OpenImageIO loads
+    import bpy
+    from ..blender import material, pattern_scene
+    from ..core import io_atomic, patterns
+
+    t0 = time.perf_counter()
+    pat = patterns.build(exponents=tuple(exponents), **(quick_pattern() if quick else {}))
+    ps = pattern_scene.build(pat, osl=(backend == "osl"))
+    links = {"LightVector": lambda tree: _light_node(tree, ps).outputs["Color"],
+             "Exponent": lambda tree: _light_node(tree, ps).outputs["Alpha"]}
+    mat_kw = {"Ambient": MATERIAL["ambient"], "Strength": MATERIAL["strength"],
+              "DiffuseColor": MATERIAL["diffuse_color"], "SpecularColor": MATERIAL["specular_color"],
+              "LightColor": MATERIAL["light_color"]}
+    if backend == "osl":
+        mat, node = material.osl_material("pb_verify", offset_image=ps.images["offset"],
+                                          normal_image=ps.images["normal"], closest=True,
+                                          sockets=mat_kw, links=links)
+    else:
+        raise ValueError(f"unknown backend {backend!r}")
+    ps.plane.data.materials.append(mat)
+
+    rows: dict[tuple, dict] = {}
+    renders = 0
+    for view in views:
+        V = ps.camera(view)
+        r, c, valid = ps.texel_index()
+        renders += 1
+        front = float(V[2]) > 0
+        N = (0.0, 0.0, 1.0) if front else (0.0, 0.0, -1.0)
+        bsign = 1.0 if front else -1.0  # sign(cross(N, T) . dP/dv), T = +x, dP/dv = +y
+        idx = (r[valid], c[valid])
+        expo = pat.exponent[idx]
+        for method, sg, sdg in case_list(methods, sines):
+            for k, v in material.settings_to_sockets(method, sg, sdg).items():
+                material.set_input(node, k, v)
+            img = pattern_scene.sc.render(ps.scene)
+            renders += 1
+            got = img[valid]
+            want = patterns.expected(pat, method, view=V, normal=N, bitangent_sign=bsign,
+                                     sine_g=sg, sine_dg=sdg, texel_index=idx, **MATERIAL)
+            err = np.abs(got.astype(np.float64) - want.astype(np.float64)).max(-1)
+            nan = ~np.all(np.isfinite(got), -1)
+            for e in np.unique(expo):
+                m = expo == e
+                key = (method, sg, sdg, float(e))
+                row = rows.setdefault(key, {"method": method, "sine": sg, "sine_dg": sdg,
+                                            "exponent": float(e), "max_abs_error": 0.0,
+                                            "nan_count": 0, "pixels": 0, "worst_view": None})
+                em = np.where(nan[m], 0.0, err[m])
+                worst = float(em.max()) if em.size else 0.0
+                if worst >= row["max_abs_error"]:
+                    row["max_abs_error"], row["worst_view"] = worst, view
+                row["nan_count"] += int(nan[m].sum())
+                row["pixels"] += int(m.sum())
+        print(f"  view {view}: {len(case_list(methods, sines))} cases, "
+              f"{int(valid.sum())} pixels compared", file=sys.stderr)
+    cases = list(rows.values())
+    for row in cases:
+        row["tolerance"] = tolerance(row["exponent"], tol_abs, tol_per_n)
+        row["pass"] = bool(row["max_abs_error"] <= row["tolerance"] and row["nan_count"] == 0)
+    report = {
+        "backend": backend,
+        "cases": cases,
+        "max_abs_error": max((c["max_abs_error"] for c in cases), default=0.0),
+        "nan_count": sum(c["nan_count"] for c in cases),
+        "all_pass": all(c["pass"] for c in cases),
+        "tolerance": {"abs": tol_abs, "per_exponent": tol_per_n, "rule": "abs + n * per_exponent"},
+        "views": list(views),
+        "pattern": {"width": pat.shape[1], "height": pat.shape[0], "lights_deg": [list(l) for l in pat.lights],
+                    "exponents": list(pat.exponents), "quick": quick},
+        "material": {k: list(v) if isinstance(v, tuple) else v for k, v in MATERIAL.items()},
+        "renders": renders,
+        "seconds": round(time.perf_counter() - t0, 2),
+        "blender": bpy.app.version_string,
+        "machine": {"cpu": platform.processor() or platform.machine(), "system": platform.platform()},
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    io_atomic.atomic_write_text(out / f"{stem}.json", json.dumps(report, indent=1))
+    io_atomic.atomic_write_text(out / f"{stem}.md", to_markdown(report, stem))
+    return report
+
+
+def _light_node(tree, ps):
+    """The (one) image node reading the pattern's light direction and exponent."""
+    for n in tree.nodes:
+        if n.bl_idname == "ShaderNodeTexImage" and n.image == ps.images["light"]:
+            return n
+    from ..blender import material
+    n = material.image_node(tree, ps.images["light"], "Light and exponent", closest=True)
+    n.location = (-600, -500)
+    uv = next(x for x in tree.nodes if x.bl_idname == "ShaderNodeUVMap")
+    tree.links.new(uv.outputs["UV"], n.inputs["Vector"])
+    return n
+
+
+def to_markdown(r: dict, stem: str) -> str:
+    lines = [f"# {stem}: {r['backend']} render against the numpy core",
+             "",
+             f"Blender {r['blender']}, {r['renders']} renders, views {', '.join(r['views'])}, "
+             f"pattern {r['pattern']['width']}x{r['pattern']['height']} px, {r['seconds']} s. "
+             f"Tolerance {r['tolerance']['abs']:g} + n * {r['tolerance']['per_exponent']:g}.",
+             "",
+             "| method | sine (g) | sine (dg) | n | max abs error | tolerance | NaN | pass |",
+             "|---|---|---|---|---|---|---|---|"]
+    for c in r["cases"]:
+        lines.append(f"| {c['method']} | {c['sine']} | {c['sine_dg']} | {c['exponent']:g} | "
+                     f"{c['max_abs_error']:.3g} | {c['tolerance']:.3g} | {c['nan_count']} | "
+                     f"{'yes' if c['pass'] else '**no**'} |")
+    lines += ["", f"Overall max abs error {r['max_abs_error']:.3g}; all pass: {r['all_pass']}.", ""]
+    return "\n".join(lines)
