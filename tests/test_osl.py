@@ -1,0 +1,133 @@
+"""The OSL shader: generated header up to date, selectors in the core's order, compiles with
+the pip bpy module, and renders what the core predicts (a reduced verify-osl)."""
+import json
+import re
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT, run_bpy
+from perturbed_brdf.core import brdf, osl_source, sines
+
+SHADER = ROOT / "osl" / osl_source.SHADER_NAME
+
+
+def test_generated_header_is_up_to_date():
+    committed = (ROOT / "osl" / osl_source.HEADER_NAME).read_text(encoding="utf-8")
+    assert committed == osl_source.sines_header(), \
+        "osl/pb_sines.h is stale: python -m perturbed_brdf.core.osl_source --write"
+
+
+def test_inlined_source_is_self_contained():
+    src = osl_source.shader_source()
+    assert not re.search(r"^\s*#\s*include", src, re.M)
+    assert "float pb_sin_from_cos(float c, int method)" in src
+
+
+def _help(param: str) -> str:
+    m = re.search(rf"\b{param}\s*=[^\n]*\n\s*\[\[\s*string help\s*=\s*\"([^\"]*)\"", SHADER.read_text())
+    assert m, f"no help for {param}"
+    return m.group(1)
+
+
+@pytest.mark.parametrize("param,names", [
+    ("Method", brdf.METHODS), ("SineG", sines.SINE_NAMES),
+    ("SineDg", sines.SINE_NAMES + (brdf.SINE_DG_FROM_MAP,)),
+    ("Layout", tuple(osl_source.selector_values()["Layout"]))])
+def test_selector_help_lists_the_core_names_in_order(param, names):
+    listed = re.findall(r"(\d+) ([a-z0-9_]+)", _help(param))
+    assert [(int(i), n) for i, n in listed] == list(enumerate(names))
+
+
+def test_header_defines_match_the_core_order():
+    text = (ROOT / "osl" / osl_source.HEADER_NAME).read_text()
+    for i, name in enumerate(sines.SINE_NAMES):
+        assert f"#define PB_SINE_{name.upper()} {i}\n" in text
+
+
+def test_shader_compiles_cleanly_and_the_script_node_gets_every_socket():
+    text = SHADER.read_text()
+    signature = text[text.index("shader perturbed_brdf("):text.index("\n{", text.index("shader perturbed_brdf("))]
+    params = re.findall(r"^\s+(?:output\s+)?(?:closure\s+)?(?:int|float|color|vector|normal)\s+(\w+)\s*=",
+                        signature, re.M)
+    out = run_bpy("""
+        import json
+        from perturbed_brdf.core import osl_source
+        from perturbed_brdf.blender import material
+        c = runtime.compile_osl(osl_source.shader_source())
+        mat, node = material.osl_material("t")
+        print(json.dumps({"ok": c.ok, "log": c.log, "inputs": [s.identifier for s in node.inputs],
+                          "outputs": [s.identifier for s in node.outputs],
+                          "embedded": node.mode == "INTERNAL" and node.script.as_string() == osl_source.shader_source()}))
+    """)
+    r = json.loads(out.strip().splitlines()[-1])
+    assert r["ok"] and r["log"] == "", r["log"]
+    assert r["embedded"]
+    assert r["inputs"] + r["outputs"] == params
+    assert r["outputs"] == ["Emission", "Radiance", "CosG", "ShadingNormal"]
+
+
+def test_broken_shader_reports_the_compiler_error():
+    out = run_bpy("""
+        import json
+        c = runtime.compile_osl("shader broken(output float X = 0) { X = undefined_thing; }")
+        mat = bpy.data.materials.new("b")
+        from perturbed_brdf.blender import material
+        m, tree = material.new_material("b")
+        try:
+            runtime.script_node(tree, "shader const(output float X = 0) { X = nope; }", "b.osl")
+            raised = ""
+        except runtime.ScriptError as e:
+            raised = str(e)
+        print(json.dumps({"ok": c.ok, "log": c.log, "raised": raised}))
+    """)
+    r = json.loads(out.strip().splitlines()[-1])
+    assert not r["ok"] and "undefined_thing" in r["log"]
+    assert "failed to compile" in r["raised"]
+
+
+def test_verify_osl_reduced(tmp_path):
+    """Every method x sine, three views, exponents 1 to 10 000, quick pattern."""
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "verify-osl", "--out", str(tmp_path),
+                        "--quick"], capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+    r = json.loads((tmp_path / "verify_osl.json").read_text())
+    assert r["all_pass"] and r["nan_count"] == 0
+    combos = {(c["method"], c["sine"], c["sine_dg"]) for c in r["cases"]}
+    assert len(combos) == 1 + 3 * (len(sines.SINE_NAMES) + 1)
+    assert {c["exponent"] for c in r["cases"]} == {1.0, 50.0, 1000.0, 10000.0}
+    for c in r["cases"]:
+        assert c["pixels"] > 0 and c["max_abs_error"] <= 1e-4 + c["exponent"] * 1e-7
+    assert (tmp_path / "verify_osl.md").read_text().count("\n| ") == len(r["cases"]) + 1
+
+
+def test_the_comparison_has_power():
+    """The same render compared with another method's prediction must fail the tolerance,
+    and a wrong bitangent sign must be caught on the tilt-dependent methods."""
+    out = run_bpy("""
+        import json
+        import numpy as np
+        from perturbed_brdf.blender import material, pattern_scene
+        from perturbed_brdf.core import patterns
+        from perturbed_brdf.jobs import verify_osl as vo
+        pat = patterns.build(exponents=(50.0,), **vo.quick_pattern())
+        ps = pattern_scene.build(pat)
+        ln = lambda tree: vo._light_node(tree, ps)
+        mat, node = material.osl_material("m", offset_image=ps.images["offset"], closest=True,
+            links={"LightVector": lambda t: ln(t).outputs["Color"], "Exponent": lambda t: ln(t).outputs["Alpha"]},
+            sockets={"Ambient": 0.05, "DiffuseColor": (0.6, 0.5, 0.4), "SpecularColor": (1, 0.9, 0.8)})
+        ps.plane.data.materials.append(mat)
+        V = ps.camera("top")
+        r, c, valid = ps.texel_index()
+        idx = (r[valid], c[valid])
+        for k, v in material.settings_to_sockets("signed", "exact", "map").items():
+            material.set_input(node, k, v)
+        got = pattern_scene.sc.render(ps.scene)[valid]
+        err = lambda **kw: float(np.abs(got - patterns.expected(pat, view=V, texel_index=idx, **vo.MATERIAL, **kw)).max())
+        print(json.dumps({"right": err(method="signed"), "isotropic": err(method="isotropic"),
+                          "flipped_b": err(method="signed", bitangent_sign=-1.0)}))
+    """)
+    r = json.loads(out.strip().splitlines()[-1])
+    assert r["right"] <= 1.05e-4
+    assert r["isotropic"] > 1e-2 and r["flipped_b"] > 1e-2
