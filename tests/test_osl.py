@@ -99,7 +99,13 @@ def test_verify_osl_reduced(tmp_path):
     assert {c["exponent"] for c in r["cases"]} == {1.0, 50.0, 1000.0, 10000.0}
     for c in r["cases"]:
         assert c["pixels"] > 0 and c["max_abs_error"] <= 1e-4 + c["exponent"] * 1e-7
-    assert (tmp_path / "verify_osl.md").read_text().count("\n| ") == len(r["cases"]) + 1
+    nm = {(x["mesh"], x["tangent_sign"]): x for x in r["normal_map_node"]}
+    assert nm[("uv_sphere", 0.0)]["p99_deg"] <= 0.5 and nm[("uv_sphere", 0.0)]["pixels"] > 5000
+    assert nm[("mirrored_uv", 0.0)]["p99_deg"] <= 0.5
+    assert nm[("mirrored_uv", 1.0)]["p99_deg"] > 10  # a fixed sign is wrong on the mirrored half
+    assert r["normal_map_pass"]
+    md = (tmp_path / "verify_osl.md").read_text()
+    assert md.count("\n| ") == len(r["cases"]) + 1 + len(nm) + 1
 
 
 def test_the_comparison_has_power():

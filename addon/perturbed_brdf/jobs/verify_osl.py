@@ -24,6 +24,7 @@ tolerance with no NaN, 1 when one is not, 2 on bad arguments or a failed render.
 MATERIAL = {"diffuse_color": (0.6, 0.5, 0.4), "specular_color": (1.0, 0.9, 0.8),
             "ambient": 0.05, "strength": 1.0, "light_color": (1.0, 1.0, 1.0)}
 TOL_ABS, TOL_PER_N = 1e-4, 1e-7
+NORMAL_MAP_P99_DEG = 0.5
 
 
 def tolerance(exponent: float, abs_tol: float = TOL_ABS, per_n: float = TOL_PER_N) -> float:
@@ -66,7 +67,10 @@ def run(args: argparse.Namespace) -> int:
     bad = [c for c in report["cases"] if not c["pass"]]
     print(f"verify-osl: {len(report['cases']) - len(bad)}/{len(report['cases'])} cases within "
           f"tolerance, max abs error {report['max_abs_error']:.3g}; wrote {out}/verify_osl.json, .md")
-    return 1 if bad else 0
+    for nm in report["normal_map_node"]:
+        print(f"  classic vs Blender's Normal Map node, {nm['mesh']} (TangentSign {nm['tangent_sign']:g}): "
+              f"p99 {nm['p99_deg']:.3g} deg, max {nm['max_deg']:.3g} deg")
+    return 1 if bad or not report["normal_map_pass"] else 0
 
 
 def quick_pattern():
@@ -134,6 +138,12 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
                 row["pixels"] += int(m.sum())
         print(f"  view {view}: {len(case_list(methods, sines))} cases, "
               f"{int(valid.sum())} pixels compared", file=sys.stderr)
+    normal_map = []
+    if backend == "osl" and "classic" in methods:
+        from ..blender import normal_map_check
+        for mesh, sign in (("uv_sphere", 0.0), ("mirrored_uv", 0.0), ("mirrored_uv", 1.0)):
+            normal_map.append(normal_map_check.compare(mesh, sign))
+            renders += 2
     cases = list(rows.values())
     for row in cases:
         row["tolerance"] = tolerance(row["exponent"], tol_abs, tol_per_n)
@@ -144,6 +154,12 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
         "max_abs_error": max((c["max_abs_error"] for c in cases), default=0.0),
         "nan_count": sum(c["nan_count"] for c in cases),
         "all_pass": all(c["pass"] for c in cases),
+        # classic mode vs Blender's Normal Map node (angles in degrees); the bound is on the
+        # UV sphere's p99; TangentSign = 1 on mirrored UVs shows what deriving the sign buys.
+        "normal_map_node": normal_map,
+        "normal_map_p99_bound_deg": NORMAL_MAP_P99_DEG,
+        "normal_map_pass": all(r["p99_deg"] <= NORMAL_MAP_P99_DEG for r in normal_map
+                               if r["tangent_sign"] == 0.0),
         "tolerance": {"abs": tol_abs, "per_exponent": tol_per_n, "rule": "abs + n * per_exponent"},
         "views": list(views),
         "pattern": {"width": pat.shape[1], "height": pat.shape[0], "lights_deg": [list(l) for l in pat.lights],
@@ -187,4 +203,14 @@ def to_markdown(r: dict, stem: str) -> str:
                      f"{c['max_abs_error']:.3g} | {c['tolerance']:.3g} | {c['nan_count']} | "
                      f"{'yes' if c['pass'] else '**no**'} |")
     lines += ["", f"Overall max abs error {r['max_abs_error']:.3g}; all pass: {r['all_pass']}.", ""]
+    if r.get("normal_map_node"):
+        lines += ["## Classic mode against Blender's Normal Map node", "",
+                  "Shading normals rendered as colours from the same Image Texture node; angle "
+                  "between them per pixel (degrees). TangentSign 0 derives the bitangent sign from "
+                  "the UV; 1 fixes it (what a script node gets without the derivation).", "",
+                  "| mesh | TangentSign | pixels | median | p99 | max |", "|---|---|---|---|---|---|"]
+        for nm in r["normal_map_node"]:
+            lines.append(f"| {nm['mesh']} | {nm['tangent_sign']:g} | {nm['pixels']} | {nm['p50_deg']:.3g} | "
+                         f"{nm['p99_deg']:.3g} | {nm['max_deg']:.3g} |")
+        lines.append("")
     return "\n".join(lines)
