@@ -13,18 +13,20 @@ SHARED_DATA = ROOT.parent / "shared" / "data" / "ntp"
 assert SHARED_DATA.is_dir(), f"test maps not found at {SHARED_DATA} (shared/ must sit beside the checkout)"
 
 
-def run_bpy(code: str, timeout: float = 600) -> str:
+def run_bpy(*parts: str, timeout: float = 600) -> str:
     """Run ``code`` in a fresh Python process with the pip bpy module; return its stdout.
 
     bpy keeps one scene per process, and its bundled OpenImageIO must load before the PyPI
     wheel that other tests import, so every bpy test runs in its own process. The code runs
-    after ``import bpy`` and ``perturbed_brdf.blender.runtime.setup()``.
+    after ``import bpy`` and ``perturbed_brdf.blender.runtime.setup()``; each part is
+    dedented on its own, then they are joined.
     """
     import subprocess
     import sys
     import textwrap
     prelude = "import bpy\nfrom perturbed_brdf.blender import runtime\nruntime.setup()\n"
-    p = subprocess.run([sys.executable, "-c", prelude + textwrap.dedent(code)],
+    code = "\n".join(textwrap.dedent(part) for part in parts)
+    p = subprocess.run([sys.executable, "-c", prelude + code],
                        capture_output=True, text=True, timeout=timeout, cwd=ROOT)
     assert p.returncode == 0, f"bpy process failed ({p.returncode}):\n{p.stdout[-3000:]}\n{p.stderr[-5000:]}"
     return p.stdout

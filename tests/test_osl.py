@@ -137,3 +137,24 @@ def test_the_comparison_has_power():
     r = json.loads(out.strip().splitlines()[-1])
     assert r["right"] <= 1.05e-4
     assert r["isotropic"] > 1e-2 and r["flipped_b"] > 1e-2
+
+
+def test_bench_osl_quick_report_is_consistent(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "bench-osl", "--out", str(tmp_path), "--quick",
+                        "--sines", "exact", "heron2", "--formats", "exr", "png8", "--stress", "5"],
+                       capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+    r = json.loads((tmp_path / "bench_osl.json").read_text())
+    by = {v["name"]: v for v in r["variants"]}
+    for fmt in ("exr", "png8"):
+        assert by[f"classic {fmt}"]["ratio_to_classic"] == 1.0
+        for layout in ("normal", "cos", "cos_tilt", "cos_sin_tilt"):
+            assert by[f"fetch {layout} {fmt}"]["median_s"] > 0
+    for v in r["variants"]:
+        assert len(v["times_s"]) == r["settings"]["repeats"]
+        if v["kind"] == "method":
+            c = by[f"classic {v['format']}"]["median_s"]
+            assert abs(v["ratio_to_classic"] - v["median_s"] / c) < 1e-9
+    assert {x["sine"] for x in r["stress"]} == {"exact", "heron2"} and r["stress_repeats"] == [1, 5]
+    assert {"isotropic/heron2 exr", "signed/heron2 exr", "exact/heron2 exr", "exact/map png8"} <= set(by)
+    assert "ratio to exact" in (tmp_path / "bench_osl.md").read_text()

@@ -50,6 +50,19 @@ def build_parser() -> argparse.ArgumentParser:
     verify_osl.add_arguments(p)
     p.set_defaults(func=verify_osl.run)
 
+    from .jobs import bench_osl
+    p = sub.add_parser("bench-osl", help="time every method x sine inside Cycles OSL, as ratios to classic",
+                       description=bench_osl.__doc__.splitlines()[0], epilog=bench_osl.EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    bench_osl.add_arguments(p)
+    p.set_defaults(func=bench_osl.run)
+
+    from .jobs import build_extension
+    p = sub.add_parser("build-extension", help="build the Blender extension zip and validate it",
+                       description=build_extension.__doc__.splitlines()[0])
+    build_extension.add_arguments(p)
+    p.set_defaults(func=build_extension.run)
+
     p = sub.add_parser("report", help="the main job (what ./run report runs)")
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--no-cost", action="store_true", help="skip the compiled cost benchmark")

@@ -98,3 +98,125 @@ def set_input(node, name: str, value) -> None:
     if sock.type == "RGBA" and len(value) == 3:
         value = (*value, 1.0)
     sock.default_value = value
+
+
+# ---------------------------------------------------------------------------------------
+# The artist's material and its lamps
+
+ROLE = "perturbed_brdf_role"  # custom property on the nodes this add-on manages
+RECORD = "perturbed_brdf"  # custom property on the material: what was chosen and why
+LAMP_TYPES = ("SUN", "POINT")
+
+
+def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | None,
+                     record: dict, name: str | None = None) -> tuple[bpy.types.Material, bpy.types.Node]:
+    """The OSL material on ``obj``'s active slot (appended when it has none)."""
+    import json
+    classic = settings.method == "classic"
+    uv_map = obj.data.uv_layers.active.name
+    sockets = settings_to_sockets(
+        settings.method, sine_g, sine_dg, layout=layout if layout and not classic else "cos_sin_tilt",
+        Exponent=float(settings.exponent), Ambient=float(settings.ambient),
+        DiffuseColor=tuple(settings.diffuse_color), SpecularColor=tuple(settings.specular_color),
+        LightVector=(0.3, -0.4, 0.866))
+    kw = {"normal_image": settings.normal_image} if classic else {"offset_image": settings.map_image}
+    mat, node = osl_material(name or f"Perturbed BRDF {obj.name}", uv_map=uv_map, sockets=sockets, **kw)
+    node[ROLE] = "lamp"
+    mat[RECORD] = json.dumps(record)
+    if obj.material_slots:
+        obj.material_slots[obj.active_material_index].material = mat
+    else:
+        obj.data.materials.append(mat)
+    return mat, node
+
+
+def managed(tree, role: str) -> list:
+    return [n for n in tree.nodes if n.get(ROLE) == role]
+
+
+def _drive(sock, index, target_id, id_type: str, path: str, expression: str | None = None) -> None:
+    fc = sock.driver_add("default_value", index) if index is not None else sock.driver_add("default_value")
+    d = fc.driver
+    d.type = "SCRIPTED" if expression else "AVERAGE"
+    while d.variables:
+        d.variables.remove(d.variables[0])
+    v = d.variables.new()
+    v.name = "var"
+    v.type = "SINGLE_PROP"
+    v.targets[0].id_type = id_type
+    v.targets[0].id = target_id
+    v.targets[0].data_path = path
+    if expression:
+        d.expression = expression  # a simple expression: evaluated without Python
+
+
+def _clear_drivers(tree, node) -> None:
+    ad = tree.animation_data
+    if not ad:
+        return
+    prefix = f'nodes["{node.name}"]'
+    for fc in [f for f in ad.drivers if f.data_path.startswith(prefix)]:
+        ad.drivers.remove(fc)
+
+
+def _copy_inputs(src, dst) -> None:
+    tree = src.id_data
+    for s in src.inputs:
+        if s.is_linked:
+            tree.links.new(s.links[0].from_socket, dst.inputs[s.identifier])
+        elif hasattr(s, "default_value"):
+            dst.inputs[s.identifier].default_value = s.default_value
+
+
+def wire_lights(mat: bpy.types.Material, lamps: list) -> list[str]:
+    """One script node per lamp, driven by the lamp, summed into the output. Idempotent:
+    the nodes and drivers of a previous run are replaced. Returns the lamps wired."""
+    tree = mat.node_tree
+    nodes = managed(tree, "lamp")
+    if not nodes:
+        raise ValueError(f"material {mat.name!r} was not built by Perturbed BRDF (no shader node of its own)")
+    base = min(nodes, key=lambda n: n.get("perturbed_brdf_lamp_index", 0))
+    for n in nodes:
+        _clear_drivers(tree, n)
+        if n is not base:
+            tree.nodes.remove(n)
+    for n in managed(tree, "sum"):
+        tree.nodes.remove(n)
+    out = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+    emissions = []
+    for i, lamp in enumerate(lamps):
+        if i == 0:
+            node = base
+        else:
+            node = tree.nodes.new("ShaderNodeScript")
+            node.mode, node.script = "INTERNAL", base.script
+            node.bytecode, node.bytecode_hash = base.bytecode, base.bytecode_hash
+            runtime.update_script(node)
+            _copy_inputs(base, node)
+            node.inputs["Ambient"].default_value = 0.0  # the ambient term is added once
+            node.location = (base.location[0], base.location[1] - 520 * i)
+        node[ROLE] = "lamp"
+        node["perturbed_brdf_lamp_index"] = i
+        node["perturbed_brdf_lamp"] = lamp.name
+        node.label = f"Perturbed BRDF: {lamp.name}"
+        point = lamp.data.type == "POINT"
+        node.inputs["LightType"].default_value = 1 if point else 0
+        col = 3 if point else 2  # position, or the lamp's +z (towards the lamp) for a sun
+        for k in range(3):
+            # RNA stores matrices column-major: the path [c][r] is Python's m[r][c]
+            _drive(node.inputs["LightVector"], k, lamp, "OBJECT", f"matrix_world[{col}][{k}]")
+            _drive(node.inputs["LightColor"], k, lamp.data, "LIGHT", f"color[{k}]")
+        # Sun: irradiance in W/m^2; point lamp: intensity (power / 4 pi), no distance falloff.
+        _drive(node.inputs["Strength"], None, lamp.data, "LIGHT", "energy",
+               "var / (4 * pi)" if point else None)
+        emissions.append(node.outputs["Emission"])
+    acc = emissions[0]
+    for i, e in enumerate(emissions[1:], 1):
+        add = tree.nodes.new("ShaderNodeAddShader")
+        add[ROLE] = "sum"
+        add.location = (out.location[0] - 150, out.location[1] - 200 * i)
+        tree.links.new(acc, add.inputs[0])
+        tree.links.new(e, add.inputs[1])
+        acc = add.outputs[0]
+    tree.links.new(acc, out.inputs["Surface"])
+    return [lamp.name for lamp in lamps]

@@ -121,3 +121,6 @@ def update_script(node: bpy.types.Node) -> None:
     if not ok or not node.inputs:
         raise ScriptError(f"OSL script {node.script.name if node.script else '?'} failed to compile: "
                           + "; ".join(messages) + ("\n" + log[0] if log[0].strip() else ""))
+
+
+setup()  # importing this module is enough (core.imageio's docstring relies on it)

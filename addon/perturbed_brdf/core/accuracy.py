@@ -41,6 +41,8 @@ PAPER_CLAIMS: tuple[Claim, ...] = (
 
 #: a claim "max error <= X" reproduces when ours is <= X, with 1 % slack for the printed rounding
 REPRODUCE_SLACK = 1.01
+#: The paper's timings of one sine evaluation (cycles, Intel Core 2): its speed claim.
+PAPER_CYCLES: dict[str, int] = {"exact": 70, "heron4": 61, "heron2": 31}
 
 
 def _cos_grid(variable: str, lo: float, hi: float, lo_open: bool, n: int = GRID) -> np.ndarray:

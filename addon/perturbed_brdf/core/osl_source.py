@@ -17,6 +17,7 @@ from pathlib import Path
 from . import bake, brdf, sines
 
 SHADER_NAME = "perturbed_brdf.osl"
+STRESS_NAME = "pb_sine_stress.osl"  # benchmark only
 HEADER_NAME = "pb_sines.h"
 #: ``SineDg`` value meaning "read sin dg from the map" (one past the last sine method).
 SINE_DG_MAP = len(sines.SINE_NAMES)
@@ -158,9 +159,9 @@ def inline_includes(path: Path, _seen: set[Path] | None = None) -> str:
     return _INCLUDE.sub(sub, path.read_text(encoding="utf-8"))
 
 
-def shader_source() -> str:
-    """The shader as one self-contained text (headers inlined), as a .blend embeds it."""
-    return inline_includes(shader_dir() / SHADER_NAME)
+def shader_source(name: str = SHADER_NAME) -> str:
+    """A shader as one self-contained text (headers inlined), as a .blend embeds it."""
+    return inline_includes(shader_dir() / name)
 
 
 def main(argv: list[str] | None = None) -> int:

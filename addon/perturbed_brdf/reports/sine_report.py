@@ -100,7 +100,8 @@ def to_markdown(r: dict) -> str:
     else:
         lines += [f"CPU: {cost['cpu']}; {cost['compiler']}; `{' '.join(cost['cflags'])}`; "
                   f"{cost['elements']:,} elements, {cost['statistic']} of {cost['repeats']}.", "",
-                  "The paper's figures (Core 2): sqrt 70 cycles, Heron-4 61, Heron-2 31.", "",
+                  "The paper's figures (Core 2): " + ", ".join(
+                      f"{k} {v} cycles" for k, v in accuracy.PAPER_CYCLES.items()) + ".", "",
                   "| method | ns/eval throughput | ratio to exact | ns/eval latency | ratio to exact |",
                   "|---|---|---|---|---|"]
         for m in cost["methods"]:

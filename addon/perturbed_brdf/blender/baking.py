@@ -1,0 +1,123 @@
+"""Bake from what Blender holds: image datablocks (packed, generated or from files) or files.
+
+A datablock's pixels are written to a temporary float EXR and baked by ``core.bake.bake_file``,
+so files and datablocks go through the same checks and the same atomic writer.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import bpy
+import numpy as np
+
+from ..core import bake, imageio
+
+
+class BakeInputError(ValueError):
+    """A user input that cannot be baked (one line, for a Blender report)."""
+
+
+def image_pixels(image: bpy.types.Image) -> np.ndarray:
+    """The image's pixels as float32 (rows, cols, channels), row 0 at the *top* (file order)."""
+    w, h = image.size
+    if w == 0 or h == 0 or not image.has_data and not _try_load(image):
+        raise BakeInputError(f"image {image.name!r} has no pixels (missing file or empty image)")
+    w, h = image.size
+    ch = image.channels
+    px = np.empty(w * h * ch, np.float32)
+    image.pixels.foreach_get(px)
+    return np.ascontiguousarray(px.reshape(h, w, ch)[::-1])
+
+
+def _try_load(image) -> bool:
+    try:
+        image.pixels[0]  # forces a load of file-backed images
+    except (IndexError, RuntimeError):
+        return False
+    return image.has_data and image.size[0] > 0
+
+
+def output_folder(setting: str) -> Path:
+    """The output folder, resolved against the .blend; created if missing; must be writable."""
+    if setting.startswith("//") and not bpy.data.filepath:
+        raise BakeInputError("the output folder is relative to the .blend, which is not saved yet; "
+                             "save it or choose an absolute folder")
+    folder = Path(bpy.path.abspath(setting or "//"))
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BakeInputError(f"cannot create the output folder {folder}: {e.strerror}") from None
+    try:  # the real test (permission bits say nothing for root or read-only mounts)
+        fd, probe = tempfile.mkstemp(prefix=".pb_write_test_", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise BakeInputError(f"the output folder {folder} is not writable ({e.strerror})") from None
+    return folder
+
+
+def bake_from_settings(settings, progress: Callable[[float], None] | None = None) -> bake.BakeResult:
+    """Bake per the scene settings; returns the result (output paths, warnings)."""
+    opts = bake.BakeOptions(source=settings.source, strength=settings.strength, filter=settings.filter,
+                            edges=settings.edges, convention=settings.convention,
+                            layout=settings.layout, format=settings.format)
+    ext = imageio.FORMATS[settings.format][0]
+    folder = output_folder(settings.output_dir)
+    with tempfile.TemporaryDirectory(prefix="pb_bake_") as tmp:
+        if settings.source_kind == "IMAGE":
+            if settings.image is None:
+                raise BakeInputError("choose a source image")
+            stem = bpy.path.clean_name(Path(settings.image.name).stem)
+            src = Path(tmp) / f"{stem}.exr"
+            px = image_pixels(settings.image)
+            if settings.source == "height":  # colour channels only: alpha is not height
+                px = px[..., :3] if px.shape[-1] >= 3 else px[..., :1]
+            imageio.write_image(src, px)
+        else:
+            if not settings.filepath:
+                raise BakeInputError("choose a source file")
+            src = Path(bpy.path.abspath(settings.filepath))
+            if not src.is_file():
+                raise BakeInputError(f"source file {src} not found")
+            stem = src.stem
+        dst = folder / f"{stem}_offset_{settings.layout}{ext}"
+        nout = folder / f"{stem}_normal{ext}" if settings.source == "height" else None
+        return bake.bake_file(src, dst, opts, normal_out=nout, progress=progress)
+
+
+def load_map(path: str | os.PathLike, pack: bool, layout: str | None = None) -> bpy.types.Image:
+    """Load (or reload) a baked map as Non-Color data with channel-packed alpha.
+
+    ``layout`` is kept on the image too, for when it is packed and the file is gone."""
+    path = str(path)
+    img = next((i for i in bpy.data.images if i.filepath and os.path.abspath(bpy.path.abspath(i.filepath)) == os.path.abspath(path)), None)
+    if img is None:
+        img = bpy.data.images.load(path)
+    else:
+        if img.packed_file:
+            img.unpack(method="REMOVE")
+        img.reload()
+    img.colorspace_settings.name = "Non-Color"
+    img.alpha_mode = "CHANNEL_PACKED"
+    if layout:
+        img["perturbed_brdf_layout"] = layout
+    if pack:
+        img.pack()
+    return img
+
+
+def map_layout(image: bpy.types.Image) -> str | None:
+    """The layout recorded in a baked map's metadata (None when unknown)."""
+    if "perturbed_brdf_layout" in image:
+        return image["perturbed_brdf_layout"]
+    path = bpy.path.abspath(image.filepath) if image.filepath else ""
+    if path and os.path.isfile(path):
+        try:
+            with imageio.Reader(path) as r:
+                return r.info.meta.get("layout")
+        except imageio.ImageError:
+            return None
+    return None

@@ -1,0 +1,205 @@
+"""Operators: Bake Offset Map, Create Material, Wire Lights.
+
+Each one validates its input first and reports a clear error without changing anything;
+every one runs headless (``bpy.ops.perturbed_brdf.*()`` from a script, no editor needed).
+"""
+from __future__ import annotations
+
+import json
+
+import bpy
+from bpy.props import StringProperty
+
+from ..core import choice, imageio
+from . import baking, material
+
+
+
+def reported(execute):
+    """Turn an unexpected exception into one ERROR report (the traceback goes to the console),
+    so that a user never sees a traceback in place of a message."""
+    import functools
+    import traceback
+
+    @functools.wraps(execute)
+    def wrapper(self, context):
+        try:
+            return execute(self, context)
+        except Exception as e:  # noqa: BLE001 - the last line of defence, by design
+            traceback.print_exc()
+            self.report({"ERROR"}, f"{self.bl_label} failed: {type(e).__name__}: {e}")
+            return {"CANCELLED"}
+    return wrapper
+
+
+def _settings(context):
+    return context.scene.perturbed_brdf
+
+
+def _target_object(context, name: str):
+    if name:
+        ob = bpy.data.objects.get(name)
+        if ob is None:
+            raise choice.ChoiceError(f"no object named {name!r}")
+        return ob
+    ob = context.active_object if hasattr(context, "active_object") else None
+    if ob is None:
+        ob = context.view_layer.objects.active
+    if ob is None:
+        raise choice.ChoiceError("no active object: select a mesh, or give object_name")
+    return ob
+
+
+class PERTURBED_BRDF_OT_bake_offset_map(bpy.types.Operator):
+    """Bake a cosine-offset map (and a normal map) from the chosen height or normal map"""
+
+    bl_idname = "perturbed_brdf.bake_offset_map"
+    bl_label = "Bake Offset Map"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and hasattr(context.scene, "perturbed_brdf")
+
+    @reported
+    def execute(self, context):
+        s = _settings(context)
+        wm = context.window_manager
+        wm.progress_begin(0, 100)
+        try:
+            result = baking.bake_from_settings(s, progress=lambda f: wm.progress_update(int(100 * f)))
+        except (baking.BakeInputError, imageio.ImageError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        finally:
+            wm.progress_end()
+        s.map_image = baking.load_map(result.output, s.pack_map, s.layout)
+        if result.normal_output:
+            s.normal_image = baking.load_map(result.normal_output, s.pack_map)
+        for w in result.warnings:
+            self.report({"WARNING"}, w)
+        self.report({"INFO"}, f"baked {result.width}x{result.height} {s.layout} map to {result.output}")
+        return {"FINISHED"}
+
+
+class PERTURBED_BRDF_OT_create_material(bpy.types.Operator):
+    """Build the Perturbed BRDF material (OSL, shader embedded) on the active or named object"""
+
+    bl_idname = "perturbed_brdf.create_material"
+    bl_label = "Create Material"
+    bl_options = {"REGISTER", "UNDO"}
+
+    object_name: StringProperty(name="Object", description="Object to build on (default: the active one)")
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and hasattr(context.scene, "perturbed_brdf")
+
+    @reported
+    def execute(self, context):
+        s = _settings(context)
+        scene = context.scene
+        try:
+            ob = _target_object(context, self.object_name)
+            if ob.type != "MESH":
+                raise choice.ChoiceError(f"{ob.name!r} is a {ob.type.lower()}, not a mesh")
+            if not ob.data.uv_layers:
+                raise choice.ChoiceError(f"{ob.name!r} has no UV map: the map and its tangents need one "
+                                         "(unwrap it first)")
+            classic = s.method == "classic"
+            img = s.normal_image if classic else s.map_image
+            if img is None:
+                raise choice.ChoiceError("no normal map: bake one first (or choose it)" if classic else
+                                         "no offset map: bake one first (or choose it)")
+            layout = None if classic else baking.map_layout(img)
+            sine_g, sine_dg, why = choice.choose_sines(s.method, layout, s.exponent, s.budget,
+                                                        s.sine_g, s.sine_dg)
+            engine_msg = self._engine_check(scene, s)
+        except choice.ChoiceError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        mat, _ = material.build_for_object(ob, s, sine_g=sine_g, sine_dg=sine_dg, layout=layout, record=why)
+        if engine_msg:
+            self._switch(scene)
+            self.report({"INFO"}, engine_msg)
+        self.report({"INFO"}, f"material {mat.name!r} on {ob.name!r}: {s.method}, sin g {sine_g}, "
+                              f"sin dg {sine_dg} ({why.get('sine_g', '')})")
+        return {"FINISHED"}
+
+    @staticmethod
+    def _engine_check(scene, s) -> str:
+        ok = scene.render.engine == "CYCLES" and scene.cycles.shading_system and scene.cycles.device == "CPU"
+        if ok:
+            return ""
+        if not s.switch_engine:
+            raise choice.ChoiceError(f"the scene renders with {scene.render.engine.title()}; the OSL material "
+                                     "needs Cycles with Open Shading Language on the CPU (enable "
+                                     "'Switch to Cycles OSL' or switch it yourself)")
+        return "switched the scene to Cycles, CPU, Open Shading Language (the shader needs them)"
+
+    @staticmethod
+    def _switch(scene) -> None:
+        scene.render.engine = "CYCLES"
+        scene.cycles.device = "CPU"
+        scene.cycles.shading_system = True
+
+
+class PERTURBED_BRDF_OT_wire_lights(bpy.types.Operator):
+    """Drive the material from sun and point lamps: one shader node per lamp, summed"""
+
+    bl_idname = "perturbed_brdf.wire_lights"
+    bl_label = "Wire Lights"
+    bl_options = {"REGISTER", "UNDO"}
+
+    object_name: StringProperty(name="Object", description="Object whose material to wire (default: active)")
+    lights: StringProperty(name="Lamps", description="Comma-separated lamp names (default: the selected "
+                                                     "lamps, else every sun and point lamp in the scene)")
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None
+
+    @reported
+    def execute(self, context):
+        try:
+            ob = _target_object(context, self.object_name)
+            mat = ob.active_material
+            if mat is None or material.RECORD not in mat:
+                raise choice.ChoiceError(f"{ob.name!r} has no Perturbed BRDF material: run Create Material first")
+            lamps = self._lamps(context)
+        except choice.ChoiceError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        wired = material.wire_lights(mat, lamps)
+        rec = json.loads(mat[material.RECORD])
+        rec["lamps"] = wired
+        mat[material.RECORD] = json.dumps(rec)
+        self.report({"INFO"}, f"wired {len(wired)} lamp(s) to {mat.name!r}: {', '.join(wired)}")
+        return {"FINISHED"}
+
+    def _lamps(self, context) -> list:
+        scene = context.scene
+        if self.lights:
+            out = []
+            for name in (n.strip() for n in self.lights.split(",") if n.strip()):
+                ob = bpy.data.objects.get(name)
+                if ob is None or ob.type != "LIGHT":
+                    raise choice.ChoiceError(f"no lamp named {name!r}")
+                out.append(ob)
+            bad = [o.name for o in out if o.data.type not in material.LAMP_TYPES]
+            if bad:
+                raise choice.ChoiceError(f"only sun and point lamps can be wired; not {', '.join(bad)}")
+        else:
+            sel = [o for o in getattr(context, "selected_objects", []) or [] if o.type == "LIGHT"]
+            found = sel or [o for o in scene.objects if o.type == "LIGHT"]
+            out = [o for o in found if o.data.type in material.LAMP_TYPES]
+            skipped = [o.name for o in found if o not in out]
+            if skipped:
+                self.report({"WARNING"}, f"skipped lamps that are not sun or point: {', '.join(skipped)}")
+        if not out:
+            raise choice.ChoiceError("no sun or point lamp in the scene: add one first")
+        return out
+
+
+CLASSES = (PERTURBED_BRDF_OT_bake_offset_map, PERTURBED_BRDF_OT_create_material,
+           PERTURBED_BRDF_OT_wire_lights)

@@ -1,0 +1,88 @@
+"""Sidebar panels ("Perturbed BRDF" tab) in the Shader Editor and the Image Editor."""
+from __future__ import annotations
+
+import bpy
+
+
+def draw_bake(layout, s) -> None:
+    col = layout.column(align=False)
+    col.use_property_split = True
+    col.use_property_decorate = False
+    col.prop(s, "source_kind")
+    if s.source_kind == "IMAGE":
+        col.template_ID(s, "image", open="image.open")
+    else:
+        col.prop(s, "filepath")
+    col.prop(s, "source")
+    if s.source == "height":
+        col.prop(s, "strength")
+        col.prop(s, "filter")
+        col.prop(s, "edges")
+    else:
+        col.prop(s, "convention")
+    col.prop(s, "layout")
+    col.prop(s, "format")
+    col.prop(s, "output_dir")
+    col.prop(s, "pack_map")
+    layout.operator("perturbed_brdf.bake_offset_map", icon="RENDER_STILL")
+
+
+def draw_material(layout, s) -> None:
+    col = layout.column()
+    col.use_property_split = True
+    col.use_property_decorate = False
+    col.prop(s, "map_image")
+    col.prop(s, "normal_image")
+    col.prop(s, "method")
+    if s.method != "classic":
+        if s.method != "exact":
+            col.prop(s, "sine_g")
+        col.prop(s, "sine_dg")
+        col.prop(s, "budget")
+    col.prop(s, "exponent")
+    col.prop(s, "diffuse_color")
+    col.prop(s, "specular_color")
+    col.prop(s, "ambient")
+    col.prop(s, "switch_engine")
+    layout.operator("perturbed_brdf.create_material", icon="MATERIAL")
+    layout.operator("perturbed_brdf.wire_lights", icon="LIGHT_SUN")
+
+
+class _Base:
+    bl_region_type = "UI"
+    bl_category = "Perturbed BRDF"
+
+
+class PERTURBED_BRDF_PT_shader_bake(_Base, bpy.types.Panel):
+    bl_space_type = "NODE_EDITOR"
+    bl_label = "Bake Offset Map"
+
+    @classmethod
+    def poll(cls, context):
+        return getattr(context.space_data, "tree_type", "") == "ShaderNodeTree"
+
+    def draw(self, context):
+        draw_bake(self.layout, context.scene.perturbed_brdf)
+
+
+class PERTURBED_BRDF_PT_shader_material(_Base, bpy.types.Panel):
+    bl_space_type = "NODE_EDITOR"
+    bl_label = "Material and Lights"
+
+    @classmethod
+    def poll(cls, context):
+        return getattr(context.space_data, "tree_type", "") == "ShaderNodeTree"
+
+    def draw(self, context):
+        draw_material(self.layout, context.scene.perturbed_brdf)
+
+
+class PERTURBED_BRDF_PT_image_bake(_Base, bpy.types.Panel):
+    bl_space_type = "IMAGE_EDITOR"
+    bl_label = "Bake Offset Map"
+
+    def draw(self, context):
+        draw_bake(self.layout, context.scene.perturbed_brdf)
+
+
+CLASSES = (PERTURBED_BRDF_PT_shader_bake, PERTURBED_BRDF_PT_shader_material, PERTURBED_BRDF_PT_image_bake)

@@ -1,0 +1,85 @@
+"""Scene settings of the add-on (``scene.perturbed_brdf``): what the panel shows and the
+operators read. Scripts set the same properties, then call the operators."""
+from __future__ import annotations
+
+import bpy
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       PointerProperty, StringProperty)
+
+from ..core import bake, brdf, sines
+
+AUTO = "AUTO"
+
+
+def _items(names, descriptions=None):
+    d = descriptions or {}
+    return [(n, n.replace("_", " ").title() if n not in ("cos", "cos_sin", "cos_tilt", "cos_sin_tilt") else n,
+             d.get(n, "")) for n in names]
+
+
+_SINE_DESC = {m.name: m.summary for m in sines.SINE_METHODS}
+_METHOD_DESC = {
+    "classic": "Normal mapping: the reference (needs the normal map)",
+    "isotropic": "The paper as written: one sign for the whole map, no tangents",
+    "signed": "The sign from the texel's tilt direction (needs a map with tilt)",
+    "exact": "Equals normal mapping, no normalization, no sin g (needs a map with tilt)",
+}
+_LAYOUT_DESC = {"cos": "cos dg only: the paper's one-channel map (isotropic)",
+                "cos_sin": "cos dg and sin dg",
+                "cos_tilt": "cos dg and the tilt direction (signed, exact)",
+                "cos_sin_tilt": "cos dg, sin dg and the tilt: nothing approximated"}
+_FORMAT_EXT = {"exr": "float EXR", "exr-half": "half EXR", "png16": "16-bit PNG",
+               "tiff16": "16-bit TIFF", "png8": "8-bit PNG (offsets under 3.6 deg read as flat)"}
+
+
+class PerturbedBRDFSettings(bpy.types.PropertyGroup):
+    # -- source
+    source_kind: EnumProperty(name="Source", items=[
+        ("IMAGE", "Image", "An image datablock (packed and generated images are baked from their pixels)"),
+        ("FILE", "File", "An image file on disk")], default="IMAGE")
+    image: PointerProperty(name="Image", type=bpy.types.Image, description="Height or normal map to bake")
+    filepath: StringProperty(name="File", subtype="FILE_PATH", description="Height or normal map file to bake")
+    source: EnumProperty(name="Map", items=[("height", "Height", "Grey heights"),
+                                            ("normal", "Normal", "Tangent-space normal map")])
+    strength: FloatProperty(name="Strength", default=4.0, min=1e-4, soft_max=100.0,
+                            description="Height difference, in texel widths, of a full-range step")
+    filter: EnumProperty(name="Filter", items=_items(bake.FILTERS), default="central")
+    edges: EnumProperty(name="Edges", items=_items(bake.EDGES), default="wrap")
+    convention: EnumProperty(name="Convention", items=[("opengl", "OpenGL (Blender)", "Green = +V"),
+                                                       ("directx", "DirectX", "Green = -V")])
+    layout: EnumProperty(name="Layout", items=_items(tuple(bake.LAYOUTS), _LAYOUT_DESC), default="cos_sin_tilt")
+    format: EnumProperty(name="Format", items=[(k, k, v) for k, v in _FORMAT_EXT.items()], default="exr")
+    output_dir: StringProperty(name="Output Folder", subtype="DIR_PATH", default="//",
+                               description="Where baked maps go (// is the .blend's folder)")
+    # -- results of the bake (what Create Material uses)
+    map_image: PointerProperty(name="Offset Map", type=bpy.types.Image)
+    normal_image: PointerProperty(name="Normal Map", type=bpy.types.Image,
+                                  description="For the classic method (the bake writes one beside the offset map)")
+    # -- material
+    method: EnumProperty(name="Method", items=_items(brdf.METHODS, _METHOD_DESC), default="exact")
+    sine_g: EnumProperty(name="Sine", items=[(AUTO, "Auto", "The cheapest approximation within the error budget")]
+                         + _items(sines.SINE_NAMES, _SINE_DESC), default=AUTO)
+    sine_dg: EnumProperty(name="Offset Sine", items=[(AUTO, "Auto", "From the map when it stores sin dg, else as Sine")]
+                          + _items(sines.SINE_NAMES, _SINE_DESC) + [("map", "Map", "Read sin dg from the map")],
+                          default=AUTO)
+    budget: FloatProperty(name="Error Budget", default=0.5 / 255, min=1e-6, max=1.0, precision=5,
+                          description="Worst radiance error Auto may accept (0.5/255: invisible in 8 bit)")
+    exponent: FloatProperty(name="Exponent", default=50.0, min=1.0, max=10000.0)
+    diffuse_color: FloatVectorProperty(name="Diffuse", subtype="COLOR", size=3, min=0, default=(0.8, 0.8, 0.8))
+    specular_color: FloatVectorProperty(name="Specular", subtype="COLOR", size=3, min=0, default=(1.0, 1.0, 1.0))
+    ambient: FloatProperty(name="Ambient", default=0.05, min=0.0, soft_max=1.0)
+    pack_map: BoolProperty(name="Pack Maps", default=True,
+                           description="Pack the maps into the .blend so it renders anywhere (a render farm)")
+    switch_engine: BoolProperty(name="Switch to Cycles OSL", default=True,
+                                description="Switch the scene to Cycles with Open Shading Language when needed")
+
+
+CLASSES = (PerturbedBRDFSettings,)
+
+
+def register() -> None:
+    bpy.types.Scene.perturbed_brdf = PointerProperty(type=PerturbedBRDFSettings)
+
+
+def unregister() -> None:
+    del bpy.types.Scene.perturbed_brdf

@@ -1,0 +1,59 @@
+"""What a material needs, decided without bpy: which sines, and whether the map can serve.
+
+"Model only what a scene needs": a method that needs no sin g gets none; sin dg is read from
+the map when it stores it; otherwise ``accuracy.auto_sine`` picks the cheapest approximation
+whose worst radiance error at this exponent is within the budget.
+"""
+from __future__ import annotations
+
+from . import accuracy, bake, brdf, sines
+
+AUTO = "AUTO"
+NEEDS_TILT = {"signed", "exact"}
+
+
+class ChoiceError(ValueError):
+    """The request cannot be served (say why, in one line)."""
+
+
+def choose_sines(method: str, layout: str | None, exponent: float, budget: float,
+                 sine_g: str = AUTO, sine_dg: str = AUTO) -> tuple[str, str, dict]:
+    """(sine for sin g, sine for sin dg or "map", the reasoning) for one material."""
+    if method not in brdf.METHODS:
+        raise ChoiceError(f"unknown method {method!r}; choose one of {', '.join(brdf.METHODS)}")
+    why: dict = {"method": method, "layout": layout, "exponent": exponent, "budget": budget}
+    if method == "classic":
+        why["note"] = "classic normal mapping uses no sine"
+        return "exact", "exact", why
+    if layout not in bake.LAYOUTS:
+        raise ChoiceError(f"the offset map has no known layout ({layout!r}); bake it with this add-on")
+    channels = bake.LAYOUTS[layout]
+    if method in NEEDS_TILT and "dx" not in channels:
+        raise ChoiceError(f"the {method} method needs the tilt direction; the map's layout {layout!r} has "
+                          f"none (bake cos_tilt or cos_sin_tilt, or use isotropic)")
+    for name, value in (("sine", sine_g), ("offset sine", sine_dg)):
+        if value != AUTO and value not in sines.SINE_NAMES and not (name == "offset sine" and value == "map"):
+            raise ChoiceError(f"unknown {name} {value!r}")
+    if sine_dg == "map" and "sin" not in channels:
+        raise ChoiceError(f"sin dg from the map needs a layout with sin; {layout!r} has none")
+    auto = None
+    if AUTO in (sine_g, sine_dg):
+        name, auto = accuracy.auto_sine(exponent, budget)
+        why["auto"] = auto
+    if method == "exact":
+        g = "exact"
+        why["sine_g"] = "the exact method needs no sin g"
+    elif sine_g == AUTO:
+        g = auto["chosen"]
+        why["sine_g"] = f"auto: cheapest within {budget:.3g} at n = {exponent:g}"
+    else:
+        g = sine_g
+        why["sine_g"] = "chosen by the user"
+    if sine_dg == AUTO:
+        dg = "map" if "sin" in channels else auto["chosen"]
+        why["sine_dg"] = "stored in the map" if dg == "map" else f"auto: cheapest within {budget:.3g}"
+    else:
+        dg = sine_dg
+        why["sine_dg"] = "chosen by the user"
+    why.update(chosen_sine_g=g, chosen_sine_dg=dg)
+    return g, dg, why

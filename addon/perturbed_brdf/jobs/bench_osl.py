@@ -1,0 +1,308 @@
+"""``perturbed-brdf bench-osl``: speed against error inside Cycles (OSL, CPU).
+
+A shading-dominated scene: an orthographic camera over a plane that fills the frame, camera
+rays only, emission, a fixed thread count. Every variant is rendered once per repeat, the
+order rotated between repeats (interleaved), and timed after an untimed 1-sample warm-up
+render that pays for shader compilation. Reported: the median time, its ratio to classic
+normal mapping measured in the same run, and the ratio *net of the texture fetch* (each
+variant minus a material that only fetches the same map, over the same for classic).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+EPILOG = """\
+Writes DIR/bench_osl.json and DIR/bench_osl.md. Timings are of this machine only; compare
+ratios within one run.
+"""
+FORMATS = ("exr", "exr-half", "png16", "png8")
+#: method -> the smallest map layout it needs (what a scene would ship).
+LAYOUT_FOR = {"isotropic": "cos", "signed": "cos_tilt", "exact": "cos_tilt"}
+LIGHT = (0.3, 0.2, 0.93)
+EXPONENT = 50.0
+
+
+@dataclass
+class Variant:
+    name: str
+    kind: str  # "method", "fetch", "constant", "stress"
+    method: str | None = None
+    sine: str | None = None
+    sine_dg: str | None = None
+    layout: str | None = None  # "normal" for the classic normal map
+    format: str | None = None
+    repeat: int | None = None  # stress: evaluations per shading point
+    times: list[float] = field(default_factory=list)
+
+    @property
+    def median(self) -> float:
+        return statistics.median(self.times) if self.times else float("nan")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..core import brdf, sines
+    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--size", type=int, default=512, help="render width = height (default 512)")
+    p.add_argument("--samples", type=int, default=16, help="samples per pixel (default 16)")
+    p.add_argument("--repeats", type=int, default=3, help="timed renders per variant (default 3)")
+    p.add_argument("--threads", type=int, default=2, help="render threads, fixed (default 2)")
+    p.add_argument("--map-size", type=int, default=1024, help="offset/normal map size (default 1024)")
+    p.add_argument("--methods", nargs="+", default=list(brdf.METHODS), choices=brdf.METHODS)
+    p.add_argument("--sines", nargs="+", default=list(sines.SINE_NAMES), choices=sines.SINE_NAMES)
+    p.add_argument("--formats", nargs="+", default=list(FORMATS), choices=FORMATS,
+                   help="map storage formats for the storage table (default all)")
+    p.add_argument("--stress", type=int, default=33,
+                   help="sine evaluations per shading point in the stress mode (default 33; 0 = off)")
+    p.add_argument("--quick", action="store_true", help="tiny renders, one repeat (for tests)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.quick:
+        args.size, args.samples, args.repeats, args.map_size = 64, 1, 1, 128
+    for name in ("size", "samples", "repeats", "threads", "map_size"):
+        if getattr(args, name) < 1:
+            print(f"bench-osl: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
+            return 2
+    try:
+        r = bench(Path(args.out), size=args.size, samples=args.samples, repeats=args.repeats,
+                  threads=args.threads, map_size=args.map_size, methods=args.methods,
+                  sines=args.sines, formats=args.formats, stress=args.stress)
+    except (RuntimeError, OSError, ValueError) as e:
+        print(f"bench-osl: {e}", file=sys.stderr)
+        return 2
+    print(f"bench-osl: {len(r['variants'])} variants x {args.repeats} repeats in {r['seconds']:.0f} s; "
+          f"wrote {args.out}/bench_osl.json, .md")
+    return 0
+
+
+def height_field(n: int) -> np.ndarray:
+    """Analytic relief for the benchmark maps: rings and ripples, every tilt present."""
+    y, x = (np.mgrid[0:n, 0:n] + 0.5) / n
+    r = np.hypot(x - 0.5, y - 0.5)
+    return (0.5 + 0.3 * np.sin(40 * r) + 0.1 * np.sin(2 * np.pi * 9 * x) * np.sin(2 * np.pi * 7 * y)).astype(np.float32)
+
+
+def make_maps(folder: Path, size: int, formats) -> dict[tuple[str, str], Path]:
+    """Baked maps: (layout or "normal", format) -> file."""
+    from ..core import bake, imageio
+    src = folder / "height.exr"
+    imageio.write_image(src, height_field(size))
+    ext = {f: imageio.FORMATS[f][0] for f in formats}
+    maps = {}
+    for fmt in formats:
+        for layout in ("cos", "cos_tilt", "cos_sin_tilt"):
+            dst = folder / f"{layout}_{fmt}{ext[fmt]}"
+            nout = folder / f"normal_{fmt}{ext[fmt]}" if layout == "cos" else None
+            opts = bake.BakeOptions(source="height", strength=8.0, layout=layout, format=fmt)
+            bake.bake_file(src, dst, opts, normal_out=nout)
+            maps[(layout, fmt)] = dst
+            if nout:
+                maps[("normal", fmt)] = nout
+    return maps
+
+
+def variants(methods, sines, formats, stress: int) -> list[Variant]:
+    out: list[Variant] = [Variant("constant", "constant")]
+    main = "exr" if "exr" in formats else formats[0]
+    for fmt in formats:
+        for layout in ("normal", "cos", "cos_tilt", "cos_sin_tilt"):
+            out.append(Variant(f"fetch {layout} {fmt}", "fetch", layout=layout, format=fmt))
+        if "classic" in methods:
+            out.append(Variant(f"classic {fmt}", "method", "classic", "exact", "exact", "normal", fmt))
+        if "exact" in methods:
+            out.append(Variant(f"exact/map {fmt}", "method", "exact", "exact", "map", "cos_sin_tilt", fmt))
+        for m in ("isotropic", "signed", "exact"):
+            if m not in methods:
+                continue
+            for s in (sines if fmt == main else ["exact"]):
+                out.append(Variant(f"{m}/{s} {fmt}", "method", m, s, s, LAYOUT_FOR[m], fmt))
+    if stress:
+        for s in sines:
+            for k in (1, stress):
+                out.append(Variant(f"stress {s} x{k}", "stress", sine=s, layout="cos", format=main, repeat=k))
+    return out
+
+
+def _material(v: Variant, images: dict):
+    from ..blender import material, runtime
+    from ..core import osl_source
+    if v.kind == "method":
+        img = images[(v.layout, v.format)]
+        kw = {"normal_image": img} if v.method == "classic" else {"offset_image": img}
+        sockets = material.settings_to_sockets(v.method, v.sine, v.sine_dg,
+                                               layout=v.layout if v.method != "classic" else "cos_sin_tilt",
+                                               LightVector=LIGHT, Exponent=EXPONENT, TangentSign=1.0)
+        mat, _ = material.osl_material(v.name, sockets=sockets, **kw)
+        return mat
+    mat, tree = material.new_material(v.name)
+    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    if v.kind == "stress":
+        node = runtime.script_node(tree, osl_source.shader_source(osl_source.STRESS_NAME), "pb_sine_stress.osl",
+                                   name="Sine stress")
+        node.inputs["Sine"].default_value = osl_source.selector_values()["SineG"][v.sine]
+        node.inputs["Repeat"].default_value = v.repeat
+        tex = material.image_node(tree, images[(v.layout, v.format)], "map")
+        tree.links.new(tex.outputs["Color"], node.inputs["OffsetMap"])
+        tree.links.new(node.outputs["Emission"], out.inputs["Surface"])
+        return mat
+    em = tree.nodes.new("ShaderNodeEmission")
+    if v.kind == "fetch":
+        tex = material.image_node(tree, images[(v.layout, v.format)], "map")
+        tree.links.new(tex.outputs["Color"], em.inputs["Color"])
+    else:
+        em.inputs["Color"].default_value = (0.5, 0.4, 0.3, 1.0)
+    tree.links.new(em.outputs["Emission"], out.inputs["Surface"])
+    return mat
+
+
+def bench(out: Path, *, size: int, samples: int, repeats: int, threads: int, map_size: int,
+          methods, sines, formats, stress: int) -> dict:
+    from ..blender import runtime  # noqa: F401 - bpy's OpenImageIO first
+    import bpy
+    from ..blender import scene as sc
+    from ..core import io_atomic
+
+    t0 = time.perf_counter()
+    vs = variants(methods, sines, formats, stress)
+    with tempfile.TemporaryDirectory(prefix="pb_bench_") as tmp:
+        maps = make_maps(Path(tmp), map_size, formats)
+        scene = sc.reset()
+        sc.cycles_settings(scene, osl=True, samples=samples, threads=threads, width=size, height=size,
+                           filter_width=1.5)
+        mesh = bpy.data.meshes.new("Plane")
+        mesh.from_pydata([(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], [], [(0, 1, 2, 3)])
+        uv = mesh.uv_layers.new(name="UVMap")
+        for loop, co in zip(uv.data, [(0, 0), (1, 0), (1, 1), (0, 1)]):
+            loop.uv = co
+        plane = bpy.data.objects.new("Plane", mesh)
+        scene.collection.objects.link(plane)
+        sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
+        images = {}
+        for key, path in maps.items():
+            img = bpy.data.images.load(str(path))
+            img.colorspace_settings.name = "Non-Color"
+            img.alpha_mode = "CHANNEL_PACKED"
+            images[key] = img
+        mats = {v.name: _material(v, images) for v in vs}
+        total = len(vs) * repeats
+        done = 0
+        for rep in range(repeats):
+            k = rep * max(1, len(vs) // repeats)
+            for v in vs[k:] + vs[:k]:  # rotate the order between repeats
+                mesh.materials.clear()
+                mesh.materials.append(mats[v.name])
+                scene.cycles.samples = 1
+                bpy.ops.render.render()  # warm-up: shader compilation and sync
+                scene.cycles.samples = samples
+                t = time.perf_counter()
+                bpy.ops.render.render()
+                v.times.append(time.perf_counter() - t)
+                done += 1
+                el = time.perf_counter() - t0
+                print(f"\rbench-osl: {done}/{total} renders, ETA {el / done * (total - done):4.0f} s ",
+                      end="", file=sys.stderr, flush=True)
+        print(file=sys.stderr)
+        report = summarize(vs, formats, evals_per_pass=size * size * samples)
+    report.update({
+        "seconds": round(time.perf_counter() - t0, 1),
+        "settings": {"size": size, "samples": samples, "repeats": repeats, "threads": threads,
+                     "map_size": map_size, "exponent": EXPONENT, "light": list(LIGHT),
+                     "statistic": "median", "order": "interleaved, rotated each repeat",
+                     "shading_system": "OSL", "device": "CPU"},
+        "blender": bpy.app.version_string,
+        "machine": machine(),
+    })
+    out.mkdir(parents=True, exist_ok=True)
+    io_atomic.atomic_write_text(out / "bench_osl.json", json.dumps(report, indent=1))
+    io_atomic.atomic_write_text(out / "bench_osl.md", to_markdown(report))
+    return report
+
+
+def machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "system": platform.platform()}
+
+
+def summarize(vs: list[Variant], formats, evals_per_pass: int) -> dict:
+    from ..core import accuracy
+    by = {v.name: v for v in vs}
+    rows = []
+    for v in vs:
+        row = {"name": v.name, "kind": v.kind, "method": v.method, "sine": v.sine, "sine_dg": v.sine_dg,
+               "layout": v.layout, "format": v.format, "repeat": v.repeat,
+               "times_s": [round(t, 4) for t in v.times], "median_s": v.median}
+        if v.kind == "method":
+            classic, fetch = by.get(f"classic {v.format}"), by.get(f"fetch {v.layout} {v.format}")
+            fetch_n = by.get(f"fetch normal {v.format}")
+            if classic:
+                row["ratio_to_classic"] = v.median / classic.median
+            if classic and fetch and fetch_n:
+                denom = classic.median - fetch_n.median
+                row["net_s"] = v.median - fetch.median
+                row["net_ratio_to_classic_math"] = (v.median - fetch.median) / denom if denom > 0 else None
+        rows.append(row)
+    stress = []
+    ks = sorted({v.repeat for v in vs if v.kind == "stress"})
+    if len(ks) == 2:
+        for s in dict.fromkeys(v.sine for v in vs if v.kind == "stress"):
+            lo, hi = by[f"stress {s} x{ks[0]}"], by[f"stress {s} x{ks[1]}"]
+            per_pass = (hi.median - lo.median) / (ks[1] - ks[0])
+            stress.append({"sine": s, "seconds_per_extra_eval_pass": per_pass,
+                           "wall_ns_per_eval": per_pass / evals_per_pass * 1e9})
+        ex = next((x for x in stress if x["sine"] == "exact"), None)
+        for x in stress:
+            if ex and ex["seconds_per_extra_eval_pass"] > 0:
+                x["ratio_to_exact"] = x["seconds_per_extra_eval_pass"] / ex["seconds_per_extra_eval_pass"]
+            if x["sine"] in accuracy.PAPER_CYCLES:
+                x["paper_ratio_to_exact"] = accuracy.PAPER_CYCLES[x["sine"]] / accuracy.PAPER_CYCLES["exact"]
+    return {"variants": rows, "stress": stress, "stress_repeats": ks, "formats": list(formats)}
+
+
+def to_markdown(r: dict) -> str:
+    s = r["settings"]
+    m = r["machine"]
+    lines = ["# bench-osl: speed against error inside Cycles (OSL, CPU)", "",
+             f"{m['cpu']}, {s['threads']} threads, Blender {r['blender']}; {s['size']}x{s['size']} px, "
+             f"{s['samples']} spp, camera rays only, maps {s['map_size']}^2; median of {s['repeats']} "
+             f"interleaved repeats; {r['seconds']:.0f} s in all.", "",
+             "`ratio` is the median time over classic normal mapping's (same map format, same run); "
+             "`net ratio` subtracts from each a material that only fetches the same map: the cost "
+             "of the method's math over the cost of classic's math.", "",
+             "| variant | map | median s | ratio | net ratio |", "|---|---|---|---|---|"]
+    for v in r["variants"]:
+        if v["kind"] in ("method", "fetch", "constant"):
+            ratio = f"{v['ratio_to_classic']:.3f}" if "ratio_to_classic" in v else ""
+            net = v.get("net_ratio_to_classic_math")
+            lines.append(f"| {v['name']} | {v['layout'] or ''} {v['format'] or ''} | {v['median_s']:.3f} | "
+                         f"{ratio} | {'' if net is None else f'{net:.2f}'} |")
+    if r["stress"]:
+        k = r["stress_repeats"]
+        lines += ["", f"## Sine cost inside OSL (stress: slope between {k[0]} and {k[1]} evaluations per shading point)", "",
+                  "Wall time per evaluation with all render threads (one pass = one evaluation per "
+                  "sample of every pixel).", "",
+                  "| sine | s per pass | wall ns per eval | ratio to exact | paper's ratio (cycles) |",
+                  "|---|---|---|---|---|"]
+        for x in r["stress"]:
+            pr = x.get("paper_ratio_to_exact")
+            lines.append(f"| {x['sine']} | {x['seconds_per_extra_eval_pass']:.4f} | {x['wall_ns_per_eval']:.2f} | "
+                         f"{x.get('ratio_to_exact', float('nan')):.2f} | {'' if pr is None else f'{pr:.2f}'} |")
+    lines.append("")
+    return "\n".join(lines)

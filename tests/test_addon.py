@@ -1,0 +1,291 @@
+"""The Blender add-on, headless with the pip bpy module: register cycle, bake -> material ->
+lamps -> render against the core, a self-contained .blend rendered without the add-on, the
+extension zip, and every bad input (clear report, nothing changed)."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT, run_bpy
+from perturbed_brdf.core import bake, brdf, imageio
+
+# A scene every end-to-end test starts from: a 96x96 float height image, a plane filling an
+# orthographic top view at one pixel per texel, one sample at the pixel centre.
+SETUP = """
+import json, math
+import numpy as np
+import perturbed_brdf
+perturbed_brdf.register()
+from perturbed_brdf.blender import scene as sc
+bpy.ops.wm.read_factory_settings(use_empty=True)
+scene = bpy.context.scene
+N = 96
+y, x = (np.mgrid[0:N, 0:N] + 0.5) / N
+h = 0.5 + 0.35 * np.sin(2 * np.pi * 3 * x) * np.sin(2 * np.pi * 2 * y)
+img = sc.float_image("bumps", np.repeat(h[..., None], 3, -1))
+s = scene.perturbed_brdf
+s.source_kind, s.image, s.source, s.strength = "IMAGE", img, "height", 6.0
+s.layout, s.format, s.output_dir = "cos_sin_tilt", "exr", OUT
+s.exponent = 60.0
+bpy.ops.mesh.primitive_plane_add(size=2.0)
+plane = bpy.context.active_object
+sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
+scene.render.resolution_x = scene.render.resolution_y = N
+scene.render.resolution_percentage = 100
+"""
+
+CYCLES = """
+scene.cycles.samples = 1
+scene.cycles.use_denoising = False
+scene.cycles.use_adaptive_sampling = False
+scene.cycles.pixel_filter_type = "BOX"
+scene.cycles.filter_width = 0.01
+scene.cycles.max_bounces = 0
+scene.view_settings.view_transform = "Standard"
+scene.render.image_settings.file_format = "OPEN_EXR"
+scene.render.image_settings.color_depth = "32"
+"""
+
+
+def _last_json(out: str) -> dict:
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def _read(path):
+    px, _ = imageio.read_image(path)
+    return px[..., :3].astype(np.float64)
+
+
+def _predict(map_path, light_dir, exponent, strength, diffuse, specular, ambient):
+    """The core's radiance per texel for a sun along ``light_dir``, seen from +z (file rows)."""
+    texels, meta = bake.load_offset_map(map_path)
+    shape = texels.cos.shape
+    n = np.broadcast_to(np.array([0.0, 0.0, 1.0]), shape + (3,))
+    t = np.broadcast_to(np.array([1.0, 0.0, 0.0]), shape + (3,))
+    L = np.broadcast_to(np.asarray(light_dir, float), shape + (3,))
+    sh = brdf.shade("exact", normal=n, tangent=t, light=L, view=n, texels=texels, exponent=exponent,
+                    sine_dg="map", dtype=np.float64)
+    return brdf.radiance(sh, strength=strength, diffuse_color=diffuse, specular_color=specular,
+                         ambient=ambient, dtype=np.float64)
+
+
+def test_register_unregister_register_leaves_nothing_behind():
+    out = run_bpy("""
+        import json
+        import perturbed_brdf
+        from perturbed_brdf.blender import addon
+        names = [c.__name__ for c in addon.CLASSES]
+        state = lambda: [c.is_registered for c in addon.CLASSES] + [hasattr(bpy.types.Scene, "perturbed_brdf")]
+        perturbed_brdf.register()
+        during = state()
+        perturbed_brdf.unregister()
+        after = state()
+        perturbed_brdf.register()
+        again = bpy.ops.perturbed_brdf.bake_offset_map.poll()
+        perturbed_brdf.unregister()
+        print(json.dumps({"during": during, "after": after, "again": again, "n": len(names)}))
+    """)
+    r = _last_json(out)
+    assert r["n"] >= 7 and all(r["during"]) and not any(r["after"]) and r["again"]
+
+
+def test_bake_material_sun_render_matches_the_core_and_follows_the_sun(tmp_path):
+    out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, CYCLES, """
+        r1 = bpy.ops.perturbed_brdf.bake_offset_map()
+        r2 = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+        assert scene.render.engine == "CYCLES" and scene.cycles.shading_system
+        bpy.ops.object.light_add(type="SUN", rotation=(math.radians(25), math.radians(10), 0))
+        sun = bpy.context.active_object
+        sun.data.energy = 1.5
+        r3 = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name)
+        r3b = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name)  # idempotent
+        def sun_dir():
+            bpy.context.view_layer.update()
+            m = sun.matrix_world
+            return [m[0][2], m[1][2], m[2][2]]
+        renders = []
+        for i, rot in enumerate([(25, 10, 0), (-30, 20, 0)]):
+            sun.rotation_euler = tuple(math.radians(a) for a in rot)
+            d = sun_dir()
+            scene.render.filepath = f"{OUT}/render{i}.exr"
+            bpy.ops.render.render(write_still=True)
+            renders.append({"path": scene.render.filepath, "light": d})
+        mat = plane.active_material
+        tree = mat.node_tree
+        scripts = [n for n in tree.nodes if n.bl_idname == "ShaderNodeScript"]
+        bpy.ops.wm.save_as_mainfile(filepath=f"{OUT}/scene.blend")
+        print(json.dumps({"ops": [list(r) for r in (r1, r2, r3, r3b)], "renders": renders,
+                          "map": bpy.path.abspath(s.map_image.filepath), "packed": bool(s.map_image.packed_file),
+                          "scripts": len(scripts), "record": json.loads(mat["perturbed_brdf"]),
+                          "drivers": len(tree.animation_data.drivers), "energy": sun.data.energy,
+                          "kd": list(s.diffuse_color), "ks": list(s.specular_color), "ambient": s.ambient}))
+    """)
+    r = _last_json(out)
+    assert all(x == ["FINISHED"] for x in r["ops"])
+    assert r["scripts"] == 1 and r["drivers"] == 7  # LightVector x3, LightColor x3, Strength
+    assert r["record"]["chosen_sine_dg"] == "map" and r["record"]["lamps"] == ["Sun"]
+    assert r["packed"]
+    imgs = []
+    for rend in r["renders"]:
+        got = _read(rend["path"])
+        assert got.std() > 0.01  # not a constant image
+        want = _predict(r["map"], rend["light"], 60.0, r["energy"], r["kd"], r["ks"], r["ambient"])
+        rng = np.random.default_rng(1)
+        idx = rng.integers(0, 96, size=(300, 2))
+        err = np.abs(got[idx[:, 0], idx[:, 1]] - want[idx[:, 0], idx[:, 1]]).max()
+        assert err < 2e-3, err
+        imgs.append(got)
+    # the highlight moves with the sun: the brightest texels are elsewhere
+    lum = [im.sum(-1) for im in imgs]
+    top = [set(np.argsort(x.ravel())[-50:]) for x in lum]
+    assert len(top[0] & top[1]) < 10
+    assert np.abs(imgs[0] - imgs[1]).max() > 0.1
+
+    # Self-contained: a fresh process WITHOUT the add-on opens the .blend and renders the same.
+    code = f"""
+import bpy, sys
+assert "perturbed_brdf" not in sys.modules
+bpy.ops.wm.open_mainfile(filepath={str(tmp_path / 'scene.blend')!r})
+scene = bpy.context.scene
+scene.render.filepath = {str(tmp_path / 'farm.exr')!r}
+bpy.ops.render.render(write_still=True)
+print("FARM-OK", "perturbed_brdf" in sys.modules)
+"""
+    env = dict(os.environ, PYTHONPATH="")
+    p = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True, timeout=600,
+                       cwd=tmp_path, env=env)
+    assert "FARM-OK False" in p.stdout, p.stdout[-2000:] + p.stderr[-3000:]
+    farm = _read(tmp_path / "farm.exr")
+    assert np.abs(farm - imgs[1]).max() < 1e-6
+
+
+def _bad(code_before: str, call: str, tmp_path) -> dict:
+    out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, code_before, f"""
+        before = (len(bpy.data.materials), len(bpy.data.images), sorted(os.listdir(OUT)),
+                  scene.render.engine, len(bpy.data.texts))
+        try:
+            res = {call}
+            msg = ""
+        except RuntimeError as e:
+            res, msg = None, str(e)
+        after = (len(bpy.data.materials), len(bpy.data.images), sorted(os.listdir(OUT)),
+                 scene.render.engine, len(bpy.data.texts))
+        print(json.dumps({{"res": list(res) if res else None, "msg": msg, "same": before == after,
+                          "before": before, "after": after}}))
+    """)
+    return _last_json(out)
+
+
+BAD = {
+    "no active object": ("bpy.context.view_layer.objects.active = None\n"
+                         "bpy.ops.perturbed_brdf.bake_offset_map()\n",
+                         "bpy.ops.perturbed_brdf.create_material()", "no active object"),
+    "object without UVs": ("bpy.ops.perturbed_brdf.bake_offset_map()\n"
+                           "me = bpy.data.meshes.new('q'); me.from_pydata([(0,0,0),(1,0,0),(0,1,0)], [], [(0,1,2)])\n"
+                           "ob = bpy.data.objects.new('NoUV', me); scene.collection.objects.link(ob)\n",
+                           "bpy.ops.perturbed_brdf.create_material(object_name='NoUV')", "has no UV map"),
+    "image with no pixels": ("e = bpy.data.images.new('empty', 8, 8); e.source = 'FILE'; "
+                             "e.filepath = '/nonexistent/x.png'; s.image = e\n",
+                             "bpy.ops.perturbed_brdf.bake_offset_map()", "has no pixels"),
+    "missing file": ("s.source_kind = 'FILE'; s.filepath = '/nonexistent/height.png'\n",
+                     "bpy.ops.perturbed_brdf.bake_offset_map()", "not found"),
+    "non-Cycles scene": ("bpy.ops.perturbed_brdf.bake_offset_map()\n"
+                         "scene.render.engine = 'BLENDER_EEVEE'; s.switch_engine = False\n",
+                         "bpy.ops.perturbed_brdf.create_material(object_name=plane.name)", "needs Cycles"),
+    "read-only output folder": ("s.output_dir = READONLY\n", "bpy.ops.perturbed_brdf.bake_offset_map()",
+                                "not writable"),
+    "map without tilt for exact": ("s.layout = 'cos'\nbpy.ops.perturbed_brdf.bake_offset_map()\n",
+                                   "bpy.ops.perturbed_brdf.create_material(object_name=plane.name)",
+                                   "needs the tilt direction"),
+    "no lamps": ("bpy.ops.perturbed_brdf.bake_offset_map()\n"
+                 "bpy.ops.perturbed_brdf.create_material(object_name=plane.name)\n",
+                 "bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name)", "no sun or point lamp"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input_reports_clearly_and_changes_nothing(case, tmp_path):
+    before, call, words = BAD[case]
+    if case == "read-only output folder":
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o555)
+        # root ignores permission bits; /sys refuses new files even to root
+        before = f"READONLY = {('/sys' if os.geteuid() == 0 else str(ro))!r}\n" + before
+    r = _bad("import os\n" + before, call, tmp_path)
+    assert r["res"] is None and words in r["msg"], r
+    assert r["same"], r
+    assert "Traceback" not in r["msg"]
+
+
+def test_non_cycles_scene_is_switched_when_allowed(tmp_path):
+    out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, """
+        bpy.ops.perturbed_brdf.bake_offset_map()
+        scene.render.engine = "BLENDER_EEVEE"
+        r = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+        print(json.dumps({"r": list(r), "engine": scene.render.engine, "osl": scene.cycles.shading_system}))
+    """)
+    r = _last_json(out)
+    assert r == {"r": ["FINISHED"], "engine": "CYCLES", "osl": True}
+
+
+def test_auto_sine_is_recorded_for_the_isotropic_method(tmp_path):
+    out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, """
+        s.layout = "cos"
+        bpy.ops.perturbed_brdf.bake_offset_map()
+        s.method = "isotropic"
+        bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+        node = next(n for n in plane.active_material.node_tree.nodes if n.bl_idname == "ShaderNodeScript")
+        print(json.dumps({"rec": json.loads(plane.active_material["perturbed_brdf"]),
+                          "sine_g": node.inputs["SineG"].default_value, "sine_dg": node.inputs["SineDg"].default_value,
+                          "layout": node.inputs["Layout"].default_value}))
+    """)
+    r = _last_json(out)
+    from perturbed_brdf.core import accuracy, osl_source
+    chosen, _ = accuracy.auto_sine(60.0, 0.5 / 255)
+    sel = osl_source.selector_values()
+    assert r["rec"]["chosen_sine_g"] == chosen and r["rec"]["auto"]["candidates"]
+    assert r["sine_g"] == sel["SineG"][chosen] and r["sine_dg"] == sel["SineDg"][chosen]
+    assert r["layout"] == sel["Layout"]["cos"]
+
+
+def test_extension_zip_validates_installs_and_registers(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "build-extension", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stdout + p.stderr
+    zips = list(tmp_path.glob("perturbed_brdf-*.zip"))
+    assert len(zips) == 1
+    import zipfile
+    names = zipfile.ZipFile(zips[0]).namelist()
+    assert "blender_manifest.toml" in names and "osl/perturbed_brdf.osl" in names and "osl/pb_sines.h" in names
+    assert not any("__pycache__" in n for n in names)
+    # Install with Blender's own extension system into a throwaway user folder, enabled.
+    user = tmp_path / "user"
+    user.mkdir()
+    code = f"""
+import bpy, sys, json
+r = bpy.ops.extensions.package_install_files(filepath={str(zips[0])!r}, repo="user_default",
+                                             enable_on_install=True)
+name = "bl_ext.user_default.perturbed_brdf"
+mod = sys.modules[name]
+osl = sys.modules[name + ".core.osl_source"]
+bpy.ops.mesh.primitive_plane_add()
+made = bpy.ops.perturbed_brdf.create_material.poll() and hasattr(bpy.types.Scene, "perturbed_brdf")
+from importlib import import_module
+material = import_module(name + ".blender.material")
+mat, node = material.osl_material("check")
+print(json.dumps({{"install": list(r), "enabled": name in bpy.context.preferences.addons,
+                  "file": mod.__file__, "osl": str(osl.shader_dir()), "ok": made,
+                  "sockets": len(node.inputs)}}))
+"""
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(user), PYTHONPATH="")
+    p = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True, timeout=300,
+                       env=env, cwd=tmp_path)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert r["install"] == ["FINISHED"] and r["enabled"] and r["ok"]
+    assert r["file"].startswith(str(user)) and r["osl"].startswith(str(user))
+    assert r["sockets"] == 20  # the shader compiled from the installed copy
