@@ -289,3 +289,48 @@ print(json.dumps({{"install": list(r), "enabled": name in bpy.context.preference
     assert r["install"] == ["FINISHED"] and r["enabled"] and r["ok"]
     assert r["file"].startswith(str(user)) and r["osl"].startswith(str(user))
     assert r["sockets"] == 20  # the shader compiled from the installed copy
+
+
+def test_wire_lights_sums_one_node_per_lamp_and_is_idempotent(tmp_path):
+    out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, CYCLES, """
+        bpy.ops.perturbed_brdf.bake_offset_map()
+        bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+        bpy.ops.object.light_add(type="SUN")
+        bpy.ops.object.light_add(type="POINT", location=(0.5, -0.3, 1.2))
+        point = bpy.context.active_object
+        point.data.energy = 40.0
+        bpy.ops.object.light_add(type="SPOT")
+        tree = plane.active_material.node_tree
+        count = lambda: (sum(n.bl_idname == "ShaderNodeScript" for n in tree.nodes),
+                         sum(n.bl_idname == "ShaderNodeAddShader" for n in tree.nodes),
+                         len(tree.animation_data.drivers) if tree.animation_data else 0)
+        bpy.context.view_layer.objects.active = plane
+        for o in bpy.context.selected_objects:
+            o.select_set(False)
+        r1 = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name)
+        first = count()
+        r2 = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name)
+        second = count()
+        r3 = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name, lights=point.name)
+        third = count()
+        scripts = [n for n in tree.nodes if n.bl_idname == "ShaderNodeScript"]
+        bpy.context.view_layer.update()
+        pn = scripts[0]
+        vals = {"type": pn.inputs["LightType"].default_value, "vec": list(pn.inputs["LightVector"].default_value),
+                "strength": pn.inputs["Strength"].default_value, "ambient": pn.inputs["Ambient"].default_value}
+        try:
+            bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name, lights="Spot")
+            spot = ""
+        except RuntimeError as e:
+            spot = str(e)
+        print(json.dumps({"r": [list(r1), list(r2), list(r3)], "first": first, "second": second,
+                          "third": third, "vals": vals, "spot": spot}))
+    """)
+    r = _last_json(out)
+    assert r["r"] == [["FINISHED"]] * 3
+    assert r["first"] == r["second"] == [2, 1, 14]  # sun + point, one Add Shader, 7 drivers each
+    assert r["third"] == [1, 0, 7]
+    v = r["vals"]
+    assert v["type"] == 1 and np.allclose(v["vec"], [0.5, -0.3, 1.2], atol=1e-6)
+    assert abs(v["strength"] - 40.0 / (4 * np.pi)) < 1e-4 and v["ambient"] > 0
+    assert "only sun and point lamps" in r["spot"]

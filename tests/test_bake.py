@@ -316,3 +316,14 @@ def test_batch_reports_one_failure_and_bakes_the_rest(tmp_path):
 def test_help_has_examples():
     p = cli("bake", "--help")
     assert p.returncode == 0 and "examples:" in p.stdout and "--strength" in p.stdout
+
+
+def test_outputs_get_ordinary_file_permissions(tmp_path):
+    """Atomic writes go through mkstemp (0600); the result must be readable like any new file."""
+    src = tmp_path / "h.exr"
+    imageio.write_image(src, np.zeros((8, 8), np.float32))
+    bake.bake_file(src, tmp_path / "m.exr", bake.BakeOptions(), normal_out=tmp_path / "n.png")
+    mask = os.umask(0)
+    os.umask(mask)
+    for f in ("h.exr", "m.exr", "n.png"):
+        assert (tmp_path / f).stat().st_mode & 0o777 == 0o666 & ~mask

@@ -11,10 +11,21 @@ from pathlib import Path
 from typing import Iterator
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def temp_beside(target: Path, suffix: str) -> Path:
-    """A new empty temporary file in ``target``'s folder (hidden, named after it)."""
+    """A new empty temporary file in ``target``'s folder (hidden, named after it), with the
+    permissions a plain new file would get (mkstemp's 0600 would survive the rename and hide
+    the result from other users, e.g. a render farm's)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix, dir=target.parent)
-    os.close(fd)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+    finally:
+        os.close(fd)
     return Path(tmp)
 
 
