@@ -92,11 +92,17 @@ def test_register_unregister_register_leaves_nothing_behind():
     assert r["n"] >= 7 and all(r["during"]) and not any(r["after"]) and r["again"]
 
 
-def test_bake_material_sun_render_matches_the_core_and_follows_the_sun(tmp_path):
-    out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, CYCLES, """
+@pytest.mark.parametrize("backend", ["osl", "nodes"])
+def test_bake_material_sun_render_matches_the_core_and_follows_the_sun(tmp_path, backend):
+    out = run_bpy(f"OUT = {str(tmp_path)!r}\nBACKEND = {backend!r}", SETUP, CYCLES, """
         r1 = bpy.ops.perturbed_brdf.bake_offset_map()
+        s.backend = BACKEND
         r2 = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
-        assert scene.render.engine == "CYCLES" and scene.cycles.shading_system
+        if BACKEND == "osl":
+            assert scene.render.engine == "CYCLES" and scene.cycles.shading_system
+        else:  # the node group renders with SVM
+            scene.render.engine = "CYCLES"
+            scene.cycles.shading_system = False
         bpy.ops.object.light_add(type="SUN", rotation=(math.radians(25), math.radians(10), 0))
         sun = bpy.context.active_object
         sun.data.energy = 1.5
@@ -115,7 +121,7 @@ def test_bake_material_sun_render_matches_the_core_and_follows_the_sun(tmp_path)
             renders.append({"path": scene.render.filepath, "light": d})
         mat = plane.active_material
         tree = mat.node_tree
-        scripts = [n for n in tree.nodes if n.bl_idname == "ShaderNodeScript"]
+        scripts = [n for n in tree.nodes if n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup")]
         bpy.ops.wm.save_as_mainfile(filepath=f"{OUT}/scene.blend")
         print(json.dumps({"ops": [list(r) for r in (r1, r2, r3, r3b)], "renders": renders,
                           "map": bpy.path.abspath(s.map_image.filepath), "packed": bool(s.map_image.packed_file),
@@ -127,6 +133,7 @@ def test_bake_material_sun_render_matches_the_core_and_follows_the_sun(tmp_path)
     assert all(x == ["FINISHED"] for x in r["ops"])
     assert r["scripts"] == 1 and r["drivers"] == 7  # LightVector x3, LightColor x3, Strength
     assert r["record"]["chosen_sine_dg"] == "map" and r["record"]["lamps"] == ["Sun"]
+    assert r["record"]["backend"] == backend
     assert r["packed"]
     imgs = []
     for rend in r["renders"]:
@@ -193,7 +200,7 @@ BAD = {
     "missing file": ("s.source_kind = 'FILE'; s.filepath = '/nonexistent/height.png'\n",
                      "bpy.ops.perturbed_brdf.bake_offset_map()", "not found"),
     "non-Cycles scene": ("bpy.ops.perturbed_brdf.bake_offset_map()\n"
-                         "scene.render.engine = 'BLENDER_EEVEE'; s.switch_engine = False\n",
+                         "scene.render.engine = 'BLENDER_EEVEE'; s.switch_engine = False; s.backend = 'osl'\n",
                          "bpy.ops.perturbed_brdf.create_material(object_name=plane.name)", "needs Cycles"),
     "read-only output folder": ("s.output_dir = READONLY\n", "bpy.ops.perturbed_brdf.bake_offset_map()",
                                 "not writable"),
@@ -225,6 +232,7 @@ def test_non_cycles_scene_is_switched_when_allowed(tmp_path):
     out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, """
         bpy.ops.perturbed_brdf.bake_offset_map()
         scene.render.engine = "BLENDER_EEVEE"
+        s.backend = "osl"
         r = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
         print(json.dumps({"r": list(r), "engine": scene.render.engine, "osl": scene.cycles.shading_system}))
     """)
@@ -238,7 +246,8 @@ def test_auto_sine_is_recorded_for_the_isotropic_method(tmp_path):
         bpy.ops.perturbed_brdf.bake_offset_map()
         s.method = "isotropic"
         bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
-        node = next(n for n in plane.active_material.node_tree.nodes if n.bl_idname == "ShaderNodeScript")
+        node = next(n for n in plane.active_material.node_tree.nodes
+                    if n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup"))
         print(json.dumps({"rec": json.loads(plane.active_material["perturbed_brdf"]),
                           "sine_g": node.inputs["SineG"].default_value, "sine_dg": node.inputs["SineDg"].default_value,
                           "layout": node.inputs["Layout"].default_value}))
@@ -301,7 +310,7 @@ def test_wire_lights_sums_one_node_per_lamp_and_is_idempotent(tmp_path):
         point.data.energy = 40.0
         bpy.ops.object.light_add(type="SPOT")
         tree = plane.active_material.node_tree
-        count = lambda: (sum(n.bl_idname == "ShaderNodeScript" for n in tree.nodes),
+        count = lambda: (sum(n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup") for n in tree.nodes),
                          sum(n.bl_idname == "ShaderNodeAddShader" for n in tree.nodes),
                          len(tree.animation_data.drivers) if tree.animation_data else 0)
         bpy.context.view_layer.objects.active = plane
@@ -313,7 +322,7 @@ def test_wire_lights_sums_one_node_per_lamp_and_is_idempotent(tmp_path):
         second = count()
         r3 = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name, lights=point.name)
         third = count()
-        scripts = [n for n in tree.nodes if n.bl_idname == "ShaderNodeScript"]
+        scripts = [n for n in tree.nodes if n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup")]
         bpy.context.view_layer.update()
         pn = scripts[0]
         vals = {"type": pn.inputs["LightType"].default_value, "vec": list(pn.inputs["LightVector"].default_value),
@@ -334,3 +343,23 @@ def test_wire_lights_sums_one_node_per_lamp_and_is_idempotent(tmp_path):
     assert v["type"] == 1 and np.allclose(v["vec"], [0.5, -0.3, 1.2], atol=1e-6)
     assert abs(v["strength"] - 40.0 / (4 * np.pi)) < 1e-4 and v["ambient"] > 0
     assert "only sun and point lamps" in r["spot"]
+
+
+def test_auto_backend_picks_nodes_for_eevee_and_gpu_and_osl_for_cpu(tmp_path):
+    out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, """
+        bpy.ops.perturbed_brdf.bake_offset_map()
+        got = {}
+        for name, engine, device in (("eevee", "BLENDER_EEVEE", "CPU"), ("gpu", "CYCLES", "GPU"),
+                                     ("cpu", "CYCLES", "CPU")):
+            scene.render.engine = engine
+            scene.cycles.device = device
+            bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+            mat = plane.active_material
+            kinds = sorted({n.bl_idname for n in mat.node_tree.nodes if n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup")})
+            got[name] = [json.loads(mat["perturbed_brdf"])["backend"], kinds, scene.render.engine]
+        print(json.dumps(got))
+    """)
+    r = _last_json(out)
+    assert r["eevee"] == ["nodes", ["ShaderNodeGroup"], "BLENDER_EEVEE"]  # EEVEE stays EEVEE
+    assert r["gpu"] == ["nodes", ["ShaderNodeGroup"], "CYCLES"]
+    assert r["cpu"] == ["osl", ["ShaderNodeScript"], "CYCLES"]

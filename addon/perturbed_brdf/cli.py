@@ -50,6 +50,13 @@ def build_parser() -> argparse.ArgumentParser:
     verify_osl.add_arguments(p)
     p.set_defaults(func=verify_osl.run)
 
+    from .jobs import verify_nodes
+    p = sub.add_parser("verify-nodes", help="render the node-group material (SVM) and compare with the OSL shader",
+                       description=verify_nodes.__doc__.splitlines()[0], epilog=verify_nodes.EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    verify_nodes.add_arguments(p)
+    p.set_defaults(func=verify_nodes.run)
+
     from .jobs import bench_osl
     p = sub.add_parser("bench-osl", help="time every method x sine inside Cycles OSL, as ratios to classic",
                        description=bench_osl.__doc__.splitlines()[0], epilog=bench_osl.EPILOG,

@@ -51,17 +51,34 @@ def new_material(name: str) -> tuple[bpy.types.Material, bpy.types.NodeTree]:
     return mat, tree
 
 
-def osl_material(name: str, *, offset_image=None, normal_image=None, closest: bool = False,
-                 sockets: dict | None = None, links: dict | None = None,
-                 uv_map: str = "") -> tuple[bpy.types.Material, bpy.types.Node]:
-    """Image Texture(s) -> script node (internal, shader embedded) -> Emission output.
+BACKENDS = ("osl", "nodes")
+
+
+def osl_material(name: str, **kw) -> tuple[bpy.types.Material, bpy.types.Node]:
+    """The material with the OSL script node (internal, the shader text embedded)."""
+    return shader_material(name, backend="osl", **kw)
+
+
+def shader_material(name: str, *, backend: str = "osl", offset_image=None, normal_image=None,
+                    closest: bool = False, sockets: dict | None = None, links: dict | None = None,
+                    uv_map: str = "") -> tuple[bpy.types.Material, bpy.types.Node]:
+    """Image Texture(s) -> the shader node -> Emission output. ``backend``: ``osl`` (a script
+    node, internal, the shader embedded) or ``nodes`` (the ``Perturbed BRDF`` node group).
 
     ``sockets``: constant input values by socket name; ``links``: input name -> output socket
     of another node in the same tree (create those with ``tree = mat.node_tree`` afterwards
     via the returned node's ``id_data``), or a callable ``tree -> socket``.
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     mat, tree = new_material(name)
-    node = runtime.script_node(tree, osl_source.shader_source(), TEXT_NAME)
+    if backend == "osl":
+        node = runtime.script_node(tree, osl_source.shader_source(), TEXT_NAME)
+    else:
+        from . import node_group
+        node = tree.nodes.new("ShaderNodeGroup")
+        node.node_tree = node_group.get()
+        node.name = node.label = "Perturbed BRDF"
     node.location = (0, 0)
     out = tree.nodes.new("ShaderNodeOutputMaterial")
     out.location = (300, 0)
@@ -109,8 +126,9 @@ LAMP_TYPES = ("SUN", "POINT")
 
 
 def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | None,
-                     record: dict, name: str | None = None) -> tuple[bpy.types.Material, bpy.types.Node]:
-    """The OSL material on ``obj``'s active slot (appended when it has none)."""
+                     record: dict, name: str | None = None,
+                     backend: str = "osl") -> tuple[bpy.types.Material, bpy.types.Node]:
+    """The material (OSL or node group) on ``obj``'s active slot (appended when it has none)."""
     import json
     classic = settings.method == "classic"
     uv_map = obj.data.uv_layers.active.name
@@ -120,7 +138,8 @@ def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | 
         DiffuseColor=tuple(settings.diffuse_color), SpecularColor=tuple(settings.specular_color),
         LightVector=(0.3, -0.4, 0.866))
     kw = {"normal_image": settings.normal_image} if classic else {"offset_image": settings.map_image}
-    mat, node = osl_material(name or f"Perturbed BRDF {obj.name}", uv_map=uv_map, sockets=sockets, **kw)
+    mat, node = shader_material(name or f"Perturbed BRDF {obj.name}", backend=backend, uv_map=uv_map,
+                                sockets=sockets, **kw)
     node[ROLE] = "lamp"
     mat[RECORD] = json.dumps(record)
     if obj.material_slots:
@@ -161,11 +180,12 @@ def _clear_drivers(tree, node) -> None:
 
 def _copy_inputs(src, dst) -> None:
     tree = src.id_data
+    to = {s.identifier: s for s in dst.inputs}
     for s in src.inputs:
         if s.is_linked:
-            tree.links.new(s.links[0].from_socket, dst.inputs[s.identifier])
+            tree.links.new(s.links[0].from_socket, to[s.identifier])
         elif hasattr(s, "default_value"):
-            dst.inputs[s.identifier].default_value = s.default_value
+            to[s.identifier].default_value = s.default_value
 
 
 def wire_lights(mat: bpy.types.Material, lamps: list) -> list[str]:
@@ -187,10 +207,13 @@ def wire_lights(mat: bpy.types.Material, lamps: list) -> list[str]:
     for i, lamp in enumerate(lamps):
         if i == 0:
             node = base
+        elif base.bl_idname == "ShaderNodeGroup":
+            node = tree.nodes.new("ShaderNodeGroup")
+            node.node_tree = base.node_tree
+            _copy_inputs(base, node)
         else:
             node = tree.nodes.new("ShaderNodeScript")
             node.mode, node.script = "INTERNAL", base.script
-            node.bytecode, node.bytecode_hash = base.bytecode, base.bytecode_hash
             runtime.update_script(node)
             _copy_inputs(base, node)
             node.inputs["Ambient"].default_value = 0.0  # the ambient term is added once

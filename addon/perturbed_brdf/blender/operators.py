@@ -114,17 +114,32 @@ class PERTURBED_BRDF_OT_create_material(bpy.types.Operator):
             layout = None if classic else baking.map_layout(img)
             sine_g, sine_dg, why = choice.choose_sines(s.method, layout, s.exponent, s.budget,
                                                         s.sine_g, s.sine_dg)
-            engine_msg = self._engine_check(scene, s)
+            backend, backend_why = self._backend(scene, s)
+            engine_msg = self._engine_check(scene, s) if backend == "osl" else ""
         except choice.ChoiceError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        mat, _ = material.build_for_object(ob, s, sine_g=sine_g, sine_dg=sine_dg, layout=layout, record=why)
+        why.update(backend=backend, backend_reason=backend_why)
+        mat, _ = material.build_for_object(ob, s, sine_g=sine_g, sine_dg=sine_dg, layout=layout, record=why,
+                                           backend=backend)
         if engine_msg:
             self._switch(scene)
             self.report({"INFO"}, engine_msg)
+        if s.backend == choice.AUTO:
+            self.report({"INFO"}, f"backend {backend}: {backend_why}")
         self.report({"INFO"}, f"material {mat.name!r} on {ob.name!r}: {s.method}, sin g {sine_g}, "
                               f"sin dg {sine_dg} ({why.get('sine_g', '')})")
         return {"FINISHED"}
+
+    @staticmethod
+    def _backend(scene, s) -> tuple[str, str]:
+        if s.backend != choice.AUTO:
+            return s.backend, "chosen by the user"
+        if scene.render.engine == "BLENDER_EEVEE" or scene.render.engine.startswith("BLENDER_EEVEE"):
+            return "nodes", "the scene renders with EEVEE, which has no OSL"
+        if scene.render.engine == "CYCLES" and scene.cycles.device == "GPU":
+            return "nodes", "Cycles renders on the GPU, where OSL is unavailable or limited"
+        return "osl", "Cycles on the CPU (or another engine: switched to Cycles when allowed)"
 
     @staticmethod
     def _engine_check(scene, s) -> str:

@@ -43,6 +43,7 @@ def draw_material(layout, s) -> None:
     col.prop(s, "diffuse_color")
     col.prop(s, "specular_color")
     col.prop(s, "ambient")
+    col.prop(s, "backend")
     col.prop(s, "switch_engine")
     layout.operator("perturbed_brdf.create_material", icon="MATERIAL")
     layout.operator("perturbed_brdf.wire_lights", icon="LIGHT_SUN")

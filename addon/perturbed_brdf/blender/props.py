@@ -70,6 +70,10 @@ class PerturbedBRDFSettings(bpy.types.PropertyGroup):
     ambient: FloatProperty(name="Ambient", default=0.05, min=0.0, soft_max=1.0)
     pack_map: BoolProperty(name="Pack Maps", default=True,
                            description="Pack the maps into the .blend so it renders anywhere (a render farm)")
+    backend: EnumProperty(name="Backend", items=[
+        (AUTO, "Auto", "Nodes for EEVEE and GPU rendering, OSL for Cycles on the CPU"),
+        ("osl", "OSL", "The OSL script node (Cycles, CPU)"),
+        ("nodes", "Nodes", "The Perturbed BRDF node group (EEVEE, Cycles SVM, GPU)")], default=AUTO)
     switch_engine: BoolProperty(name="Switch to Cycles OSL", default=True,
                                 description="Switch the scene to Cycles with Open Shading Language when needed")
 

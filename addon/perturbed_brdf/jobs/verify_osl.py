@@ -80,7 +80,8 @@ def quick_pattern():
 
 
 def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: bool = False,
-           stem: str = "verify_osl", tol_abs: float = TOL_ABS, tol_per_n: float = TOL_PER_N) -> dict:
+           stem: str = "verify_osl", tol_abs: float = TOL_ABS, tol_per_n: float = TOL_PER_N,
+           extra=None) -> dict:
     """Render and compare; write ``out/<stem>.json`` and ``.md``; return the report."""
     from ..blender import runtime  # noqa: F401 - sets up bpy's paths before OpenImageIO loads
     import bpy
@@ -89,19 +90,28 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
 
     t0 = time.perf_counter()
     pat = patterns.build(exponents=tuple(exponents), **(quick_pattern() if quick else {}))
+    if backend not in ("osl", "nodes"):
+        raise ValueError(f"unknown backend {backend!r}")
     ps = pattern_scene.build(pat, osl=(backend == "osl"))
     links = {"LightVector": lambda tree: _light_node(tree, ps).outputs["Color"],
              "Exponent": lambda tree: _light_node(tree, ps).outputs["Alpha"]}
     mat_kw = {"Ambient": MATERIAL["ambient"], "Strength": MATERIAL["strength"],
               "DiffuseColor": MATERIAL["diffuse_color"], "SpecularColor": MATERIAL["specular_color"],
               "LightColor": MATERIAL["light_color"]}
-    if backend == "osl":
-        mat, node = material.osl_material("pb_verify", offset_image=ps.images["offset"],
-                                          normal_image=ps.images["normal"], closest=True,
-                                          sockets=mat_kw, links=links)
-    else:
-        raise ValueError(f"unknown backend {backend!r}")
-    ps.plane.data.materials.append(mat)
+    # The OSL material always; for "nodes" the node group too, compared against the OSL render
+    # (and, for the record, against the core).
+    built = {b: material.shader_material(f"pb_verify_{b}", backend=b, offset_image=ps.images["offset"],
+                                         normal_image=ps.images["normal"], closest=True,
+                                         sockets=mat_kw, links=links)
+             for b in dict.fromkeys(("osl", backend))}
+    mats = ps.plane.data.materials
+
+    def render_with(b: str) -> np.ndarray:
+        mats.clear()
+        mats.append(built[b][0])
+        ps.scene.cycles.shading_system = b == "osl"
+        return pattern_scene.sc.render(ps.scene)
+    mats.append(built[backend][0])
 
     rows: dict[tuple, dict] = {}
     renders = 0
@@ -115,22 +125,31 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
         idx = (r[valid], c[valid])
         expo = pat.exponent[idx]
         for method, sg, sdg in case_list(methods, sines):
-            for k, v in material.settings_to_sockets(method, sg, sdg).items():
-                material.set_input(node, k, v)
-            img = pattern_scene.sc.render(ps.scene)
+            for _, node in built.values():
+                for k, v in material.settings_to_sockets(method, sg, sdg).items():
+                    material.set_input(node, k, v)
+            got = render_with(backend)[valid]
             renders += 1
-            got = img[valid]
-            want = patterns.expected(pat, method, view=V, normal=N, bitangent_sign=bsign,
+            core = patterns.expected(pat, method, view=V, normal=N, bitangent_sign=bsign,
                                      sine_g=sg, sine_dg=sdg, texel_index=idx, **MATERIAL)
+            if backend == "osl":
+                want = core
+            else:
+                want = render_with("osl")[valid]
+                renders += 1
             err = np.abs(got.astype(np.float64) - want.astype(np.float64)).max(-1)
-            nan = ~np.all(np.isfinite(got), -1)
+            err_core = np.abs(got.astype(np.float64) - core.astype(np.float64)).max(-1)
+            nan = ~np.all(np.isfinite(got), -1) | ~np.all(np.isfinite(want), -1)
             for e in np.unique(expo):
                 m = expo == e
                 key = (method, sg, sdg, float(e))
                 row = rows.setdefault(key, {"method": method, "sine": sg, "sine_dg": sdg,
                                             "exponent": float(e), "max_abs_error": 0.0,
-                                            "nan_count": 0, "pixels": 0, "worst_view": None})
+                                            "nan_count": 0, "pixels": 0, "worst_view": None,
+                                            "max_abs_error_vs_core": 0.0})
                 em = np.where(nan[m], 0.0, err[m])
+                ec = np.where(nan[m], 0.0, err_core[m])
+                row["max_abs_error_vs_core"] = max(row["max_abs_error_vs_core"], float(ec.max()) if ec.size else 0.0)
                 worst = float(em.max()) if em.size else 0.0
                 if worst >= row["max_abs_error"]:
                     row["max_abs_error"], row["worst_view"] = worst, view
@@ -150,6 +169,7 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
         row["pass"] = bool(row["max_abs_error"] <= row["tolerance"] and row["nan_count"] == 0)
     report = {
         "backend": backend,
+        "reference": "the numpy core (float32)" if backend == "osl" else "the OSL shader's render",
         "cases": cases,
         "max_abs_error": max((c["max_abs_error"] for c in cases), default=0.0),
         "nan_count": sum(c["nan_count"] for c in cases),
@@ -170,6 +190,8 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
         "blender": bpy.app.version_string,
         "machine": {"cpu": platform.processor() or platform.machine(), "system": platform.platform()},
     }
+    if extra is not None:
+        report.update(extra())
     out.mkdir(parents=True, exist_ok=True)
     io_atomic.atomic_write_text(out / f"{stem}.json", json.dumps(report, indent=1))
     io_atomic.atomic_write_text(out / f"{stem}.md", to_markdown(report, stem))
@@ -190,7 +212,7 @@ def _light_node(tree, ps):
 
 
 def to_markdown(r: dict, stem: str) -> str:
-    lines = [f"# {stem}: {r['backend']} render against the numpy core",
+    lines = [f"# {stem}: {r['backend']} render against {r['reference']}",
              "",
              f"Blender {r['blender']}, {r['renders']} renders, views {', '.join(r['views'])}, "
              f"pattern {r['pattern']['width']}x{r['pattern']['height']} px, {r['seconds']} s. "
@@ -213,4 +235,7 @@ def to_markdown(r: dict, stem: str) -> str:
             lines.append(f"| {nm['mesh']} | {nm['tangent_sign']:g} | {nm['pixels']} | {nm['p50_deg']:.3g} | "
                          f"{nm['p99_deg']:.3g} | {nm['max_deg']:.3g} |")
         lines.append("")
+    if "eevee" in r or "gpu" in r:
+        from .verify_nodes import markdown_extra
+        lines += markdown_extra(r)
     return "\n".join(lines)
