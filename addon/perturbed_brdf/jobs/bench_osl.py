@@ -43,6 +43,7 @@ class Variant:
     layout: str | None = None  # "normal" for the classic normal map
     format: str | None = None
     repeat: int | None = None  # stress: evaluations per shading point
+    backend: str = "osl"  # "osl" (script node, OSL shading system) or "svm" (node group, SVM)
     times: list[float] = field(default_factory=list)
 
     @property
@@ -64,6 +65,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="map storage formats for the storage table (default all)")
     p.add_argument("--stress", type=int, default=33,
                    help="sine evaluations per shading point in the stress mode (default 33; 0 = off)")
+    p.add_argument("--no-svm", action="store_true",
+                   help="skip the node-group material on Cycles SVM (timed against OSL in the same run)")
     p.add_argument("--quick", action="store_true", help="tiny renders, one repeat (for tests)")
 
 
@@ -77,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         r = bench(Path(args.out), size=args.size, samples=args.samples, repeats=args.repeats,
                   threads=args.threads, map_size=args.map_size, methods=args.methods,
-                  sines=args.sines, formats=args.formats, stress=args.stress)
+                  sines=args.sines, formats=args.formats, stress=args.stress, svm=not args.no_svm)
     except (RuntimeError, OSError, ValueError) as e:
         print(f"bench-osl: {e}", file=sys.stderr)
         return 2
@@ -112,7 +115,7 @@ def make_maps(folder: Path, size: int, formats) -> dict[tuple[str, str], Path]:
     return maps
 
 
-def variants(methods, sines, formats, stress: int) -> list[Variant]:
+def variants(methods, sines, formats, stress: int, svm: bool = True) -> list[Variant]:
     out: list[Variant] = [Variant("constant", "constant")]
     main = "exr" if "exr" in formats else formats[0]
     for fmt in formats:
@@ -127,6 +130,19 @@ def variants(methods, sines, formats, stress: int) -> list[Variant]:
                 continue
             for s in (sines if fmt == main else ["exact"]):
                 out.append(Variant(f"{m}/{s} {fmt}", "method", m, s, s, LAYOUT_FOR[m], fmt))
+    if svm:  # the node group on SVM, main format: the same rows, timed in the same run
+        out.append(Variant("constant svm", "constant", backend="svm"))
+        for layout in ("normal", "cos", "cos_tilt", "cos_sin_tilt"):
+            out.append(Variant(f"fetch {layout} {main} svm", "fetch", layout=layout, format=main, backend="svm"))
+        if "classic" in methods:
+            out.append(Variant(f"classic {main} svm", "method", "classic", "exact", "exact", "normal", main, backend="svm"))
+        if "exact" in methods:
+            out.append(Variant(f"exact/map {main} svm", "method", "exact", "exact", "map", "cos_sin_tilt", main,
+                               backend="svm"))
+        for m in ("isotropic", "signed", "exact"):
+            if m in methods:
+                for s in (sines if m == "isotropic" else ["exact"]):
+                    out.append(Variant(f"{m}/{s} {main} svm", "method", m, s, s, LAYOUT_FOR[m], main, backend="svm"))
     if stress:
         for s in sines:
             for k in (1, stress):
@@ -143,7 +159,8 @@ def _material(v: Variant, images: dict):
         sockets = material.settings_to_sockets(v.method, v.sine, v.sine_dg,
                                                layout=v.layout if v.method != "classic" else "cos_sin_tilt",
                                                LightVector=LIGHT, Exponent=EXPONENT, TangentSign=1.0)
-        mat, _ = material.osl_material(v.name, sockets=sockets, **kw)
+        mat, _ = material.shader_material(v.name, backend="nodes" if v.backend == "svm" else "osl",
+                                          sockets=sockets, **kw)
         return mat
     mat, tree = material.new_material(v.name)
     out = tree.nodes.new("ShaderNodeOutputMaterial")
@@ -167,14 +184,14 @@ def _material(v: Variant, images: dict):
 
 
 def bench(out: Path, *, size: int, samples: int, repeats: int, threads: int, map_size: int,
-          methods, sines, formats, stress: int) -> dict:
+          methods, sines, formats, stress: int, svm: bool = True) -> dict:
     from ..blender import runtime  # noqa: F401 - bpy's OpenImageIO first
     import bpy
     from ..blender import scene as sc
     from ..core import io_atomic
 
     t0 = time.perf_counter()
-    vs = variants(methods, sines, formats, stress)
+    vs = variants(methods, sines, formats, stress, svm)
     with tempfile.TemporaryDirectory(prefix="pb_bench_") as tmp:
         maps = make_maps(Path(tmp), map_size, formats)
         scene = sc.reset()
@@ -202,6 +219,7 @@ def bench(out: Path, *, size: int, samples: int, repeats: int, threads: int, map
             for v in vs[k:] + vs[:k]:  # rotate the order between repeats
                 mesh.materials.clear()
                 mesh.materials.append(mats[v.name])
+                scene.cycles.shading_system = v.backend == "osl"
                 scene.cycles.samples = 1
                 bpy.ops.render.render()  # warm-up: shader compilation and sync
                 scene.cycles.samples = samples
@@ -246,12 +264,17 @@ def summarize(vs: list[Variant], formats, evals_per_pass: int) -> dict:
     by = {v.name: v for v in vs}
     rows = []
     for v in vs:
-        row = {"name": v.name, "kind": v.kind, "method": v.method, "sine": v.sine, "sine_dg": v.sine_dg,
-               "layout": v.layout, "format": v.format, "repeat": v.repeat,
+        row = {"name": v.name, "kind": v.kind, "backend": v.backend, "method": v.method, "sine": v.sine,
+               "sine_dg": v.sine_dg, "layout": v.layout, "format": v.format, "repeat": v.repeat,
                "times_s": [round(t, 4) for t in v.times], "median_s": v.median}
+        if v.kind in ("method", "fetch", "constant") and v.backend == "svm":
+            twin = by.get(v.name[:-len(" svm")])
+            if twin and twin.median > 0:
+                row["ratio_svm_to_osl"] = v.median / twin.median
         if v.kind == "method":
-            classic, fetch = by.get(f"classic {v.format}"), by.get(f"fetch {v.layout} {v.format}")
-            fetch_n = by.get(f"fetch normal {v.format}")
+            sfx = " svm" if v.backend == "svm" else ""
+            classic, fetch = by.get(f"classic {v.format}{sfx}"), by.get(f"fetch {v.layout} {v.format}{sfx}")
+            fetch_n = by.get(f"fetch normal {v.format}{sfx}")
             if classic:
                 row["ratio_to_classic"] = v.median / classic.median
             if classic and fetch and fetch_n:
@@ -286,13 +309,16 @@ def to_markdown(r: dict) -> str:
              "`ratio` is the median time over classic normal mapping's (same map format, same run); "
              "`net ratio` subtracts from each a material that only fetches the same map: the cost "
              "of the method's math over the cost of classic's math.", "",
-             "| variant | map | median s | ratio | net ratio |", "|---|---|---|---|---|"]
+             "Rows ending in `svm` are the node-group material on Cycles SVM (ratios to SVM's "
+             "classic; `svm/osl` is the time over the same row's OSL time).", "",
+             "| variant | map | median s | ratio | net ratio | svm/osl |", "|---|---|---|---|---|---|"]
     for v in r["variants"]:
         if v["kind"] in ("method", "fetch", "constant"):
             ratio = f"{v['ratio_to_classic']:.3f}" if "ratio_to_classic" in v else ""
             net = v.get("net_ratio_to_classic_math")
+            so = f"{v['ratio_svm_to_osl']:.3f}" if "ratio_svm_to_osl" in v else ""
             lines.append(f"| {v['name']} | {v['layout'] or ''} {v['format'] or ''} | {v['median_s']:.3f} | "
-                         f"{ratio} | {'' if net is None else f'{net:.2f}'} |")
+                         f"{ratio} | {'' if net is None else f'{net:.2f}'} | {so} |")
     if r["stress"]:
         k = r["stress_repeats"]
         lines += ["", f"## Sine cost inside OSL (stress: slope between {k[0]} and {k[1]} evaluations per shading point)", "",
