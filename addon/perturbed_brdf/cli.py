@@ -20,9 +20,12 @@ def _sine_report(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    """The main job. Until the comparison report exists it is the sine report."""
-    args.out = str(Path(args.out) / "sine")
-    return _sine_report(args)
+    """The main job: the comparison report on the built-in scenes (``compare`` with defaults)."""
+    from .jobs import compare
+    p = argparse.ArgumentParser()
+    compare.add_arguments(p)
+    cargs = p.parse_args(["--out", args.out] + (["--quick"] if args.quick else []))
+    return compare.run(cargs)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,9 +73,16 @@ def build_parser() -> argparse.ArgumentParser:
     build_extension.add_arguments(p)
     p.set_defaults(func=build_extension.run)
 
-    p = sub.add_parser("report", help="the main job (what ./run report runs)")
+    from .jobs import compare
+    p = sub.add_parser("compare", help="render the built-in scenes with every variant; speed against error",
+                       description=compare.__doc__.splitlines()[0], epilog=compare.EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    compare.add_arguments(p)
+    p.set_defaults(func=compare.run)
+
+    p = sub.add_parser("report", help="the main job (what ./run report runs): compare with its defaults")
     p.add_argument("--out", default="out", help="output folder (default: out)")
-    p.add_argument("--no-cost", action="store_true", help="skip the compiled cost benchmark")
+    p.add_argument("--quick", action="store_true", help="the quick comparison")
     p.set_defaults(func=_report)
     return ap
 

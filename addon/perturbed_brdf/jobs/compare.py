@@ -1,0 +1,176 @@
+"""``perturbed-brdf compare``: the built-in scenes rendered with every variant against classic
+normal mapping, speed against error. The project's main job (``./run report``).
+
+Two phases, each render in a worker process (bpy holds one scene per process; a crash is a
+result, not the end): quality renders in parallel (``--jobs``, one thread each), then timed
+renders one scene at a time with a fixed thread count, so the time ratios mean something.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+EPILOG = """\
+Writes DIR/report.html (opens from disk), DIR/report.md, DIR/results.json, DIR/speed_vs_error.png,
+and the images under DIR/images/. Exit 0 when the report was written (failed renders are in it),
+2 on bad arguments.
+"""
+DEFAULT_METHODS = ("isotropic", "signed", "exact")
+QUICK_SINES = ("exact", "cubic", "heron2", "cubic_u")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..core import scenes, sines
+    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--scene", nargs="+", default=list(scenes.SCENES), choices=list(scenes.SCENES), dest="scenes")
+    p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=DEFAULT_METHODS)
+    p.add_argument("--sines", nargs="+", default=None, choices=sines.SINE_NAMES,
+                   help="sine approximations (default: all; --quick: a few)")
+    p.add_argument("--exponents", nargs="+", type=float, default=None,
+                   help="Blinn-Phong exponents (default: each scene's own)")
+    p.add_argument("--repeats", type=int, default=None, help="timed renders per variant (default 3; --quick 1)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel quality renders (default: cores)")
+    p.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="threads of each timed render")
+    p.add_argument("--resolution", type=int, nargs=2, default=None, metavar=("W", "H"),
+                   help="render size (default 320 240; --quick 128 96)")
+    p.add_argument("--samples", type=int, default=None, help="samples per pixel (default 16; --quick 4)")
+    p.add_argument("--budget", type=float, default=0.5 / 255, help="the auto choice's error budget")
+    p.add_argument("--quick", action="store_true", help="small and fast (what the tests run)")
+
+
+def plan(methods, sines) -> list[dict]:
+    """The variants of every scene and exponent, reference first."""
+    out = [{"name": "classic", "method": "classic", "sine_g": "exact", "sine_dg": "exact", "role": "reference"},
+           {"name": "native", "method": "native", "sine_g": "", "sine_dg": "", "role": "context"}]
+    for m in methods:
+        for s in sines:
+            out.append({"name": f"{m}/{s}", "method": m, "sine_g": s, "sine_dg": s, "role": "variant"})
+        if m == "exact":
+            out.append({"name": "exact/map", "method": "exact", "sine_g": "exact", "sine_dg": "map", "role": "variant"})
+    return out
+
+
+class Progress:
+    """One status line with an ETA for all workers together."""
+
+    def __init__(self, total: int, label: str):
+        self.total, self.label, self.done = max(1, total), label, 0
+        self.t0 = time.perf_counter()
+        self.lock = threading.Lock()
+
+    def step(self, n: int = 1) -> None:
+        with self.lock:
+            self.done += n
+            el = time.perf_counter() - self.t0
+            eta = el / self.done * (self.total - self.done) if self.done else 0
+            print(f"\rcompare: {self.label} {self.done}/{self.total} renders, "
+                  f"{el:4.0f} s, ETA {eta:4.0f} s ", end="", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        print(file=sys.stderr)
+
+
+def _worker(task: dict, progress: Progress) -> dict:
+    """Run one worker process; a crash marks its unfinished variants as failed."""
+    tf = Path(task["result"]).with_suffix(".task.json")
+    tf.write_text(json.dumps(task))
+    p = subprocess.Popen([sys.executable, "-m", "perturbed_brdf.jobs.compare_worker", str(tf)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err_lines: list[str] = []
+    t = threading.Thread(target=lambda: err_lines.extend(p.stderr), daemon=True)
+    t.start()
+    last = 0
+    for line in p.stdout:
+        if line.startswith("PROGRESS "):
+            done = int(line.split()[1])
+            progress.step(done - last)
+            last = done
+    rc = p.wait()
+    t.join(timeout=5)
+    res = Path(task["result"])
+    if rc == 0 and res.is_file():
+        return json.loads(res.read_text())
+    why = f"worker exited with status {rc}: " + "".join(err_lines[-5:]).strip()[-500:]
+    return {f"{e:g}/{v['name']}": {"status": "error", "error": why}
+            for e in task["exponents"] for v in task["variants"]}
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..core import sines as sines_mod
+    q = args.quick
+    sines = args.sines or (list(QUICK_SINES) if q else list(sines_mod.SINE_NAMES))
+    repeats = args.repeats or (1 if q else 3)
+    res = tuple(args.resolution or ((128, 96) if q else (320, 240)))
+    samples = args.samples or (4 if q else 16)
+    for name, v in (("repeats", repeats), ("jobs", args.jobs), ("threads", args.threads), ("samples", samples)):
+        if v < 1:
+            print(f"compare: --{name} must be at least 1", file=sys.stderr)
+            return 2
+    if min(res) < 8:
+        print("compare: --resolution must be at least 8 8", file=sys.stderr)
+        return 2
+    try:
+        report = compare(Path(args.out), scene_names=args.scenes, methods=args.methods, sines=sines,
+                         exponents=args.exponents, repeats=repeats, jobs=args.jobs, threads=args.threads,
+                         resolution=res, samples=samples, budget=args.budget, quick=q)
+    except (OSError, ValueError, RuntimeError) as e:
+        print(f"compare: {e}", file=sys.stderr)
+        return 2
+    failed = sum(1 for s in report["scenes"] for x in s["exponents"] for v in x["variants"] if v["status"] != "ok")
+    print(f"compare: report written to {args.out}/report.html (+ report.md, results.json, speed_vs_error.png) "
+          f"in {report['durations']['total_s']:.0f} s" + (f"; {failed} renders failed" if failed else ""))
+    return 0
+
+
+def compare(out: Path, *, scene_names, methods, sines, exponents, repeats: int, jobs: int, threads: int,
+            resolution, samples: int, budget: float, quick: bool) -> dict:
+    from concurrent.futures import ThreadPoolExecutor
+    from ..core import scenes
+    from ..reports import compare_report
+
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    variants = plan(methods, sines)
+    specs = [scenes.SCENES[n] for n in scene_names]
+    exps = {s.name: list(exponents) if exponents else list(s.exponents[:1] if quick else s.exponents) for s in specs}
+    map_size = 128 if quick else None
+    with tempfile.TemporaryDirectory(prefix="pb_compare_") as tmp:
+        tmp = Path(tmp)
+        renders = out / "renders"
+        renders.mkdir(exist_ok=True)
+
+        def task(spec, mode, thr):
+            return {"scene": spec.name, "mode": mode, "exponents": exps[spec.name], "variants": variants,
+                    "out": str(renders / spec.name), "work": str(tmp / spec.name), "resolution": list(resolution),
+                    "samples": samples, "threads": thr, "repeats": repeats, "map_size": map_size,
+                    "result": str(tmp / f"{spec.name}_{mode}.json")}
+        for s in specs:
+            (renders / s.name).mkdir(exist_ok=True)
+        n_quality = sum(len(exps[s.name]) * len(variants) for s in specs)
+        pg = Progress(n_quality, "quality renders")
+        with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
+            quality = dict(zip([s.name for s in specs],
+                               ex.map(lambda s: _worker(task(s, "quality", 1), pg), specs)))
+        pg.close()
+        t1 = time.perf_counter()
+        pg = Progress(n_quality * repeats, "timed renders")
+        timing = {s.name: _worker(task(s, "timing", threads), pg) for s in specs}  # one at a time
+        pg.close()
+        t2 = time.perf_counter()
+    report = compare_report.build(out, specs, exps, variants, quality, timing, budget=budget,
+                                  settings={"resolution": list(resolution), "samples": samples, "repeats": repeats,
+                                            "threads": threads, "jobs": jobs, "quick": quick,
+                                            "methods": list(methods), "sines": list(sines),
+                                            "budget": budget, "statistic": "median", "order": "interleaved, rotated each repeat",
+                                            "shading_system": "OSL", "device": "CPU"})
+    report["durations"] = {"quality_s": round(t1 - t0, 1), "timing_s": round(t2 - t1, 1),
+                           "report_s": round(time.perf_counter() - t2, 1), "total_s": round(time.perf_counter() - t0, 1)}
+    compare_report.write(out, report)
+    return report

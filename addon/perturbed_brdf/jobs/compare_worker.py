@@ -1,0 +1,84 @@
+"""One comparison worker: builds one scene in its own bpy process and renders its variants.
+
+``python -m perturbed_brdf.jobs.compare_worker TASK.json`` (started by ``compare``). Modes:
+``quality`` renders each variant once to EXR; ``timing`` renders each variant ``repeats``
+times, order rotated per repeat, each timed render after an untimed 1-sample warm-up. A failed
+variant is recorded with its error; the others go on. Progress lines: ``PROGRESS done total``.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+import traceback
+from pathlib import Path
+
+
+def main(task_file: str) -> int:
+    task = json.loads(Path(task_file).read_text())
+    from ..blender import runtime  # noqa: F401 - bpy's paths first
+    import bpy
+    from ..blender import scene_build as sb
+    from ..core import scenes
+    from ..core.io_atomic import atomic_write_text
+
+    spec = scenes.SCENES[task["scene"]]
+    out = Path(task["out"])
+    results: dict[str, dict] = {}
+    h = sb.build(spec, Path(task["work"]), resolution=tuple(task["resolution"]), samples=task["samples"],
+                 threads=task["threads"], map_size=task.get("map_size"))
+    mats = {}
+    for e in task["exponents"]:
+        for v in task["variants"]:
+            key = f"{e:g}/{v['name']}"
+            try:
+                if v["method"] == "native":
+                    mats[key] = (sb.add_native(h, key, e), True)
+                else:
+                    mats[key] = (sb.add_variant(h, key, v["method"], v["sine_g"], v["sine_dg"], e), False)
+                results[key] = {"status": "ok"}
+            except Exception as ex:  # noqa: BLE001 - one variant's failure is a result, not the end
+                results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
+    keys = [k for k in mats]
+    scene = h["scene"]
+    total = len(keys) * (task["repeats"] if task["mode"] == "timing" else 1)
+    done = 0
+    if task["mode"] == "quality":
+        for key in keys:
+            try:
+                sb.use(h, *mats[key])
+                path = out / f"{key.replace('/', '__')}.exr"
+                scene.render.filepath = str(path)
+                bpy.ops.render.render(write_still=True)
+                results[key]["path"] = str(path)
+            except Exception as ex:  # noqa: BLE001
+                results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}",
+                                "trace": traceback.format_exc(limit=3)}
+            done += 1
+            print(f"PROGRESS {done} {total}", flush=True)
+    else:
+        samples = scene.cycles.samples
+        for rep in range(task["repeats"]):
+            k = rep * max(1, len(keys) // max(1, task["repeats"]))
+            for key in keys[k:] + keys[:k]:
+                if results[key]["status"] != "ok":
+                    done += 1
+                    continue
+                try:
+                    sb.use(h, *mats[key])
+                    scene.cycles.samples = 1
+                    bpy.ops.render.render()  # warm-up: shader compilation and sync
+                    scene.cycles.samples = samples
+                    t = time.perf_counter()
+                    bpy.ops.render.render()
+                    results[key].setdefault("times_s", []).append(time.perf_counter() - t)
+                except Exception as ex:  # noqa: BLE001
+                    results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
+                done += 1
+                print(f"PROGRESS {done} {total}", flush=True)
+    atomic_write_text(Path(task["result"]), json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))

@@ -1,0 +1,281 @@
+"""The comparison report: metrics per variant, the Pareto front, the auto choice, and the
+report files (HTML with the image grid, Markdown, JSON, the speed-against-error plot)."""
+from __future__ import annotations
+
+import html
+import json
+import math
+import platform
+import statistics
+from pathlib import Path
+
+import numpy as np
+
+from ..core import accuracy, choice, imageio, metrics
+from ..core.io_atomic import atomic_save_figure, atomic_write_text
+
+AMPLIFY = 10.0  # difference heat maps show |variant - reference| x this, in display units
+ERROR_KEY = "rmse"  # the error axis of the Pareto front and the plot
+
+
+def _machine() -> dict:
+    from ..jobs.bench_osl import machine
+    return machine()
+
+
+def _versions() -> dict:
+    import numpy
+    v = {"python": platform.python_version(), "numpy": numpy.__version__}
+    try:
+        import importlib.metadata as md
+        for pkg in ("bpy", "OpenImageIO", "flip-evaluator", "matplotlib"):
+            v[pkg] = md.version(pkg)
+    except Exception:  # noqa: BLE001 - versions are informative
+        pass
+    return v
+
+
+def _png(path: Path, display: np.ndarray) -> None:
+    imageio.write_image(path, np.asarray(display, np.float32), fmt="png8")
+
+
+def _heat(diff: np.ndarray) -> np.ndarray:
+    import matplotlib
+    cmap = matplotlib.colormaps["magma"]
+    return cmap(np.clip(diff, 0, 1))[..., :3]
+
+
+def pareto(points: list[tuple[float, float]]) -> list[bool]:
+    return accuracy.pareto_front(points)
+
+
+def build(out: Path, specs, exps, variants, quality, timing, *, budget: float, settings: dict) -> dict:
+    img_dir = out / "images"
+    img_dir.mkdir(exist_ok=True)
+    scenes_out = []
+    for spec in specs:
+        q, t = quality[spec.name], timing[spec.name]
+        ex_out = []
+        for e in exps[spec.name]:
+            def rec(v):
+                key = f"{e:g}/{v['name']}"
+                r = dict(q.get(key, {"status": "error", "error": "not rendered"}))
+                tt = t.get(key, {})
+                row = {"name": v["name"], "method": v["method"], "sine_g": v["sine_g"], "sine_dg": v["sine_dg"],
+                       "role": v["role"], "status": r.get("status"), "error": r.get("error"),
+                       "times_s": [round(x, 4) for x in tt.get("times_s", [])]}
+                if tt.get("status") == "error" and row["status"] == "ok":
+                    row["status"], row["error"] = "error", tt.get("error")
+                row["median_s"] = statistics.median(row["times_s"]) if row["times_s"] else None
+                return row, r.get("path")
+            rows = [rec(v) for v in variants]
+            ref_row, ref_path = rows[0]
+            ref = imageio.read_image(ref_path)[0][..., :3] if ref_row["status"] == "ok" and ref_path else None
+            stem = f"{spec.name}_n{e:g}"
+            if ref is not None:
+                _png(img_dir / f"{stem}_reference.png", metrics.to_display(ref))
+                ref_row["image"] = f"images/{stem}_reference.png"
+            for row, path in rows:
+                if row["median_s"] and ref_row["median_s"]:
+                    row["ratio_to_reference"] = row["median_s"] / ref_row["median_s"]
+                if row is ref_row or row["status"] != "ok" or ref is None or not path:
+                    continue
+                img = imageio.read_image(path)[0][..., :3]
+                m = metrics.all_metrics(ref, img)
+                row.update(m)
+                safe = row["name"].replace("/", "_")
+                _png(img_dir / f"{stem}_{safe}.png", metrics.to_display(img))
+                d = np.abs(metrics.to_display(img) - metrics.to_display(ref)).max(-1) * AMPLIFY
+                _png(img_dir / f"{stem}_{safe}_diff.png", _heat(d))
+                row["image"], row["diff_image"] = f"images/{stem}_{safe}.png", f"images/{stem}_{safe}_diff.png"
+            cand = [r for r, _ in rows if r["role"] == "variant" and r["status"] == "ok"
+                    and r.get("ratio_to_reference") is not None and ERROR_KEY in r]
+            front = pareto([(r["ratio_to_reference"], r[ERROR_KEY]) for r in cand])
+            for r, f in zip(cand, front):
+                r["pareto"] = bool(f)
+            auto = {}
+            for m in {r["method"] for r, _ in rows if r["role"] == "variant"}:
+                layout = "cos_sin_tilt" if m == "exact" else ("cos" if m == "isotropic" else "cos_tilt")
+                g, dg, _ = choice.choose_sines(m, layout, e, budget)
+                name = f"{m}/{dg if m == 'exact' else g}"
+                if m == "exact" and dg == "map":
+                    name = "exact/map"
+                auto[m] = name
+            for r, _ in rows:
+                r["auto"] = r["name"] in auto.values()
+            identical = [r for r in cand if r["share_8bit_differs"] == 0.0]
+            cheapest = min(identical, key=lambda r: r["ratio_to_reference"]) if identical else None
+            ex_out.append({"exponent": e, "reference": ref_row, "variants": [r for r, _ in rows[1:]],
+                           "auto": auto, "cheapest_identical": cheapest["name"] if cheapest else None,
+                           "auto_on_front": {m: any(r.get("pareto") for r in cand if r["name"] == n)
+                                             for m, n in auto.items()}})
+        scenes_out.append({"name": spec.name, "title": spec.title, "notes": spec.notes, "exponents": ex_out})
+    return {"scenes": scenes_out, "settings": settings, "machine": _machine(), "versions": _versions(),
+            "metrics": {"error_axis": ERROR_KEY, "rmse_psnr_max_abs": "linear RGB, PSNR peak 1",
+                        "flip_mean": "LDR FLIP (flip-evaluator) of the sRGB display images",
+                        "share_8bit_differs": "share of pixels whose 8-bit display value differs",
+                        "heat_map_amplification": AMPLIFY, "budget": settings.get("budget")},
+            }
+
+
+def _fmt(x, spec=".3g"):
+    if x is None:
+        return "—"
+    return format(x, spec)
+
+
+def headline(report: dict) -> str:
+    """The README's headline table: per scene x exponent, the reference, the paper's isotropic
+    method with its best sine, exact, and the cheapest 8-bit-identical variant."""
+    lines = ["| scene | n | variant | time / classic | RMSE | PSNR dB | mean FLIP | 8-bit px differ |",
+             "|---|---|---|---|---|---|---|---|"]
+    for s in report["scenes"]:
+        for x in s["exponents"]:
+            by = {v["name"]: v for v in x["variants"]}
+            pick = []
+            iso = [v for v in x["variants"] if v["method"] == "isotropic" and v["status"] == "ok" and "rmse" in v]
+            if iso:
+                pick.append(min(iso, key=lambda v: v["rmse"])["name"])
+            for n in ("exact/map", x.get("cheapest_identical"), "native"):
+                if n and n in by and n not in pick:
+                    pick.append(n)
+            for n in pick:
+                v = by[n]
+                tag = " (cheapest identical)" if n == x.get("cheapest_identical") else ""
+                lines.append(f"| {s['name']} | {x['exponent']:g} | {n}{tag} | {_fmt(v.get('ratio_to_reference'), '.2f')} | "
+                             f"{_fmt(v.get('rmse'))} | {_fmt(v.get('psnr_db'), '.1f')} | {_fmt(v.get('flip_mean'))} | "
+                             f"{_fmt(v.get('share_8bit_differs'), '.1%') if v.get('share_8bit_differs') is not None else '—'} |")
+    return "\n".join(lines)
+
+
+def to_markdown(r: dict) -> str:
+    st = r["settings"]
+    lines = ["# Speed against error: angle-perturbed BRDF vs classic normal mapping", "",
+             f"{r['machine']['cpu']}, {st['threads']} threads for timed renders; {st['resolution'][0]}x{st['resolution'][1]} px, "
+             f"{st['samples']} spp, Cycles OSL (CPU); median of {st['repeats']} interleaved repeats. "
+             f"Durations: {r.get('durations', {})}.", "",
+             "Errors against the classic normal-mapping render (same lamp, camera and samples): RMSE, PSNR (peak 1) "
+             "and max abs on linear RGB; mean FLIP and the share of pixels whose 8-bit value differs on the "
+             "display image. `native` is Blender's Principled BSDF + Normal Map node with the real lamp "
+             "(context only: a different BRDF).", "", "## Headline", "", headline(r), ""]
+    for s in r["scenes"]:
+        for x in s["exponents"]:
+            lines += [f"## {s['title']} — n = {x['exponent']:g}", "",
+                      f"Reference time {_fmt(x['reference'].get('median_s'), '.3f')} s. Auto picks: "
+                      + ", ".join(f"{m} → `{n}` ({'on' if x['auto_on_front'].get(m) else 'off'} the front)"
+                                  for m, n in sorted(x["auto"].items())) + ". Cheapest 8-bit-identical: "
+                      + (f"`{x['cheapest_identical']}`" if x["cheapest_identical"] else "**none of the angle methods**") + ".",
+                      "", "| variant | status | time / classic | RMSE | PSNR dB | max abs | mean FLIP | 8-bit differ | front | auto |",
+                      "|---|---|---|---|---|---|---|---|---|---|"]
+            for v in x["variants"]:
+                lines.append(f"| {v['name']} | {v['status']} | {_fmt(v.get('ratio_to_reference'), '.3f')} | {_fmt(v.get('rmse'))} | "
+                             f"{_fmt(v.get('psnr_db'), '.1f')} | {_fmt(v.get('max_abs'))} | {_fmt(v.get('flip_mean'))} | "
+                             f"{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'} | "
+                             f"{'yes' if v.get('pareto') else ''} | {'yes' if v.get('auto') else ''} |")
+            lines.append("")
+    return "\n".join(lines)
+
+
+def plot(r: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    exps = sorted({x["exponent"] for s in r["scenes"] for x in s["exponents"]})
+    fig, axes = plt.subplots(1, len(exps), figsize=(5.2 * len(exps), 4.2), squeeze=False)
+    colors = dict(zip([s["name"] for s in r["scenes"]], ["tab:blue", "tab:orange", "tab:green", "tab:red"]))
+    for ax, e in zip(axes[0], exps):
+        for s in r["scenes"]:
+            for x in s["exponents"]:
+                if x["exponent"] != e:
+                    continue
+                pts = [v for v in x["variants"] if v.get("ratio_to_reference") and v.get(ERROR_KEY) is not None
+                       and v["role"] == "variant"]
+                if not pts:
+                    continue
+                xs = [max(v[ERROR_KEY], 1e-7) for v in pts]
+                ys = [v["ratio_to_reference"] for v in pts]
+                ax.scatter(xs, ys, s=14, color=colors[s["name"]], alpha=0.7, label=s["name"])
+                front = sorted([(max(v[ERROR_KEY], 1e-7), v["ratio_to_reference"]) for v in pts if v.get("pareto")])
+                if front:
+                    ax.plot(*zip(*front), "-o", color=colors[s["name"]], ms=5, mfc="none")
+        ax.axhline(1.0, color="grey", lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_xlabel("RMSE against classic normal mapping (linear)")
+        ax.set_ylabel("render time / classic (same run)")
+        ax.set_title(f"n = {e:g} (rings: Pareto front)")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    atomic_save_figure(fig, path)
+    plt.close(fig)
+
+
+def to_html(r: dict) -> str:
+    e = html.escape
+    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>perturbed_brdf: speed against error</title>",
+             "<style>body{font-family:sans-serif;margin:1.5em;max-width:1400px}table{border-collapse:collapse;font-size:13px}"
+             "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}td:first-child{text-align:left}"
+             ".grid{display:grid;grid-template-columns:repeat(3,auto);gap:6px;align-items:start}"
+             ".grid img{width:100%;max-width:400px;image-rendering:pixelated}.cap{font-size:12px}</style></head><body>",
+             "<h1>Angle-perturbed BRDF against classic normal mapping</h1>",
+             f"<p>{e(r['machine']['cpu'])}; {r['settings']['resolution'][0]}x{r['settings']['resolution'][1]} px, "
+             f"{r['settings']['samples']} spp; timings: median of {r['settings']['repeats']} interleaved repeats, "
+             f"{r['settings']['threads']} threads. Difference heat maps: |variant − reference| × {AMPLIFY:g} in display units.</p>",
+             "<h2>Speed against error</h2><img id='plot' src='speed_vs_error.png' alt='speed against error' style='max-width:100%'>",
+             "<h2>Headline</h2>", _md_table_html(headline(r))]
+    for s in r["scenes"]:
+        for x in s["exponents"]:
+            parts.append(f"<h2>{e(s['title'])} — n = {x['exponent']:g}</h2>")
+            cheap = x["cheapest_identical"]
+            parts.append("<p>Auto: " + ", ".join(f"{e(m)} → <code>{e(n)}</code>" for m, n in sorted(x["auto"].items()))
+                         + ". Cheapest 8-bit-identical: " + (f"<code>{e(cheap)}</code>" if cheap else
+                                                           "<b>none of the angle methods</b>") + ".</p>")
+            show = [v for v in x["variants"] if v.get("image") and (v.get("pareto") or v.get("auto") or v["name"] in ("native",))]
+            parts.append("<div class='grid'>")
+            for v in show:
+                ref = x["reference"].get("image", "")
+                parts.append(f"<div><img src='{e(ref)}' alt='reference'><div class='cap'>classic (reference)</div></div>"
+                             f"<div><img src='{e(v['image'])}' alt='{e(v['name'])}'><div class='cap'>{e(v['name'])}"
+                             f" — PSNR {_fmt(v.get('psnr_db'), '.1f')} dB, time ×{_fmt(v.get('ratio_to_reference'), '.2f')}</div></div>"
+                             f"<div><img src='{e(v.get('diff_image', ''))}' alt='difference'><div class='cap'>difference ×{AMPLIFY:g}</div></div>")
+            parts.append("</div><details><summary>all variants</summary><table><tr><th>variant</th><th>status</th>"
+                         "<th>time/classic</th><th>RMSE</th><th>PSNR</th><th>max abs</th><th>FLIP</th><th>8-bit differ</th>"
+                         "<th>front</th><th>auto</th></tr>")
+            for v in x["variants"]:
+                parts.append(f"<tr><td>{e(v['name'])}</td><td>{e(str(v['status']))}</td><td>{_fmt(v.get('ratio_to_reference'), '.3f')}</td>"
+                             f"<td>{_fmt(v.get('rmse'))}</td><td>{_fmt(v.get('psnr_db'), '.1f')}</td><td>{_fmt(v.get('max_abs'))}</td>"
+                             f"<td>{_fmt(v.get('flip_mean'))}</td><td>{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'}</td>"
+                             f"<td>{'yes' if v.get('pareto') else ''}</td><td>{'yes' if v.get('auto') else ''}</td></tr>")
+            parts.append("</table></details>")
+    parts.append("<script>document.addEventListener('DOMContentLoaded',function(){var im=document.images,ok=0,n=im.length,"
+                 "c=function(){ok=0;for(var i=0;i<n;i++){if(im[i].complete&&im[i].naturalWidth>0)ok++;}"
+                 "document.body.setAttribute('data-images',ok+'/'+n);};for(var i=0;i<n;i++){im[i].addEventListener('load',c);"
+                 "im[i].addEventListener('error',c);}c();});</script>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def _md_table_html(md: str) -> str:
+    rows = [r.strip().strip("|").split("|") for r in md.splitlines() if r.strip() and not r.startswith("|---")]
+    out = ["<table>"]
+    for i, cells in enumerate(rows):
+        tag = "th" if i == 0 else "td"
+        out.append("<tr>" + "".join(f"<{tag}>{html.escape(c.strip())}</{tag}>" for c in cells) + "</tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def _clean(o):
+    if isinstance(o, float) and (math.isnan(o) or math.isinf(o)):
+        return None
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_clean(v) for v in o]
+    return o
+
+
+def write(out: Path, r: dict) -> None:
+    plot(r, out / "speed_vs_error.png")
+    atomic_write_text(out / "results.json", json.dumps(_clean(r), indent=1))
+    atomic_write_text(out / "report.md", to_markdown(r))
+    atomic_write_text(out / "report.html", to_html(r))

@@ -1,0 +1,96 @@
+"""The comparison report (quick): structure, numbers consistent with the saved images, the
+auto choice and the Pareto front marked, and the page in a real headless browser."""
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from perturbed_brdf.core import accuracy, imageio, scenes
+
+
+def srgb8(linear):
+    """8-bit sRGB display values, written out independently of core.metrics."""
+    x = np.clip(linear.astype(np.float64), 0, 1)
+    v = np.where(x <= 0.0031308, x * 12.92, 1.055 * x ** (1 / 2.4) - 0.055)
+    return np.round(v * 255)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare")
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--out", str(out), "--quick"],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_report_files_and_structure(report):
+    out, r = report
+    for f in ("report.html", "report.md", "results.json", "speed_vs_error.png"):
+        assert (out / f).is_file() and (out / f).stat().st_size > 0
+    assert [s["name"] for s in r["scenes"]] == list(scenes.SCENES)
+    assert r["settings"]["quick"] and r["machine"]["cpu"] and r["versions"]["bpy"] == "5.0.1"
+    for s in r["scenes"]:
+        for x in s["exponents"]:
+            assert x["reference"]["status"] == "ok" and x["reference"]["median_s"] > 0
+            names = [v["name"] for v in x["variants"]]
+            assert "native" in names and "exact/map" in names and "isotropic/heron2" in names
+            for v in x["variants"]:
+                assert v["status"] == "ok", v
+                assert len(v["times_s"]) == r["settings"]["repeats"]
+                assert abs(v["ratio_to_reference"] - v["median_s"] / x["reference"]["median_s"]) < 1e-9
+                assert (out / v["image"]).is_file() and (out / v["diff_image"]).is_file()
+
+
+def test_metrics_recomputed_from_the_saved_renders_match(report):
+    out, r = report
+    for s in r["scenes"]:
+        x = s["exponents"][0]
+        ref = imageio.read_image(out / "renders" / s["name"] / f"{x['exponent']:g}__classic.exr")[0][..., :3]
+        for v in x["variants"]:
+            img = imageio.read_image(out / "renders" / s["name"] / f"{x['exponent']:g}__{v['name'].replace('/', '__')}.exr")[0][..., :3]
+            d = img.astype(np.float64) - ref
+            rmse = math.sqrt(float(np.mean(d * d)))
+            assert abs(rmse - v["rmse"]) <= 1e-9 * max(1, rmse)
+            psnr = None if rmse == 0 else 20 * math.log10(1 / rmse)
+            assert (psnr is None and v["psnr_db"] is None) or abs(psnr - v["psnr_db"]) < 1e-9
+            assert abs(np.abs(d).max() - v["max_abs"]) < 1e-12
+            share = np.mean(np.any(srgb8(img) != srgb8(ref), -1))
+            assert abs(share - v["share_8bit_differs"]) < 1e-12
+        # the paper's isotropic method is visibly different on relief this strong, and the exact
+        # method is closer to the reference than any isotropic variant (it equals classic per
+        # texel; what remains is texture filtering, which averages different quantities)
+        iso = [v for v in x["variants"] if v["method"] == "isotropic"]
+        assert min(v["share_8bit_differs"] for v in iso) > 0.0
+        exact = next(v for v in x["variants"] if v["name"] == "exact/map")
+        assert exact["rmse"] < min(v["rmse"] for v in iso)
+
+
+def test_pareto_auto_and_cheapest_identical_are_consistent(report):
+    _, r = report
+    for s in r["scenes"]:
+        for x in s["exponents"]:
+            cand = [v for v in x["variants"] if v["role"] == "variant"]
+            front = accuracy.pareto_front([(v["ratio_to_reference"], v["rmse"]) for v in cand])
+            assert [bool(v.get("pareto")) for v in cand] == front
+            assert set(x["auto"]) == {"isotropic", "signed", "exact"} and x["auto"]["exact"] == "exact/map"
+            for m, n in x["auto"].items():
+                assert next(v for v in cand if v["name"] == n)["auto"]
+            ident = [v for v in cand if v["share_8bit_differs"] == 0]
+            if ident:
+                assert x["cheapest_identical"] == min(ident, key=lambda v: v["ratio_to_reference"])["name"]
+            else:
+                assert x["cheapest_identical"] is None
+
+
+def test_page_loads_in_headless_chromium_with_every_image(report, tmp_path):
+    out, _ = report
+    shot = tmp_path / "page.png"
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "check_report_page.py"), str(out / "report.html"),
+                        "--screenshot", str(shot)], capture_output=True, text=True, timeout=400)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert shot.stat().st_size > 10_000
