@@ -153,8 +153,12 @@ def test_bench_osl_quick_report_is_consistent(tmp_path):
     for v in r["variants"]:
         assert len(v["times_s"]) == r["settings"]["repeats"]
         if v["kind"] == "method":
-            c = by[f"classic {v['format']}"]["median_s"]
+            sfx = " svm" if v["backend"] == "svm" else ""
+            c = by[f"classic {v['format']}{sfx}"]["median_s"]
             assert abs(v["ratio_to_classic"] - v["median_s"] / c) < 1e-9
+        if v["backend"] == "svm" and v["kind"] != "stress":
+            twin = by[v["name"][:-len(" svm")]]
+            assert abs(v["ratio_svm_to_osl"] - v["median_s"] / twin["median_s"]) < 1e-9
     assert {x["sine"] for x in r["stress"]} == {"exact", "heron2"} and r["stress_repeats"] == [1, 5]
     assert {"isotropic/heron2 exr", "signed/heron2 exr", "exact/heron2 exr", "exact/map png8"} <= set(by)
     assert "ratio to exact" in (tmp_path / "bench_osl.md").read_text()
