@@ -94,3 +94,22 @@ def test_page_loads_in_headless_chromium_with_every_image(report, tmp_path):
                         "--screenshot", str(shot)], capture_output=True, text=True, timeout=400)
     assert p.returncode == 0, p.stdout + p.stderr
     assert shot.stat().st_size > 10_000
+
+
+def test_user_map_adds_a_scene_and_bad_arguments_are_refused(tmp_path):
+    h = tmp_path / "h.png"
+    y, x = np.mgrid[0:64, 0:64] / 64
+    imageio.write_image(h, (0.5 + 0.4 * np.sin(12 * x) * np.sin(9 * y)).astype(np.float32), fmt="png16")
+    cmd = [sys.executable, "-m", "perturbed_brdf.cli", "compare", "--quick", "--scene", "disk", "--methods", "exact",
+           "--sines", "exact", "--out", str(tmp_path / "r")]
+    p = subprocess.run(cmd + ["--height", str(h)], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
+    r = json.loads((tmp_path / "r" / "results.json").read_text())
+    assert [s["name"] for s in r["scenes"]] == ["disk", "user"]
+    user = r["scenes"][1]["exponents"][0]
+    assert all(v["status"] == "ok" for v in user["variants"]) and user["reference"]["status"] == "ok"
+    for extra, words in ((["--height", str(tmp_path / "missing.png")], "not found"),
+                         (["--height", str(h), "--normal", str(h)], "not both"),
+                         (["--repeats", "0"], "at least 1")):
+        p = subprocess.run(cmd + extra, capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert p.returncode == 2 and words in p.stderr, p.stderr

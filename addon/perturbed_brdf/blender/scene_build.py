@@ -78,17 +78,23 @@ def build(spec: scenes.SceneSpec, work: Path, *, resolution: tuple[int, int], sa
 
     work.mkdir(parents=True, exist_ok=True)
     size = map_size or spec.map_size
-    height = work / f"{spec.name}_height.exr"
-    imageio.write_image(height, spec.height(size))
+    if spec.source_file:
+        source, kind = Path(spec.source_file), spec.source_kind
+    else:
+        source, kind = work / f"{spec.name}_height.exr", "height"
+        imageio.write_image(source, spec.height(size))
     ob = _mesh(spec)
     st = scene.perturbed_brdf
-    st.source_kind, st.filepath, st.source, st.strength = "FILE", str(height), "height", spec.strength
+    st.source_kind, st.filepath, st.source, st.strength = "FILE", str(source), kind, spec.strength
     st.output_dir, st.format, st.pack_map = str(work), "exr", False
     maps = {}
     for layout in ("cos", "cos_tilt", "cos_sin_tilt"):
         st.layout = layout
         _run(bpy.ops.perturbed_brdf.bake_offset_map)
         maps[layout] = st.map_image
+    if kind == "normal":  # the user's own normal map is the classic reference's
+        from . import baking
+        st.normal_image = baking.load_map(source, False)
     normal = st.normal_image
 
     lamp = bpy.data.lights.new("Lamp", spec.lamp.kind)
@@ -106,6 +112,10 @@ def build(spec: scenes.SceneSpec, work: Path, *, resolution: tuple[int, int], sa
     scene.camera = cam_ob
     world = bpy.data.worlds.new("Black")
     world.color = (0, 0, 0)
+    if world.node_tree is not None:  # new worlds render their Background node (grey by default)
+        for n in world.node_tree.nodes:
+            if n.bl_idname == "ShaderNodeBackground":
+                n.inputs["Color"].default_value = (0, 0, 0, 1)
     scene.world = world
     return {"scene": scene, "object": ob, "maps": maps, "normal": normal, "lamp": lamp_ob, "spec": spec}
 

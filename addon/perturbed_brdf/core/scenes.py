@@ -67,6 +67,25 @@ class SceneSpec:
     ambient: float = 0.04
     notes: str = ""
     tags: tuple[str, ...] = field(default_factory=tuple)
+    source_file: str | None = None  # a user's map instead of ``height``
+    source_kind: str = "height"  # "height" or "normal" (for source_file)
+
+
+def user_scene(path: str, kind: str = "height", strength: float = 8.0) -> SceneSpec:
+    """A plane under a sun, seen at 40 degrees, showing a user's height or normal map."""
+    if kind not in ("height", "normal"):
+        raise ValueError(f"map kind must be height or normal, not {kind!r}")
+    return SceneSpec("user", f"Your {kind} map on a plane, one sun", "plane", None, strength=strength,
+                     lamp=Lamp("SUN", 1.4, rotation_deg=(40.0, 0.0, 30.0)),
+                     camera_location=(0.0, -3.6, 3.0), camera_rotation_deg=(50.0, 0.0, 0.0), lens_mm=40.0,
+                     notes=str(path), source_file=str(path), source_kind=kind)
+
+
+def get(name: str, user_map: dict | None = None) -> SceneSpec:
+    """A built-in scene by name, or ``user`` from ``{"path", "kind", "strength"}``."""
+    if name == "user" and user_map:
+        return user_scene(user_map["path"], user_map.get("kind", "height"), user_map.get("strength", 8.0))
+    return SCENES[name]
 
 
 SCENES: dict[str, SceneSpec] = {s.name: s for s in (

@@ -42,6 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="render size (default 320 240; --quick 128 96)")
     p.add_argument("--samples", type=int, default=None, help="samples per pixel (default 16; --quick 4)")
     p.add_argument("--budget", type=float, default=0.5 / 255, help="the auto choice's error budget")
+    p.add_argument("--height", metavar="FILE", help="also compare on your height map (a plane under a sun)")
+    p.add_argument("--normal", metavar="FILE", help="also compare on your tangent-space normal map (OpenGL)")
+    p.add_argument("--strength", type=float, default=8.0, help="bake strength for --height (default 8)")
     p.add_argument("--quick", action="store_true", help="small and fast (what the tests run)")
 
 
@@ -106,9 +109,9 @@ def run(args: argparse.Namespace) -> int:
     from ..core import sines as sines_mod
     q = args.quick
     sines = args.sines or (list(QUICK_SINES) if q else list(sines_mod.SINE_NAMES))
-    repeats = args.repeats or (1 if q else 3)
+    repeats = args.repeats if args.repeats is not None else (1 if q else 3)
     res = tuple(args.resolution or ((128, 96) if q else (320, 240)))
-    samples = args.samples or (4 if q else 16)
+    samples = args.samples if args.samples is not None else (4 if q else 16)
     for name, v in (("repeats", repeats), ("jobs", args.jobs), ("threads", args.threads), ("samples", samples)):
         if v < 1:
             print(f"compare: --{name} must be at least 1", file=sys.stderr)
@@ -116,8 +119,18 @@ def run(args: argparse.Namespace) -> int:
     if min(res) < 8:
         print("compare: --resolution must be at least 8 8", file=sys.stderr)
         return 2
+    user = None
+    if args.height and args.normal:
+        print("compare: give --height or --normal, not both", file=sys.stderr)
+        return 2
+    if args.height or args.normal:
+        path = Path(args.height or args.normal)
+        if not path.is_file():
+            print(f"compare: {path} not found", file=sys.stderr)
+            return 2
+        user = {"path": str(path.resolve()), "kind": "height" if args.height else "normal", "strength": args.strength}
     try:
-        report = compare(Path(args.out), scene_names=args.scenes, methods=args.methods, sines=sines,
+        report = compare(Path(args.out), scene_names=args.scenes, user_map=user, methods=args.methods, sines=sines,
                          exponents=args.exponents, repeats=repeats, jobs=args.jobs, threads=args.threads,
                          resolution=res, samples=samples, budget=args.budget, quick=q)
     except (OSError, ValueError, RuntimeError) as e:
@@ -129,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def compare(out: Path, *, scene_names, methods, sines, exponents, repeats: int, jobs: int, threads: int,
+def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents, repeats: int, jobs: int, threads: int,
             resolution, samples: int, budget: float, quick: bool) -> dict:
     from concurrent.futures import ThreadPoolExecutor
     from ..core import scenes
@@ -138,7 +151,7 @@ def compare(out: Path, *, scene_names, methods, sines, exponents, repeats: int, 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     variants = plan(methods, sines)
-    specs = [scenes.SCENES[n] for n in scene_names]
+    specs = [scenes.SCENES[n] for n in scene_names] + ([scenes.get("user", user_map)] if user_map else [])
     exps = {s.name: list(exponents) if exponents else list(s.exponents[:1] if quick else s.exponents) for s in specs}
     map_size = 128 if quick else None
     with tempfile.TemporaryDirectory(prefix="pb_compare_") as tmp:
@@ -150,7 +163,7 @@ def compare(out: Path, *, scene_names, methods, sines, exponents, repeats: int, 
             return {"scene": spec.name, "mode": mode, "exponents": exps[spec.name], "variants": variants,
                     "out": str(renders / spec.name), "work": str(tmp / spec.name), "resolution": list(resolution),
                     "samples": samples, "threads": thr, "repeats": repeats, "map_size": map_size,
-                    "result": str(tmp / f"{spec.name}_{mode}.json")}
+                    "result": str(tmp / f"{spec.name}_{mode}.json"), "user_map": user_map}
         for s in specs:
             (renders / s.name).mkdir(exist_ok=True)
         n_quality = sum(len(exps[s.name]) * len(variants) for s in specs)

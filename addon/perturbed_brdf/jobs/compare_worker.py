@@ -22,7 +22,7 @@ def main(task_file: str) -> int:
     from ..core import scenes
     from ..core.io_atomic import atomic_write_text
 
-    spec = scenes.SCENES[task["scene"]]
+    spec = scenes.get(task["scene"], task.get("user_map"))
     out = Path(task["out"])
     results: dict[str, dict] = {}
     h = sb.build(spec, Path(task["work"]), resolution=tuple(task["resolution"]), samples=task["samples"],
