@@ -28,6 +28,14 @@ def _report(args: argparse.Namespace) -> int:
     return compare.run(cargs)
 
 
+def _add_job(sub, name: str, job, help_: str) -> None:
+    """A subcommand from a job module: its docstring's first line, EPILOG, add_arguments, run."""
+    p = sub.add_parser(name, help=help_, description=job.__doc__.splitlines()[0],
+                       epilog=getattr(job, "EPILOG", None), formatter_class=argparse.RawDescriptionHelpFormatter)
+    job.add_arguments(p)
+    p.set_defaults(func=job.run)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="perturbed-brdf", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -46,39 +54,14 @@ def build_parser() -> argparse.ArgumentParser:
     bake_job.add_arguments(p)
     p.set_defaults(func=bake_job.run)
 
-    from .jobs import verify_osl
-    p = sub.add_parser("verify-osl", help="render test patterns with Cycles OSL; compare with the core per pixel",
-                       description=verify_osl.__doc__.splitlines()[0], epilog=verify_osl.EPILOG,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    verify_osl.add_arguments(p)
-    p.set_defaults(func=verify_osl.run)
-
-    from .jobs import verify_nodes
-    p = sub.add_parser("verify-nodes", help="render the node-group material (SVM) and compare with the OSL shader",
-                       description=verify_nodes.__doc__.splitlines()[0], epilog=verify_nodes.EPILOG,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    verify_nodes.add_arguments(p)
-    p.set_defaults(func=verify_nodes.run)
-
-    from .jobs import bench_osl
-    p = sub.add_parser("bench-osl", help="time every method x sine inside Cycles OSL, as ratios to classic",
-                       description=bench_osl.__doc__.splitlines()[0], epilog=bench_osl.EPILOG,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    bench_osl.add_arguments(p)
-    p.set_defaults(func=bench_osl.run)
-
-    from .jobs import build_extension
-    p = sub.add_parser("build-extension", help="build the Blender extension zip and validate it",
-                       description=build_extension.__doc__.splitlines()[0])
-    build_extension.add_arguments(p)
-    p.set_defaults(func=build_extension.run)
-
-    from .jobs import compare
-    p = sub.add_parser("compare", help="render the built-in scenes with every variant; speed against error",
-                       description=compare.__doc__.splitlines()[0], epilog=compare.EPILOG,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    compare.add_arguments(p)
-    p.set_defaults(func=compare.run)
+    from .jobs import bench_osl, build_extension, compare, verify_nodes, verify_osl
+    for name, job, help_ in (
+            ("verify-osl", verify_osl, "render test patterns with Cycles OSL; compare with the core per pixel"),
+            ("verify-nodes", verify_nodes, "render the node-group material (SVM) and compare with the OSL shader"),
+            ("bench-osl", bench_osl, "time every method x sine inside Cycles OSL, as ratios to classic"),
+            ("build-extension", build_extension, "build the Blender extension zip and validate it"),
+            ("compare", compare, "render the built-in scenes with every variant; speed against error")):
+        _add_job(sub, name, job, help_)
 
     p = sub.add_parser("report", help="the main job (what ./run report runs): compare with its defaults")
     p.add_argument("--out", default="out", help="output folder (default: out)")

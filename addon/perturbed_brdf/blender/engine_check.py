@@ -24,13 +24,7 @@ def _scene():
     n = bake.normals_from_height((0.5 + 0.3 * np.cos(10 * r)).astype(np.float32), 6.0)
     img = sc.float_image("pb_rings_offset", bake.encode_layout(n, "cos_sin_tilt")[::-1])
     img.use_half_precision = False
-    mesh = bpy.data.meshes.new("Rings")
-    mesh.from_pydata([(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], [], [(0, 1, 2, 3)])
-    uv = mesh.uv_layers.new(name="UVMap")
-    for loop, co in zip(uv.data, [(0, 0), (1, 0), (1, 1), (0, 1)]):
-        loop.uv = co
-    ob = bpy.data.objects.new("Rings", mesh)
-    scene.collection.objects.link(ob)
+    mesh = sc.uv_plane(scene, "Rings").data
     sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
     mat, node = material.shader_material(
         "pb_rings", backend="nodes", offset_image=img,

@@ -50,16 +50,19 @@ def _target_object(context, name: str):
     return ob
 
 
-class PERTURBED_BRDF_OT_bake_offset_map(bpy.types.Operator):
-    """Bake a cosine-offset map (and a normal map) from the chosen height or normal map"""
-
-    bl_idname = "perturbed_brdf.bake_offset_map"
-    bl_label = "Bake Offset Map"
+class _SceneOperator:
     bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context):
         return context.scene is not None and hasattr(context.scene, "perturbed_brdf")
+
+
+class PERTURBED_BRDF_OT_bake_offset_map(_SceneOperator, bpy.types.Operator):
+    """Bake a cosine-offset map (and a normal map) from the chosen height or normal map"""
+
+    bl_idname = "perturbed_brdf.bake_offset_map"
+    bl_label = "Bake Offset Map"
 
     @reported
     def execute(self, context):
@@ -82,18 +85,13 @@ class PERTURBED_BRDF_OT_bake_offset_map(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class PERTURBED_BRDF_OT_create_material(bpy.types.Operator):
+class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
     """Build the Perturbed BRDF material (OSL, shader embedded) on the active or named object"""
 
     bl_idname = "perturbed_brdf.create_material"
     bl_label = "Create Material"
-    bl_options = {"REGISTER", "UNDO"}
 
     object_name: StringProperty(name="Object", description="Object to build on (default: the active one)")
-
-    @classmethod
-    def poll(cls, context):
-        return context.scene is not None and hasattr(context.scene, "perturbed_brdf")
 
     @reported
     def execute(self, context):
@@ -159,20 +157,15 @@ class PERTURBED_BRDF_OT_create_material(bpy.types.Operator):
         scene.cycles.shading_system = True
 
 
-class PERTURBED_BRDF_OT_wire_lights(bpy.types.Operator):
+class PERTURBED_BRDF_OT_wire_lights(_SceneOperator, bpy.types.Operator):
     """Drive the material from sun and point lamps: one shader node per lamp, summed"""
 
     bl_idname = "perturbed_brdf.wire_lights"
     bl_label = "Wire Lights"
-    bl_options = {"REGISTER", "UNDO"}
 
     object_name: StringProperty(name="Object", description="Object whose material to wire (default: active)")
     lights: StringProperty(name="Lamps", description="Comma-separated lamp names (default: the selected "
                                                      "lamps, else every sun and point lamp in the scene)")
-
-    @classmethod
-    def poll(cls, context):
-        return context.scene is not None
 
     @reported
     def execute(self, context):

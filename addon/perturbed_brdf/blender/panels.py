@@ -54,25 +54,23 @@ class _Base:
     bl_category = "Perturbed BRDF"
 
 
-class PERTURBED_BRDF_PT_shader_bake(_Base, bpy.types.Panel):
+class _ShaderEditor(_Base):
     bl_space_type = "NODE_EDITOR"
-    bl_label = "Bake Offset Map"
 
     @classmethod
     def poll(cls, context):
         return getattr(context.space_data, "tree_type", "") == "ShaderNodeTree"
+
+
+class PERTURBED_BRDF_PT_shader_bake(_ShaderEditor, bpy.types.Panel):
+    bl_label = "Bake Offset Map"
 
     def draw(self, context):
         draw_bake(self.layout, context.scene.perturbed_brdf)
 
 
-class PERTURBED_BRDF_PT_shader_material(_Base, bpy.types.Panel):
-    bl_space_type = "NODE_EDITOR"
+class PERTURBED_BRDF_PT_shader_material(_ShaderEditor, bpy.types.Panel):
     bl_label = "Material and Lights"
-
-    @classmethod
-    def poll(cls, context):
-        return getattr(context.space_data, "tree_type", "") == "ShaderNodeTree"
 
     def draw(self, context):
         draw_material(self.layout, context.scene.perturbed_brdf)

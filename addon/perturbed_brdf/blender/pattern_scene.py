@@ -80,16 +80,8 @@ def build(pattern: patterns.Pattern, *, osl: bool = True, threads: int = 0) -> P
     scene = sc.reset()
     h, w = pattern.shape
     sc.cycles_settings(scene, osl=osl, width=w, height=h, threads=threads)
-    mesh = bpy.data.meshes.new("Pattern")
     s = max(w, h)
-    sx, sy = w / s, h / s
-    mesh.from_pydata([(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], [], [(0, 1, 2, 3)])
-    uv = mesh.uv_layers.new(name="UVMap")
-    for loop, co in zip(uv.data, [(0, 0), (1, 0), (1, 1), (0, 1)]):
-        loop.uv = co
-    plane = bpy.data.objects.new("Pattern", mesh)
-    plane.scale = (sx, sy, 1.0)
-    scene.collection.objects.link(plane)
+    plane = sc.uv_plane(scene, "Pattern", w / s, h / s)
     sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
     light_exp = np.concatenate([pattern.light, pattern.exponent[..., None]], -1)
     images = {"offset": sc.float_image("pb_offset", pattern.offset_map()),

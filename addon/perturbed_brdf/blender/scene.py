@@ -73,6 +73,19 @@ def float_image(name: str, pixels: np.ndarray) -> bpy.types.Image:
     return img
 
 
+def uv_plane(scene, name: str, sx: float = 1.0, sy: float = 1.0) -> bpy.types.Object:
+    """A quad from (-sx, -sy) to (sx, sy) in z = 0 with UVs 0..1 (T = +x, B = +y)."""
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], [], [(0, 1, 2, 3)])
+    uv = mesh.uv_layers.new(name="UVMap")
+    for loop, co in zip(uv.data, [(0, 0), (1, 0), (1, 1), (0, 1)]):
+        loop.uv = co
+    ob = bpy.data.objects.new(name, mesh)
+    ob.scale = (sx, sy, 1.0)
+    scene.collection.objects.link(ob)
+    return ob
+
+
 def ortho_camera(scene, *, location, rotation_deg, scale: float) -> bpy.types.Object:
     cam = bpy.data.cameras.new("Camera")
     cam.type = "ORTHO"

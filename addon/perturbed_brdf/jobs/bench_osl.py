@@ -197,13 +197,7 @@ def bench(out: Path, *, size: int, samples: int, repeats: int, threads: int, map
         scene = sc.reset()
         sc.cycles_settings(scene, osl=True, samples=samples, threads=threads, width=size, height=size,
                            filter_width=1.5)
-        mesh = bpy.data.meshes.new("Plane")
-        mesh.from_pydata([(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], [], [(0, 1, 2, 3)])
-        uv = mesh.uv_layers.new(name="UVMap")
-        for loop, co in zip(uv.data, [(0, 0), (1, 0), (1, 1), (0, 1)]):
-            loop.uv = co
-        plane = bpy.data.objects.new("Plane", mesh)
-        scene.collection.objects.link(plane)
+        mesh = sc.uv_plane(scene, "Plane").data
         sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
         images = {}
         for key, path in maps.items():
