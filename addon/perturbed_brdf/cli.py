@@ -1,4 +1,4 @@
-"""``perturbed-brdf``: the headless jobs (reports, benchmarks, and later bake and render).
+"""``perturbed-brdf``: the headless jobs (bake, verify, benchmark, compare, reports, packaging).
 
 Each subcommand imports what it needs when it runs, so ``--help`` is instant.
 """
