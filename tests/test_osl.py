@@ -162,3 +162,37 @@ def test_bench_osl_quick_report_is_consistent(tmp_path):
     assert {x["sine"] for x in r["stress"]} == {"exact", "heron2"} and r["stress_repeats"] == [1, 5]
     assert {"isotropic/heron2 exr", "signed/heron2 exr", "exact/heron2 exr", "exact/map png8"} <= set(by)
     assert "ratio to exact" in (tmp_path / "bench_osl.md").read_text()
+
+
+def test_packed_maps_are_read_unfiltered_in_osl_file_maps_are_mipmapped(tmp_path):
+    """Exact equals classic per texel; in perspective (minified) with Closest textures that
+    holds for packed maps, while OSL's OpenImageIO texture system mip-maps file maps."""
+    out = run_bpy(f"WORK = {str(tmp_path)!r}", """
+        import json
+        from pathlib import Path
+        from perturbed_brdf.blender import scene_build as sb, scene as sc
+        from perturbed_brdf.core import scenes, metrics
+        h = sb.build(scenes.SCENES["disk"], Path(WORK), resolution=(128, 96), samples=1, threads=2, map_size=128)
+        h["scene"].cycles.filter_width = 0.01
+        res = {}
+        for packed in (True, False):
+            imgs = list(h["maps"].values()) + [h["normal"]]
+            for im in imgs:
+                if packed and not im.packed_file:
+                    im.pack()
+                if not packed and im.packed_file:
+                    im.unpack(method="USE_ORIGINAL")
+            m1 = sb.add_variant(h, f"c{packed}", "classic", "exact", "exact", 20.0)
+            m2 = sb.add_variant(h, f"e{packed}", "exact", "exact", "map", 20.0)
+            for m in (m1, m2):
+                for n in m.node_tree.nodes:
+                    if n.bl_idname == "ShaderNodeTexImage":
+                        n.interpolation = "Closest"
+            sb.use(h, m1); a = sc.render(h["scene"])
+            sb.use(h, m2); b = sc.render(h["scene"])
+            res[str(packed)] = metrics.rmse(a, b)
+        print(json.dumps(res))
+    """)
+    r = json.loads(out.strip().splitlines()[-1])
+    assert r["True"] < 1e-5
+    assert r["False"] > 1e-3

@@ -7,6 +7,13 @@
   ``setup()`` does this; call it right after ``import bpy`` in every bpy process.
 * A script node in internal mode compiles its Text datablock from a temporary file, so the
   text must be self-contained (``core.osl_source.shader_source`` inlines the headers).
+* With OSL, Image Texture nodes on *file* images go through OpenImageIO's texture system,
+  which mip-maps them by ray differentials (even with Closest interpolation): under
+  minification an offset map and a normal map are then filtered differently. Packed (and
+  generated) images go through Cycles' own image manager, unfiltered, like SVM. The add-on
+  packs maps by default (``pack_map``); the comparison scenes pack them too.
+* In Cycles' OSL, ``I`` points to the viewer (the OSL spec has it reversed), and the screen
+  derivatives of P are negated on back faces.
 * ``_cycles.osl_compile`` writes its errors to the C stdout/stderr; ``compile_osl`` captures
   them so that callers can report them (and tests can require that there are none).
 """

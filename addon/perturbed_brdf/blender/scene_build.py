@@ -86,7 +86,10 @@ def build(spec: scenes.SceneSpec, work: Path, *, resolution: tuple[int, int], sa
     ob = _mesh(spec)
     st = scene.perturbed_brdf
     st.source_kind, st.filepath, st.source, st.strength = "FILE", str(source), kind, spec.strength
-    st.output_dir, st.format, st.pack_map = str(work), "exr", False
+    # Packed maps go through Cycles' own image manager; file images in OSL go through OIIO's
+    # texture system, which mip-maps them by ray differentials (filtering encoded offsets
+    # differently from normals). Packed is also the add-on's default.
+    st.output_dir, st.format, st.pack_map = str(work), "exr", True
     maps = {}
     for layout in ("cos", "cos_tilt", "cos_sin_tilt"):
         st.layout = layout
@@ -94,7 +97,7 @@ def build(spec: scenes.SceneSpec, work: Path, *, resolution: tuple[int, int], sa
         maps[layout] = st.map_image
     if kind == "normal":  # the user's own normal map is the classic reference's
         from . import baking
-        st.normal_image = baking.load_map(source, False)
+        st.normal_image = baking.load_map(source, True)
     normal = st.normal_image
 
     lamp = bpy.data.lights.new("Lamp", spec.lamp.kind)
