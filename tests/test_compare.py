@@ -113,3 +113,36 @@ def test_user_map_adds_a_scene_and_bad_arguments_are_refused(tmp_path):
                          (["--repeats", "0"], "at least 1")):
         p = subprocess.run(cmd + extra, capture_output=True, text=True, timeout=60, cwd=ROOT)
         assert p.returncode == 2 and words in p.stderr, p.stderr
+
+
+def test_a_failed_variant_and_a_crashed_worker_are_results_not_the_end(tmp_path):
+    from perturbed_brdf.jobs import compare
+    from perturbed_brdf.reports import compare_report
+    variants = [v for v in compare.plan(["exact"], ["exact"]) if v["name"] in ("classic", "exact/map")]
+    variants.append({"name": "bogus/exact", "method": "bogus", "sine_g": "exact", "sine_dg": "exact", "role": "variant"})
+    base = {"scene": "disk", "exponents": [20.0], "variants": variants, "resolution": [48, 36], "samples": 1,
+            "threads": 1, "repeats": 1, "map_size": 64, "user_map": None}
+    results = {}
+    for mode in ("quality", "timing"):
+        (tmp_path / mode).mkdir()
+        task = dict(base, mode=mode, out=str(tmp_path / "renders"), work=str(tmp_path / "work"),
+                    result=str(tmp_path / mode / "r.json"))
+        (tmp_path / "renders").mkdir(exist_ok=True)
+        results[mode] = compare._worker(task, compare.Progress(3, mode))
+    q = results["quality"]
+    assert q["20/classic"]["status"] == "ok" and q["20/exact/map"]["status"] == "ok"
+    assert q["20/bogus/exact"]["status"] == "error" and "bogus" in q["20/bogus/exact"]["error"]
+    # a worker that dies takes only its own scene's variants with it
+    crashed = compare._worker(dict(base, scene="no_such_scene", mode="quality", out=str(tmp_path / "renders"),
+                                   work=str(tmp_path / "w2"), result=str(tmp_path / "crash.json")),
+                              compare.Progress(3, "crash"))
+    assert all(v["status"] == "error" and "worker exited" in v["error"] for v in crashed.values())
+    # the report is still written, with the failure in it
+    spec = scenes.SCENES["disk"]
+    r = compare_report.build(tmp_path, [spec], {"disk": [20.0]}, variants, {"disk": q}, {"disk": results["timing"]},
+                             budget=0.5 / 255, settings={"resolution": [48, 36], "samples": 1, "repeats": 1, "threads": 1})
+    compare_report.write(tmp_path, r)
+    rows = {v["name"]: v for v in r["scenes"][0]["exponents"][0]["variants"]}
+    assert rows["bogus/exact"]["status"] == "error" and rows["exact/map"]["status"] == "ok"
+    assert "bogus/exact | error" in (tmp_path / "report.md").read_text()
+    assert (tmp_path / "report.html").is_file()

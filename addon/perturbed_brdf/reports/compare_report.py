@@ -94,9 +94,12 @@ def build(out: Path, specs, exps, variants, quality, timing, *, budget: float, s
             for r, f in zip(cand, front):
                 r["pareto"] = bool(f)
             auto = {}
-            for m in {r["method"] for r, _ in rows if r["role"] == "variant"}:
+            for m in sorted({r["method"] for r, _ in rows if r["role"] == "variant"}):
                 layout = "cos_sin_tilt" if m == "exact" else ("cos" if m == "isotropic" else "cos_tilt")
-                g, dg, _ = choice.choose_sines(m, layout, e, budget)
+                try:
+                    g, dg, _ = choice.choose_sines(m, layout, e, budget)
+                except choice.ChoiceError:  # not a method the add-on builds (a failed variant)
+                    continue
                 name = f"{m}/{dg if m == 'exact' else g}"
                 if m == "exact" and dg == "map":
                     name = "exact/map"
@@ -202,7 +205,7 @@ def plot(r: dict, path: Path) -> None:
         ax.set_xscale("log")
         ax.set_xlabel("RMSE against classic normal mapping (linear)")
         ax.set_ylabel("render time / classic (same run)")
-        ax.set_title(f"n = {e:g} (rings: Pareto front)")
+        ax.set_title(f"n = {e:g} (line and open circles: Pareto front)")
         ax.legend(fontsize=8)
     fig.tight_layout()
     atomic_save_figure(fig, path)
