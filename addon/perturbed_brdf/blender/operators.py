@@ -3,7 +3,6 @@
 Each one validates its input first and reports a clear error without changing anything;
 every one runs headless (``bpy.ops.perturbed_brdf.*()`` from a script, no editor needed).
 """
-from __future__ import annotations
 
 import json
 

@@ -1,6 +1,5 @@
 """Scene settings of the add-on (``scene.perturbed_brdf``): what the panel shows and the
 operators read. Scripts set the same properties, then call the operators."""
-from __future__ import annotations
 
 import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,

@@ -103,7 +103,6 @@ def script_node(tree: bpy.types.NodeTree, source: str, text_name: str,
     Cycles' own update (``cycles.osl.update_script_node``), run here so that it works headless.
     """
     setup()
-    import cycles.osl  # the Cycles add-on ships with bpy
     text = bpy.data.texts.get(text_name) or bpy.data.texts.new(text_name)
     if text.as_string() != source:
         text.from_string(source)

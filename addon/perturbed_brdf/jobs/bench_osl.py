@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -22,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..reports.machine import machine
 EPILOG = """\
 Writes DIR/bench_osl.json and DIR/bench_osl.md. Timings are of this machine only; compare
 ratios within one run.
@@ -241,16 +240,6 @@ def bench(out: Path, *, size: int, samples: int, repeats: int, threads: int, map
     return report
 
 
-def machine() -> dict:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "system": platform.platform()}
 
 
 def summarize(vs: list[Variant], formats, evals_per_pass: int) -> dict:

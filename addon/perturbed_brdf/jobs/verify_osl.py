@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import time
 from pathlib import Path
@@ -74,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def quick_pattern():
-    from ..core import patterns
+    """The reduced pattern the tests run: fewer texels and lights, the same hard cases."""
     return dict(angles=(0.0, 0.5, 2, 7.5, 20, 45, 70, 89), tilts=8,
                 lights=((90, 0), (30, 120), (2, 0), (-5, 30), (-90, 0)))
 
@@ -87,6 +86,7 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
     import bpy
     from ..blender import material, pattern_scene
     from ..core import io_atomic, patterns
+    from ..reports.machine import machine
 
     t0 = time.perf_counter()
     pat = patterns.build(exponents=tuple(exponents), **(quick_pattern() if quick else {}))
@@ -188,7 +188,7 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
         "renders": renders,
         "seconds": round(time.perf_counter() - t0, 2),
         "blender": bpy.app.version_string,
-        "machine": {"cpu": platform.processor() or platform.machine(), "system": platform.platform()},
+        "machine": machine(),
     }
     if extra is not None:
         report.update(extra())

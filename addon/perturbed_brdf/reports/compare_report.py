@@ -13,14 +13,12 @@ import numpy as np
 
 from ..core import accuracy, choice, imageio, metrics
 from ..core.io_atomic import atomic_save_figure, atomic_write_text
+from .machine import machine as _machine
 
 AMPLIFY = 10.0  # difference heat maps show |variant - reference| x this, in display units
 ERROR_KEY = "rmse"  # the error axis of the Pareto front and the plot
 
 
-def _machine() -> dict:
-    from ..jobs.bench_osl import machine
-    return machine()
 
 
 def _versions() -> dict:

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import shutil
 import subprocess
 import tempfile
 from pathlib import Path
 
 from ..core import sines
+from .machine import cpu_model
 
 CFLAGS = ["-O2", "-fno-fast-math", "-fno-tree-vectorize", "-std=c11"]
 
@@ -148,14 +148,6 @@ int main(int argc, char **argv) {
     return "\n".join(body)
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def find_compiler() -> str | None:
