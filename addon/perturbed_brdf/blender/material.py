@@ -1,4 +1,5 @@
-"""Material builders: the OSL script-node material (self-contained: the shader text embedded).
+"""Material builders: the shader material (OSL script node with the shader text embedded, or
+the node group), the artist's material on an object, and the lamp wiring.
 
 Selector values come from ``core.osl_source.selector_values`` (the core's names and order).
 """
@@ -65,9 +66,8 @@ def shader_material(name: str, *, backend: str = "osl", offset_image=None, norma
     """Image Texture(s) -> the shader node -> Emission output. ``backend``: ``osl`` (a script
     node, internal, the shader embedded) or ``nodes`` (the ``Perturbed BRDF`` node group).
 
-    ``sockets``: constant input values by socket name; ``links``: input name -> output socket
-    of another node in the same tree (create those with ``tree = mat.node_tree`` afterwards
-    via the returned node's ``id_data``), or a callable ``tree -> socket``.
+    ``sockets``: constant input values by socket name; ``links``: input name -> a callable
+    ``tree -> output socket`` that makes the source node in the material's tree (or a socket).
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
@@ -110,7 +110,7 @@ def shader_material(name: str, *, backend: str = "osl", offset_image=None, norma
 
 
 def set_input(node, name: str, value) -> None:
-    """Set a script-node input by name; colours take 3 values (alpha added)."""
+    """Set a shader-node input by name; colours take 3 values (alpha added)."""
     sock = node.inputs[name]
     if sock.type == "RGBA" and len(value) == 3:
         value = (*value, 1.0)

@@ -11,11 +11,9 @@ from pathlib import Path
 
 import bpy
 
-from ..core import imageio, scenes
+from ..core import choice, imageio, scenes
 from . import scene as sc
 
-#: method -> the map layout it is rendered with (the least a scene would ship for it)
-LAYOUT_FOR = {"classic": None, "isotropic": "cos", "signed": "cos_tilt", "exact": "cos_tilt"}
 
 
 def _ensure_registered() -> None:
@@ -133,7 +131,7 @@ def add_variant(h: dict, name: str, method: str, sine_g: str, sine_dg: str, expo
     """A material for one variant, built by Create Material + Wire Lights."""
     scene, ob, spec = h["scene"], h["object"], h["spec"]
     st = scene.perturbed_brdf
-    layout = LAYOUT_FOR[method] if sine_dg != "map" else "cos_sin_tilt"
+    layout = choice.layout_for(method, sine_dg)
     st.map_image = h["maps"][layout] if layout else None
     st.normal_image = h["normal"]
     st.method, st.sine_g, st.sine_dg, st.exponent = method, sine_g, sine_dg, exponent

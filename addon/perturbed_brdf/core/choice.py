@@ -10,6 +10,17 @@ from . import accuracy, bake, brdf, sines
 
 AUTO = "AUTO"
 NEEDS_TILT = {"signed", "exact"}
+#: The least a scene ships for each method: the map layout its variants render with.
+#: sin dg read from the map ("map") needs the layout that stores it, ``STORED_SIN_LAYOUT``.
+LAYOUT_FOR = {"isotropic": "cos", "signed": "cos_tilt", "exact": "cos_tilt"}
+STORED_SIN_LAYOUT = "cos_sin_tilt"
+
+
+def layout_for(method: str, sine_dg: str) -> str | None:
+    """The map layout a variant renders with (None for classic: it uses the normal map)."""
+    if method == "classic":
+        return None
+    return STORED_SIN_LAYOUT if sine_dg == "map" else LAYOUT_FOR[method]
 
 
 class ChoiceError(ValueError):

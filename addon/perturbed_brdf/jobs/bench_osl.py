@@ -20,14 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core import choice
 from ..reports.machine import machine
 EPILOG = """\
 Writes DIR/bench_osl.json and DIR/bench_osl.md. Timings are of this machine only; compare
 ratios within one run.
 """
 FORMATS = ("exr", "exr-half", "png16", "png8")
-#: method -> the smallest map layout it needs (what a scene would ship).
-LAYOUT_FOR = {"isotropic": "cos", "signed": "cos_tilt", "exact": "cos_tilt"}
 LIGHT = (0.3, 0.2, 0.93)
 EXPONENT = 50.0
 
@@ -128,7 +127,7 @@ def variants(methods, sines, formats, stress: int, svm: bool = True) -> list[Var
             if m not in methods:
                 continue
             for s in (sines if fmt == main else ["exact"]):
-                out.append(Variant(f"{m}/{s} {fmt}", "method", m, s, s, LAYOUT_FOR[m], fmt))
+                out.append(Variant(f"{m}/{s} {fmt}", "method", m, s, s, choice.LAYOUT_FOR[m], fmt))
     if svm:  # the node group on SVM, main format: the same rows, timed in the same run
         out.append(Variant("constant svm", "constant", backend="svm"))
         for layout in ("normal", "cos", "cos_tilt", "cos_sin_tilt"):
@@ -141,7 +140,7 @@ def variants(methods, sines, formats, stress: int, svm: bool = True) -> list[Var
         for m in ("isotropic", "signed", "exact"):
             if m in methods:
                 for s in (sines if m == "isotropic" else ["exact"]):
-                    out.append(Variant(f"{m}/{s} {main} svm", "method", m, s, s, LAYOUT_FOR[m], main, backend="svm"))
+                    out.append(Variant(f"{m}/{s} {main} svm", "method", m, s, s, choice.LAYOUT_FOR[m], main, backend="svm"))
     if stress:
         for s in sines:
             for k in (1, stress):
@@ -208,17 +207,11 @@ def bench(out: Path, *, size: int, samples: int, repeats: int, threads: int, map
         total = len(vs) * repeats
         done = 0
         for rep in range(repeats):
-            k = rep * max(1, len(vs) // repeats)
-            for v in vs[k:] + vs[:k]:  # rotate the order between repeats
+            for v in sc.rotated(vs, rep, repeats):
                 mesh.materials.clear()
                 mesh.materials.append(mats[v.name])
                 scene.cycles.shading_system = v.backend == "osl"
-                scene.cycles.samples = 1
-                bpy.ops.render.render()  # warm-up: shader compilation and sync
-                scene.cycles.samples = samples
-                t = time.perf_counter()
-                bpy.ops.render.render()
-                v.times.append(time.perf_counter() - t)
+                v.times.append(sc.timed_render(scene))
                 done += 1
                 el = time.perf_counter() - t0
                 print(f"\rbench-osl: {done}/{total} renders, ETA {el / done * (total - done):4.0f} s ",

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 import traceback
 from pathlib import Path
 
@@ -18,7 +17,7 @@ def main(task_file: str) -> int:
     task = json.loads(Path(task_file).read_text())
     from ..blender import runtime  # noqa: F401 - bpy's paths first
     import bpy
-    from ..blender import scene_build as sb
+    from ..blender import scene as sc, scene_build as sb
     from ..core import scenes
     from ..core.io_atomic import atomic_write_text
 
@@ -57,21 +56,14 @@ def main(task_file: str) -> int:
             done += 1
             print(f"PROGRESS {done} {total}", flush=True)
     else:
-        samples = scene.cycles.samples
         for rep in range(task["repeats"]):
-            k = rep * max(1, len(keys) // max(1, task["repeats"]))
-            for key in keys[k:] + keys[:k]:
+            for key in sc.rotated(keys, rep, task["repeats"]):
                 if results[key]["status"] != "ok":
                     done += 1
                     continue
                 try:
                     sb.use(h, *mats[key])
-                    scene.cycles.samples = 1
-                    bpy.ops.render.render()  # warm-up: shader compilation and sync
-                    scene.cycles.samples = samples
-                    t = time.perf_counter()
-                    bpy.ops.render.render()
-                    results[key].setdefault("times_s", []).append(time.perf_counter() - t)
+                    results[key].setdefault("times_s", []).append(sc.timed_render(scene))
                 except Exception as ex:  # noqa: BLE001
                     results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
                 done += 1

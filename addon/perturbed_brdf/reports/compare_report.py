@@ -93,7 +93,8 @@ def build(out: Path, specs, exps, variants, quality, timing, *, budget: float, s
                 r["pareto"] = bool(f)
             auto = {}
             for m in sorted({r["method"] for r, _ in rows if r["role"] == "variant"}):
-                layout = "cos_sin_tilt" if m == "exact" else ("cos" if m == "isotropic" else "cos_tilt")
+                # exact is rendered both ways; auto serves it the map that stores sin dg
+                layout = choice.STORED_SIN_LAYOUT if m == "exact" else choice.LAYOUT_FOR.get(m)
                 try:
                     g, dg, _ = choice.choose_sines(m, layout, e, budget)
                 except choice.ChoiceError:  # not a method the add-on builds (a failed variant)
