@@ -1,4 +1,5 @@
 """Shared test setup: fixed hypothesis profile (no deadline: CI machines are slow and shared)."""
+from importlib.metadata import version
 from pathlib import Path
 
 from hypothesis import HealthCheck, settings
@@ -8,25 +9,28 @@ settings.register_profile("project", deadline=None, max_examples=200,
 settings.load_profile("project")
 
 ROOT = Path(__file__).resolve().parents[1]
-# Third-party maps: ../shared/data/ntp beside the checkout (CI lays shared/ there too).
-SHARED_DATA = ROOT.parent / "shared" / "data" / "ntp"
-assert SHARED_DATA.is_dir(), f"test maps not found at {SHARED_DATA} (shared/ must sit beside the checkout)"
+# Third-party maps (MIT, see tests/data/ntp/README.md), vendored so that a clone anywhere tests.
+NTP_DATA = ROOT / "tests" / "data" / "ntp"
+# The pip bpy module this environment tests (./run test-blender picks it); read from the
+# package metadata, since importing bpy here would load the wrong OpenImageIO first.
+BPY_VERSION_STR = version("bpy")
+BPY_VERSION = tuple(int(x) for x in BPY_VERSION_STR.split(".")[:2])
 
 
-def run_bpy(*parts: str, timeout: float = 600) -> str:
+def run_bpy(*parts: str, timeout: float = 600, before: str = "") -> str:
     """Run ``code`` in a fresh Python process with the pip bpy module; return its stdout.
 
     bpy keeps one scene per process, and its bundled OpenImageIO must load before the PyPI
     wheel that other tests import, so every bpy test runs in its own process. The code runs
     after ``import bpy`` and ``perturbed_brdf.blender.runtime.setup()``; each part is
-    dedented on its own, then they are joined.
+    dedented on its own, then they are joined. ``before`` runs first, before ``import bpy``.
     """
     import subprocess
     import sys
     import textwrap
     prelude = "import bpy\nfrom perturbed_brdf.blender import runtime\nruntime.setup()\n"
     code = "\n".join(textwrap.dedent(part) for part in parts)
-    p = subprocess.run([sys.executable, "-c", prelude + code],
+    p = subprocess.run([sys.executable, "-c", textwrap.dedent(before) + "\n" + prelude + code],
                        capture_output=True, text=True, timeout=timeout, cwd=ROOT)
     assert p.returncode == 0, f"bpy process failed ({p.returncode}):\n{p.stdout[-3000:]}\n{p.stderr[-5000:]}"
     return p.stdout

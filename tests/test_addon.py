@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_bpy
+from conftest import BPY_VERSION, ROOT, run_bpy
 from perturbed_brdf.core import bake, brdf, imageio
 
 # A scene every end-to-end test starts from: a 96x96 float height image, a plane filling an
@@ -200,7 +200,7 @@ BAD = {
     "missing file": ("s.source_kind = 'FILE'; s.filepath = '/nonexistent/height.png'\n",
                      "bpy.ops.perturbed_brdf.bake_offset_map()", "not found"),
     "non-Cycles scene": ("bpy.ops.perturbed_brdf.bake_offset_map()\n"
-                         "scene.render.engine = 'BLENDER_EEVEE'; s.switch_engine = False; s.backend = 'osl'\n",
+                         "scene.render.engine = runtime.eevee_engine(); s.switch_engine = False; s.backend = 'osl'\n",
                          "bpy.ops.perturbed_brdf.create_material(object_name=plane.name)", "needs Cycles"),
     "read-only output folder": ("s.output_dir = READONLY\n", "bpy.ops.perturbed_brdf.bake_offset_map()",
                                 "not writable"),
@@ -231,7 +231,7 @@ def test_bad_input_reports_clearly_and_changes_nothing(case, tmp_path):
 def test_non_cycles_scene_is_switched_when_allowed(tmp_path):
     out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, """
         bpy.ops.perturbed_brdf.bake_offset_map()
-        scene.render.engine = "BLENDER_EEVEE"
+        scene.render.engine = runtime.eevee_engine()
         s.backend = "osl"
         r = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
         print(json.dumps({"r": list(r), "engine": scene.render.engine, "osl": scene.cycles.shading_system}))
@@ -349,7 +349,7 @@ def test_auto_backend_picks_nodes_for_eevee_and_gpu_and_osl_for_cpu(tmp_path):
     out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, """
         bpy.ops.perturbed_brdf.bake_offset_map()
         got = {}
-        for name, engine, device in (("eevee", "BLENDER_EEVEE", "CPU"), ("gpu", "CYCLES", "GPU"),
+        for name, engine, device in (("eevee", runtime.eevee_engine(), "CPU"), ("gpu", "CYCLES", "GPU"),
                                      ("cpu", "CYCLES", "CPU")):
             scene.render.engine = engine
             scene.cycles.device = device
@@ -357,9 +357,61 @@ def test_auto_backend_picks_nodes_for_eevee_and_gpu_and_osl_for_cpu(tmp_path):
             mat = plane.active_material
             kinds = sorted({n.bl_idname for n in mat.node_tree.nodes if n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup")})
             got[name] = [json.loads(mat["perturbed_brdf"])["backend"], kinds, scene.render.engine]
+        got["eevee_id"] = runtime.eevee_engine()
         print(json.dumps(got))
     """)
     r = _last_json(out)
-    assert r["eevee"] == ["nodes", ["ShaderNodeGroup"], "BLENDER_EEVEE"]  # EEVEE stays EEVEE
+    assert r["eevee_id"] == ("BLENDER_EEVEE" if BPY_VERSION >= (5, 0) else "BLENDER_EEVEE_NEXT")
+    assert r["eevee"] == ["nodes", ["ShaderNodeGroup"], r["eevee_id"]]  # EEVEE stays EEVEE
     assert r["gpu"] == ["nodes", ["ShaderNodeGroup"], "CYCLES"]
     assert r["cpu"] == ["osl", ["ShaderNodeScript"], "CYCLES"]
+
+
+# Blender 4.2 bundles no OpenImageIO: the add-on's bake must then go through Blender's own
+# image datablocks. The same bakes (image and file sources, two layouts) in a process where
+# `import OpenImageIO` fails and in one where it works must give the same maps per pixel.
+NO_OIIO = 'import sys\nsys.modules["OpenImageIO"] = None  # import OpenImageIO now raises ImportError\n'
+BAKE_EACH_WAY = """
+from perturbed_brdf.core import imageio
+s.pack_map = False
+got = {"oiio": imageio.has_openimageio()}
+for kind in ("IMAGE", "FILE"):
+    s.source_kind, s.filepath = kind, HEIGHT_FILE
+    for layout in ("cos", "cos_sin_tilt"):
+        s.layout = layout
+        r = bpy.ops.perturbed_brdf.bake_offset_map()
+        got[f"{kind}/{layout}"] = [list(r), bpy.path.abspath(s.map_image.filepath), bpy.path.abspath(s.normal_image.filepath),
+                                   s.map_image.get("perturbed_brdf_layout")]
+s.format = "png16"
+try:
+    got["png16"] = list(bpy.ops.perturbed_brdf.bake_offset_map())
+except RuntimeError as e:
+    got["png16"] = str(e)
+print(json.dumps(got))
+"""
+
+
+def test_bake_without_openimageio_goes_through_blenders_images_with_the_same_result(tmp_path):
+    height = tmp_path / "height.png"
+    rng = np.random.default_rng(3)
+    imageio.write_image(height, rng.random((40, 56, 1)).astype(np.float32), "png16")
+    res = {}
+    for name, before in (("oiio", ""), ("blender", NO_OIIO)):
+        out = tmp_path / name
+        out.mkdir()
+        res[name] = _last_json(run_bpy(f"OUT = {str(out)!r}; HEIGHT_FILE = {str(height)!r}", SETUP, BAKE_EACH_WAY,
+                                       before=before))
+    assert res["oiio"]["oiio"] is True and res["blender"]["oiio"] is False
+    for key in ("IMAGE/cos", "IMAGE/cos_sin_tilt", "FILE/cos", "FILE/cos_sin_tilt"):
+        a, b = res["oiio"][key], res["blender"][key]
+        assert a[0] == b[0] == ["FINISHED"] and a[3] == b[3] == key.split("/")[1], (a, b)
+        for i in (1, 2):  # the offset map, then the normal map beside it
+            want, info = imageio.read_image(a[i])
+            got, _ = imageio.read_image(b[i])
+            assert got.shape[:2] == want.shape[:2] and got.shape[2] >= info.nchannels
+            assert np.abs(got[..., :info.nchannels] - want).max() < 1e-6, (key, i)
+            assert np.ptp(want) > 0.05  # a real map, not a flat one
+    # what Blender's images cannot write is refused in one line, and nothing is written
+    assert "needs OpenImageIO" in res["blender"]["png16"] and "Traceback" not in res["blender"]["png16"]
+    assert res["oiio"]["png16"] == ["FINISHED"]
+    assert not [p for p in (tmp_path / "blender").iterdir() if ".png" in p.name]  # temporaries included

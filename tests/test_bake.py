@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from perturbed_brdf.core import bake, imageio
-from conftest import SHARED_DATA
+from conftest import NTP_DATA
 
 
 def angle_deg(a, b):
@@ -108,11 +108,11 @@ def test_bands_equal_whole_image(tmp_path):
                                         ("squiggles.png", "squiggles_ntp_quick.png")])
 def test_reproduces_other_tools_normal_maps(tmp_path, height, ref):
     out, nout = tmp_path / "o.exr", tmp_path / "n.exr"
-    p = cli("bake", SHARED_DATA / height, "-o", out, "--strength", 10, "--edges", "wrap",
+    p = cli("bake", NTP_DATA / height, "-o", out, "--strength", 10, "--edges", "wrap",
             "--normal-out", nout)
     assert p.returncode == 0, p.stderr
     ours, _ = imageio.read_image(nout)
-    theirs, _ = imageio.read_image(SHARED_DATA / ref)
+    theirs, _ = imageio.read_image(NTP_DATA / ref)
     a = angle_deg(bake.decode_normals(ours)[0], bake.decode_normals(theirs[..., :3])[0])
     assert a.mean() <= 0.5 and np.percentile(a, 99) <= 1.5
     # and the offset map agrees with that normal map
@@ -123,8 +123,8 @@ def test_reproduces_other_tools_normal_maps(tmp_path, height, ref):
 
 
 def test_opengl_and_directx_maps_give_the_same_normals():
-    gl, info = imageio.read_image(SHARED_DATA / "r_normal_map.png")
-    dx, _ = imageio.read_image(SHARED_DATA / "r_normal_map_reversed_y.png")
+    gl, info = imageio.read_image(NTP_DATA / "r_normal_map.png")
+    dx, _ = imageio.read_image(NTP_DATA / "r_normal_map_reversed_y.png")
     assert info.alpha_channel == 3
     a = angle_deg(bake.decode_normals(gl[..., :3], "opengl")[0],
                   bake.decode_normals(dx[..., :3], "directx")[0])

@@ -4,11 +4,12 @@ import json
 import math
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import BPY_VERSION_STR, ROOT
 from perturbed_brdf.core import accuracy, imageio, scenes
 
 
@@ -33,7 +34,7 @@ def test_report_files_and_structure(report):
     for f in ("report.html", "report.md", "results.json", "speed_vs_error.png"):
         assert (out / f).is_file() and (out / f).stat().st_size > 0
     assert [s["name"] for s in r["scenes"]] == list(scenes.SCENES)
-    assert r["settings"]["quick"] and r["machine"]["cpu"] and r["versions"]["bpy"] == "5.0.1"
+    assert r["settings"]["quick"] and r["machine"]["cpu"] and r["versions"]["bpy"] == BPY_VERSION_STR
     for s in r["scenes"]:
         for x in s["exponents"]:
             assert x["reference"]["status"] == "ok" and x["reference"]["median_s"] > 0
@@ -137,6 +138,13 @@ def test_a_failed_variant_and_a_crashed_worker_are_results_not_the_end(tmp_path)
                                    work=str(tmp_path / "w2"), result=str(tmp_path / "crash.json")),
                               compare.Progress(3, "crash"))
     assert all(v["status"] == "error" and "worker exited" in v["error"] for v in crashed.values())
+    # a worker that hangs (as bpy 4.5 did at exit) is killed after the stall limit, not waited on forever
+    hang = (sys.executable, "-c", "import time; print('PROGRESS 1', flush=True); time.sleep(300)")
+    t0 = time.perf_counter()
+    hung = compare._worker(dict(base, result=str(tmp_path / "hang.json"), mode="quality", out=str(tmp_path / "renders"),
+                                work=str(tmp_path / "w3")), compare.Progress(3, "hang"), stall_timeout=2, command=hang)
+    assert time.perf_counter() - t0 < 60
+    assert all(v["status"] == "error" and "no progress for 2 s" in v["error"] for v in hung.values()), hung
     # the report is still written, with the failure in it
     spec = scenes.SCENES["disk"]
     r = compare_report.build(tmp_path, [spec], {"disk": [20.0]}, variants, {"disk": q}, {"disk": results["timing"]},

@@ -14,6 +14,7 @@ import bpy
 import numpy as np
 
 from ..core import bake, imageio
+from . import image_io, runtime  # noqa: F401 - runtime: OpenImageIO (or Blender's images) for core.imageio
 
 
 class BakeInputError(ValueError):
@@ -23,21 +24,13 @@ class BakeInputError(ValueError):
 def image_pixels(image: bpy.types.Image) -> np.ndarray:
     """The image's pixels as float32 (rows, cols, channels), row 0 at the *top* (file order)."""
     w, h = image.size
-    if w == 0 or h == 0 or not image.has_data and not _try_load(image):
+    if w == 0 or h == 0 or not image.has_data and not image_io.ensure_loaded(image):
         raise BakeInputError(f"image {image.name!r} has no pixels (missing file or empty image)")
     w, h = image.size
     ch = image.channels
     px = np.empty(w * h * ch, np.float32)
     image.pixels.foreach_get(px)
     return np.ascontiguousarray(px.reshape(h, w, ch)[::-1])
-
-
-def _try_load(image) -> bool:
-    try:
-        image.pixels[0]  # forces a load of file-backed images
-    except (IndexError, RuntimeError):
-        return False
-    return image.has_data and image.size[0] > 0
 
 
 def output_folder(setting: str) -> Path:

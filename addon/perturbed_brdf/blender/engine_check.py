@@ -10,7 +10,7 @@ import bpy
 import numpy as np
 
 from ..core import bake
-from . import material, scene as sc
+from . import material, runtime, scene as sc
 
 SIZE = 64
 
@@ -43,7 +43,7 @@ def eevee_vs_cycles() -> dict:
         tex.interpolation = interp
         scene.render.engine = "CYCLES"
         a = sc.render(scene)
-        scene.render.engine = "BLENDER_EEVEE"
+        scene.render.engine = runtime.eevee_engine()
         scene.eevee.taa_render_samples = 1
         scene.render.filter_size = 0.0
         b = sc.render(scene)

@@ -1,10 +1,16 @@
 """The one home of the bpy / OSL quirks (DESIGN.md section 3).
 
 * ``oslquery`` (which Cycles' script-node update imports) and bpy's own ``OpenImageIO`` live in
-  bpy's bundled ``python/lib/python3.X/site-packages``, which the pip ``bpy`` module does not
-  put on ``sys.path``. A second OpenImageIO (the PyPI wheel) in the same process breaks
-  oslquery, so that folder must come *first*, before anything imports OpenImageIO.
-  ``setup()`` does this; call it right after ``import bpy`` in every bpy process.
+  bpy's bundled ``python/lib/python3.X/site-packages`` (4.5 and 5.0; 4.2 has no such folder:
+  no OpenImageIO, and Cycles builds script-node sockets in C++), which the pip ``bpy`` module
+  does not put on ``sys.path``. A second OpenImageIO (the PyPI wheel) in the same process
+  breaks oslquery, so that folder must come *first*, before anything imports OpenImageIO.
+  ``setup()`` does this; call it right after ``import bpy`` in every bpy process. Where no
+  OpenImageIO can be imported (Blender 4.2), ``setup()`` gives ``core.imageio`` Blender's own
+  image datablocks as its I/O (``blender.image_io``).
+* Version quirks: EEVEE's engine id (``eevee_engine()``); a process that exits with add-on
+  classes registered segfaults (4.2) or hangs (4.5) in the pip module, so ``addon.register``
+  unregisters at exit there (``is_pip_module()``).
 * A script node in internal mode compiles its Text datablock from a temporary file, so the
   text must be self-contained (``core.osl_source.shader_source`` inlines the headers).
 * With OSL, Image Texture nodes on *file* images go through OpenImageIO's texture system,
@@ -30,7 +36,9 @@ import bpy
 
 
 def bundled_site_packages() -> Path:
-    """bpy's own site-packages (oslquery, OpenImageIO 3.0.9.x)."""
+    """bpy's own site-packages (oslquery, OpenImageIO; 3.0.19.x in 4.5, 3.0.9.x in 5.0).
+
+    The path may not exist: Blender 4.2 bundles no Python modules."""
     v = sys.version_info
     return Path(bpy.utils.resource_path("LOCAL")) / "python" / "lib" / f"python{v.major}.{v.minor}" / "site-packages"
 
@@ -47,6 +55,20 @@ def setup() -> None:
     if oiio is not None and sp.is_dir() and not str(getattr(oiio, "__file__", "")).startswith(str(sp)):
         raise RuntimeError("OpenImageIO was imported before perturbed_brdf.blender.runtime.setup(); "
                            "a second OpenImageIO in a bpy process breaks Cycles' oslquery")
+    from ..core import imageio
+    if not imageio.has_openimageio():
+        from . import image_io
+        imageio.set_fallback(image_io.BACKEND)
+
+
+def eevee_engine() -> str:
+    """EEVEE's ``render.engine`` id: ``BLENDER_EEVEE_NEXT`` in 4.2 to 4.5, ``BLENDER_EEVEE`` from 5.0."""
+    return "BLENDER_EEVEE" if bpy.app.version >= (5, 0, 0) else "BLENDER_EEVEE_NEXT"
+
+
+def is_pip_module() -> bool:
+    """True in the pip ``bpy`` module (Python is the host), False inside the Blender application."""
+    return bool(getattr(bpy.app, "module", False))
 
 
 @contextlib.contextmanager

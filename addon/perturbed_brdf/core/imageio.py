@@ -4,6 +4,11 @@ Inside a bpy process, import ``perturbed_brdf.blender.runtime`` first: it puts b
 OpenImageIO module first on ``sys.path`` (two OpenImageIO modules in one process break
 Cycles' oslquery). Everything here only does ``import OpenImageIO``.
 
+Where OpenImageIO cannot be imported (inside Blender 4.2, which bundles none), a *fallback*
+set with ``set_fallback`` does whole-image reads and writes instead (the bpy layer gives
+Blender's own image datablocks); ``Reader`` and ``AtomicWriter`` keep their interface and
+their promise that no partial file is left.
+
 Alpha is always read and written *unassociated*: map channels are data, and OpenImageIO would
 otherwise divide RGB by alpha when reading a PNG with an alpha channel.
 """
@@ -11,8 +16,10 @@ from __future__ import annotations
 
 import json
 import os
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -46,6 +53,45 @@ class ImageError(Exception):
 def _oiio():
     import OpenImageIO  # noqa: PLC0415 - imported late so bpy's module can be chosen first
     return OpenImageIO
+
+
+class Fallback(Protocol):
+    """Whole-image I/O for when OpenImageIO is missing (see ``blender.image_io``)."""
+    name: str
+    formats: tuple[str, ...]  # the --format names it can write
+
+    def read(self, path: Path) -> tuple[np.ndarray, "ImageInfo"]:
+        """The whole image as float32 (rows, cols, channels), row 0 at the top; raise ImageError."""
+
+    def write(self, path: Path, pixels: np.ndarray, fmt: str, meta: dict) -> None:
+        """Write ``pixels`` (rows, cols, channels) to ``path`` in ``fmt``; raise ImageError(reason)."""
+
+
+_fallback: Fallback | None = None
+
+
+@functools.lru_cache(maxsize=1)
+def has_openimageio() -> bool:
+    """Whether ``import OpenImageIO`` works in this process (asked once)."""
+    try:
+        _oiio()
+    except ImportError:
+        return False
+    return True
+
+
+def set_fallback(backend: Fallback | None) -> None:
+    """The I/O to use when OpenImageIO is missing (None: raise instead)."""
+    global _fallback
+    _fallback = backend
+
+
+def _use_fallback() -> Fallback | None:
+    if has_openimageio():
+        return None
+    if _fallback is None:
+        raise ImageError("OpenImageIO is not installed, and no other image library was given")
+    return _fallback
 
 
 def format_for(path: Path, name: str | None) -> str:
@@ -107,6 +153,11 @@ class Reader:
             raise ImageError(f"{path}: is a directory, not an image")
         if not os.access(path, os.R_OK):
             raise ImageError(f"{path}: not readable (permission denied)")
+        self._inp = self._px = None
+        fallback = _use_fallback()
+        if fallback is not None:
+            self._px, self.info = fallback.read(path)
+            return
         oiio = _oiio()
         inp = oiio.ImageInput.open(str(path), _config())
         if inp is None:
@@ -123,6 +174,8 @@ class Reader:
     def rows(self, y0: int, y1: int, ch0: int = 0, ch1: int | None = None) -> np.ndarray:
         """Rows [y0, y1) (top = 0) as a float32 array (rows, width, channels)."""
         ch1 = self.info.nchannels if ch1 is None else ch1
+        if self._px is not None:
+            return np.ascontiguousarray(self._px[y0:y1, :, ch0:ch1], dtype=np.float32)
         a = self._inp.read_scanlines(0, 0, y0, y1, 0, ch0, ch1, "float")
         if a is None or not isinstance(a, np.ndarray):
             err = self._inp.geterror().strip().splitlines()
@@ -131,6 +184,7 @@ class Reader:
         return np.asarray(a, dtype=np.float32).reshape(y1 - y0, self.info.width, ch1 - ch0)
 
     def close(self) -> None:
+        self._px = None
         if self._inp is not None:
             self._inp.close()
             self._inp = None
@@ -152,8 +206,20 @@ class AtomicWriter:
     def __init__(self, path: os.PathLike | str, width: int, height: int, channels: list[str],
                  fmt: str, meta: dict):
         self.path = Path(path)
-        oiio = _oiio()
         ext, pixel_type = FORMATS[fmt]
+        self._next = 0
+        self.height = height
+        self._fallback = _use_fallback()
+        if self._fallback is not None:  # collect the rows; write the whole image at commit
+            if fmt not in self._fallback.formats:
+                raise ImageError(f"{self.path}: format {fmt} needs OpenImageIO, which this process lacks "
+                                 f"({self._fallback.name} write {', '.join(self._fallback.formats)})")
+            self._fmt, self._meta = fmt, meta
+            self._buf = np.zeros((height, width, len(channels)), np.float32)
+            self._tmp = temp_beside(self.path, self.path.suffix or ext)
+            self._out = self._buf
+            return
+        oiio = _oiio()
         self._tmp = temp_beside(self.path, self.path.suffix or ext)
         spec = oiio.ImageSpec(width, height, len(channels), pixel_type)
         spec.channelnames = tuple(channels)
@@ -168,19 +234,31 @@ class AtomicWriter:
             self._tmp.unlink(missing_ok=True)
             raise ImageError(f"{self.path}: cannot be written ({err or 'unknown error'})")
         self._out = out
-        self._next = 0
-        self.height = height
 
     def write_rows(self, rows: np.ndarray) -> None:
         y0 = self._next
         y1 = y0 + rows.shape[0]
-        if not self._out.write_scanlines(y0, y1, 0, np.ascontiguousarray(rows, dtype=np.float32)):
+        if self._fallback is not None:
+            self._buf[y0:y1] = rows.reshape(y1 - y0, *self._buf.shape[1:])
+        elif not self._out.write_scanlines(y0, y1, 0, np.ascontiguousarray(rows, dtype=np.float32)):
             raise ImageError(f"{self.path}: write failed ({self._out.geterror().strip()})")
         self._next = y1
 
     def commit(self) -> None:
         if self._next != self.height:
             raise ImageError(f"{self.path}: internal error: {self._next} of {self.height} rows written")
+        if self._fallback is not None:
+            try:
+                self._fallback.write(self._tmp, self._buf, self._fmt, self._meta)
+            except ImageError as e:
+                self.abort()
+                raise ImageError(f"{self.path}: cannot be written ({e})") from None
+            except BaseException:
+                self.abort()
+                raise
+            self._out = None
+            os.replace(self._tmp, self.path)
+            return
         ok = self._out.close()
         self._out = None
         if ok is False:
@@ -189,9 +267,9 @@ class AtomicWriter:
         os.replace(self._tmp, self.path)
 
     def abort(self) -> None:
-        if self._out is not None:
+        if self._out is not None and self._fallback is None:
             self._out.close()
-            self._out = None
+        self._out = None
         self._tmp.unlink(missing_ok=True)
 
     def __enter__(self) -> "AtomicWriter":

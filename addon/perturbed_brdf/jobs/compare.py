@@ -45,6 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", metavar="FILE", help="also compare on your height map (a plane under a sun)")
     p.add_argument("--normal", metavar="FILE", help="also compare on your tangent-space normal map (OpenGL)")
     p.add_argument("--strength", type=float, default=8.0, help="bake strength for --height (default 8)")
+    p.add_argument("--stall-timeout", type=float, default=STALL_TIMEOUT_S, metavar="S",
+                   help=f"kill a worker that reports no progress for S seconds; its renders are recorded "
+                        f"as failed (default {STALL_TIMEOUT_S:g})")
     p.add_argument("--quick", action="store_true", help="small and fast (what the tests run)")
 
 
@@ -80,27 +83,60 @@ class Progress:
         print(file=sys.stderr)
 
 
-def _worker(task: dict, progress: Progress) -> dict:
-    """Run one worker process; a crash marks its unfinished variants as failed."""
+#: A worker that prints no progress line for this long is killed (its variants fail). Building a
+#: scene (bakes included) and one render take seconds; a hung bpy process would block forever.
+STALL_TIMEOUT_S = 600.0
+WORKER = (sys.executable, "-m", "perturbed_brdf.jobs.compare_worker")
+
+
+def _worker(task: dict, progress: Progress, *, stall_timeout: float = STALL_TIMEOUT_S,
+            command: tuple[str, ...] = WORKER) -> dict:
+    """Run one worker process; a crash, or no progress for ``stall_timeout`` s, marks its
+    unfinished variants as failed (the worker is killed then)."""
+    import queue
     tf = Path(task["result"]).with_suffix(".task.json")
     tf.write_text(json.dumps(task))
-    p = subprocess.Popen([sys.executable, "-m", "perturbed_brdf.jobs.compare_worker", str(tf)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen([*command, str(tf)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     err_lines: list[str] = []
-    t = threading.Thread(target=lambda: err_lines.extend(p.stderr), daemon=True)
-    t.start()
-    last = 0
-    for line in p.stdout:
+    lines: queue.Queue = queue.Queue()
+
+    def pump():
+        for line in p.stdout:
+            lines.put(line)
+        lines.put(None)
+    threads = [threading.Thread(target=lambda: err_lines.extend(p.stderr), daemon=True),
+               threading.Thread(target=pump, daemon=True)]
+    for t in threads:
+        t.start()
+    last, stalled = 0, False
+    while True:
+        try:
+            line = lines.get(timeout=stall_timeout)
+        except queue.Empty:
+            stalled = True
+            p.kill()
+            break
+        if line is None:
+            break
         if line.startswith("PROGRESS "):
             done = int(line.split()[1])
             progress.step(done - last)
             last = done
-    rc = p.wait()
-    t.join(timeout=5)
+    try:
+        rc = p.wait(timeout=stall_timeout)
+    except subprocess.TimeoutExpired:  # output closed but the process hangs (e.g. at exit)
+        stalled = True
+        p.kill()
+        rc = p.wait()
+    for t in threads:
+        t.join(timeout=5)
     res = Path(task["result"])
     if rc == 0 and res.is_file():
         return json.loads(res.read_text())
-    why = f"worker exited with status {rc}: " + "".join(err_lines[-5:]).strip()[-500:]
+    if stalled:
+        why = f"worker made no progress for {stall_timeout:g} s and was killed"
+    else:
+        why = f"worker exited with status {rc}: " + "".join(err_lines[-5:]).strip()[-500:]
     return {f"{e:g}/{v['name']}": {"status": "error", "error": why}
             for e in task["exponents"] for v in task["variants"]}
 
@@ -112,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
     repeats = args.repeats if args.repeats is not None else (1 if q else 3)
     res = tuple(args.resolution or ((128, 96) if q else (320, 240)))
     samples = args.samples if args.samples is not None else (4 if q else 16)
-    for name, v in (("repeats", repeats), ("jobs", args.jobs), ("threads", args.threads), ("samples", samples)):
+    for name, v in (("repeats", repeats), ("jobs", args.jobs), ("threads", args.threads), ("samples", samples),
+                    ("stall-timeout", args.stall_timeout)):
         if v < 1:
             print(f"compare: --{name} must be at least 1", file=sys.stderr)
             return 2
@@ -132,7 +169,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         report = compare(Path(args.out), scene_names=args.scenes, user_map=user, methods=args.methods, sines=sines,
                          exponents=args.exponents, repeats=repeats, jobs=args.jobs, threads=args.threads,
-                         resolution=res, samples=samples, budget=args.budget, quick=q)
+                         resolution=res, samples=samples, budget=args.budget, quick=q,
+                         stall_timeout=args.stall_timeout)
     except (OSError, ValueError, RuntimeError) as e:
         print(f"compare: {e}", file=sys.stderr)
         return 2
@@ -143,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents, repeats: int, jobs: int, threads: int,
-            resolution, samples: int, budget: float, quick: bool) -> dict:
+            resolution, samples: int, budget: float, quick: bool, stall_timeout: float = STALL_TIMEOUT_S) -> dict:
     from concurrent.futures import ThreadPoolExecutor
     from ..core import scenes
     from ..reports import compare_report
@@ -170,11 +208,11 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
         pg = Progress(n_quality, "quality renders")
         with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
             quality = dict(zip([s.name for s in specs],
-                               ex.map(lambda s: _worker(task(s, "quality", 1), pg), specs)))
+                               ex.map(lambda s: _worker(task(s, "quality", 1), pg, stall_timeout=stall_timeout), specs)))
         pg.close()
         t1 = time.perf_counter()
         pg = Progress(n_quality * repeats, "timed renders")
-        timing = {s.name: _worker(task(s, "timing", threads), pg) for s in specs}  # one at a time
+        timing = {s.name: _worker(task(s, "timing", threads), pg, stall_timeout=stall_timeout) for s in specs}  # one at a time
         pg.close()
         t2 = time.perf_counter()
     report = compare_report.build(out, specs, exps, variants, quality, timing, budget=budget,
