@@ -56,6 +56,7 @@ def bake_from_settings(settings, progress: Callable[[float], None] | None = None
     """Bake per the scene settings; returns the result (output paths, warnings)."""
     opts = bake.BakeOptions(source=settings.source, strength=settings.strength, filter=settings.filter,
                             edges=settings.edges, convention=settings.convention,
+                            flip_x=settings.flip_x and settings.source == "normal",
                             layout=settings.layout, format=settings.format)
     ext = imageio.FORMATS[settings.format][0]
     folder = output_folder(settings.output_dir)

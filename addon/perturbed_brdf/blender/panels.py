@@ -20,6 +20,7 @@ def draw_bake(layout, s) -> None:
         col.prop(s, "edges")
     else:
         col.prop(s, "convention")
+        col.prop(s, "flip_x")
     col.prop(s, "layout")
     col.prop(s, "format")
     col.prop(s, "output_dir")

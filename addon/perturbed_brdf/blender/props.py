@@ -46,6 +46,8 @@ class PerturbedBRDFSettings(bpy.types.PropertyGroup):
     edges: EnumProperty(name="Edges", items=_items(bake.EDGES), default="wrap")
     convention: EnumProperty(name="Convention", items=[("opengl", "OpenGL (Blender)", "Green = +V"),
                                                        ("directx", "DirectX", "Green = -V")])
+    flip_x: BoolProperty(name="Flip X", default=False,
+                         description="The normal map has x (red) negated, as some tools write it")
     layout: EnumProperty(name="Layout", items=_items(tuple(bake.LAYOUTS), _LAYOUT_DESC), default="cos_sin_tilt")
     format: EnumProperty(name="Format", items=[(k, k, v) for k, v in _FORMAT_EXT.items()], default="exr")
     output_dir: StringProperty(name="Output Folder", subtype="DIR_PATH", default="//",

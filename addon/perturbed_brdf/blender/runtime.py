@@ -67,8 +67,11 @@ def eevee_engine() -> str:
 
 
 def is_pip_module() -> bool:
-    """True in the pip ``bpy`` module (Python is the host), False inside the Blender application."""
-    return bool(getattr(bpy.app, "module", False))
+    """True in the pip ``bpy`` module (Python is the host), False inside the Blender application.
+
+    ``bpy.app.module`` exists from 4.3; before that the module has an empty ``binary_path``."""
+    module = getattr(bpy.app, "module", None)
+    return bool(module) if module is not None else not bpy.app.binary_path
 
 
 @contextlib.contextmanager

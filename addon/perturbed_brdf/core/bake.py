@@ -28,14 +28,15 @@ import contextlib
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, asdict
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from . import brdf
-from .imageio import AtomicWriter, FORMATS, ImageError, Reader, channel_names, format_for
+from .imageio import (DATA_COLORSPACE, AtomicWriter, FORMATS, ImageError, Reader, alpha_holds_data,
+                      channel_names, format_for)
 
 LAYOUTS: dict[str, tuple[str, ...]] = {
     "cos": ("cos",),
@@ -50,6 +51,9 @@ CONVENTIONS = ("opengl", "directx")
 NORMAL_ENCODINGS = ("rgb", "zzero", "xy")
 FORMAT_VERSION = 1
 BAND_ROWS = 256
+#: Largest strength accepted: beyond it the slopes of a full-range step (0.5 * strength per
+#: texel) squared overflow float32 (3.4e38) and every texel would come out flat.
+MAX_STRENGTH = 1e18
 
 _SMOOTH = {"central": None, "sobel": (1.0, 2.0, 1.0), "scharr": (3.0, 10.0, 3.0)}
 
@@ -63,6 +67,8 @@ class BakeOptions:
     filter: str = "central"
     edges: str = "wrap"
     convention: str = "opengl"
+    flip_x: bool = False  # a normal map written with x negated (some tools do)
+    flip_y: bool = False  # green negated: the same as convention="directx" (both: no flip)
     normal_encoding: str = "rgb"
     channel: int | None = None  # height channel; None: mean of the colour channels
     layout: str = "cos_sin_tilt"
@@ -80,6 +86,11 @@ class BakeOptions:
         pick("layout", self.layout, tuple(LAYOUTS))
         if not (math.isfinite(self.strength) and self.strength > 0):
             raise ImageError(f"strength must be a positive number, not {self.strength}")
+        if self.source == "height" and (self.flip_x or self.flip_y):
+            raise ImageError("--flip-x and --flip-y are for normal-map inputs (--from normal)")
+        if self.strength > MAX_STRENGTH:
+            raise ImageError(f"strength {self.strength:g} is too large: the slopes would overflow float32 "
+                             f"(usable: up to {MAX_STRENGTH:g})")
 
 
 @dataclass
@@ -104,7 +115,11 @@ def normals_from_height(h: np.ndarray, strength: float, filter: str = "central",
     With ``halo=True`` the first and last rows of ``h`` are neighbours only (a band read with
     one extra row above and below) and the result has two rows fewer.
     """
-    h = np.asarray(h, dtype=np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):  # callers check the result (z > 0)
+        return _normals_from_height(np.asarray(h, dtype=np.float32), strength, filter, edges, halo)
+
+
+def _normals_from_height(h, strength, filter, edges, halo):
     if not halo:
         pad = "wrap" if edges == "wrap" else "edge"
         h = np.pad(h, ((1, 1), (0, 0)), mode=pad)
@@ -144,14 +159,19 @@ def normals_from_height(h: np.ndarray, strength: float, filter: str = "central",
 
 
 def decode_normals(rgb: np.ndarray, convention: str = "opengl",
-                   encoding: str = "rgb") -> tuple[np.ndarray, np.ndarray]:
+                   encoding: str = "rgb", flip_x: bool = False,
+                   lengths: list | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals and a mask of texels that cannot be normals (made flat) from map values.
 
     ``rgb``: ``x, y = 2 v - 1``; ``zzero``: blue holds z in [0, 1]; ``xy``: z is derived.
+    ``flip_x`` negates x; ``convention="directx"`` negates y. ``lengths``, when given, gets
+    the texels' lengths before normalization appended (for the plausibility warnings).
     """
     v = np.asarray(rgb, dtype=np.float32)
     x = 2.0 * v[..., 0] - 1.0
     y = 2.0 * v[..., 1] - 1.0
+    if flip_x:
+        x = -x
     if convention == "directx":
         y = -y
     if encoding == "xy":
@@ -163,6 +183,8 @@ def decode_normals(rgb: np.ndarray, convention: str = "opengl",
     n = np.stack([x, y, z], axis=-1)
     with np.errstate(all="ignore"):
         length = np.linalg.norm(n, axis=-1)
+        if lengths is not None:
+            lengths.append(length)
         bad = ~np.isfinite(length) | (length < 1e-6) | ~(z > 0)  # xy outside the disc: z = 0
         n = np.where(bad[..., None], np.array([0.0, 0.0, 1.0], np.float32),
                      n / np.where(bad, 1.0, length)[..., None])
@@ -314,8 +336,9 @@ def _height_channels(info, channel: int | None) -> tuple[tuple[int, int], bool]:
     colour = [i for i in range(info.nchannels) if i != info.alpha_channel]
     if channel is not None:
         if channel == info.alpha_channel or not 0 <= channel < info.nchannels:
+            alpha = f"channel {info.alpha_channel} is alpha" if info.alpha_channel >= 0 else "no alpha"
             raise ImageError(f"{info.path}: channel {channel} is not a colour channel "
-                             f"(the image has {info.nchannels}, alpha at {info.alpha_channel})")
+                             f"(the image has channels 0 to {info.nchannels - 1}, {alpha})")
         return (channel, channel + 1), False
     colour = colour[:3]
     return (colour[0], colour[-1] + 1), len(colour) > 1
@@ -337,16 +360,16 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
         info = r.info
         if info.width < 2 or info.height < 2:
             raise ImageError(f"{src}: image is {info.width}x{info.height}; at least 2x2 is needed")
-        if opts.source == "normal" and info.nchannels - (info.alpha_channel >= 0) < (2 if opts.normal_encoding == "xy" else 3):
-            raise ImageError(f"{src}: a normal map needs 3 colour channels "
-                             f"({info.nchannels} found; use --normal-encoding xy for 2)")
-        meta = {"perturbed_brdf": FORMAT_VERSION, "layout": opts.layout,
-                "channels": list(LAYOUTS[opts.layout]), "signed_encoding": "(v+1)/2",
-                "source": opts.source, "source_file": src.name, "convention_out": "opengl",
-                **{k: v for k, v in asdict(opts).items() if k not in ("layout", "format")},
-                "format": fmt}
+        colour = info.nchannels - (info.alpha_channel >= 0)
+        need = 2 if opts.normal_encoding == "xy" else 3
+        if opts.source == "normal" and colour < need:
+            found = f"{colour} colour channel{'s' if colour != 1 else ''}" + (" and alpha" if info.alpha_channel >= 0 else "")
+            raise ImageError(f"{src}: a normal map needs {need} colour channels, this image has {found}"
+                             + ("; use --normal-encoding xy for x and y only" if need == 3 and colour == 2 else ""))
+        meta = _metadata(opts, src, fmt, info)
         result = BakeResult(str(src), str(dst), info.width, info.height,
                             str(nout) if nout else None)
+        stats = _Stats(opts, fmt)
         with AtomicWriter(dst, info.width, info.height, channel_names(len(LAYOUTS[opts.layout])),
                           fmt, meta) as w, \
                 _maybe_writer(nout, info, nfmt, {**meta, "layout": "normal", "channels": ["x", "y", "z"],
@@ -362,15 +385,24 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
                     h = band.mean(axis=-1) if average else band[..., 0]
                     if not np.all(np.isfinite(h)):
                         bad = int(np.count_nonzero(~np.isfinite(h)))
-                        raise ImageError(f"{src}: height has NaN or Inf ({bad} texels near rows {y0}-{y1})")
+                        raise ImageError(f"{src}: height has NaN or Inf ({bad} texel{'s' if bad != 1 else ''} "
+                                         f"in rows {y0}-{y1 - 1})")
                     n = normals_from_height(h, opts.strength, opts.filter, opts.edges, halo=True)
+                    if not np.all(n[..., 2] > 0):  # slopes overflowed float32 (heights far beyond [0, 1])
+                        raise ImageError(f"{src}: strength {opts.strength:g} is too large for these heights "
+                                         f"(range {float(h.min()):g} to {float(h.max()):g}): the slopes "
+                                         f"overflow float32; lower it")
                 else:
                     rgb = band
                     if rgb.shape[-1] == 2:
                         rgb = np.concatenate([rgb, np.zeros_like(rgb[..., :1])], -1)
-                    n, bad = decode_normals(rgb, opts.convention, opts.normal_encoding)
+                    lengths: list = []
+                    n, bad = decode_normals(rgb, _convention(opts), opts.normal_encoding, opts.flip_x, lengths)
                     result.invalid_texels += int(bad.sum())
-                w.write_rows(encode_layout(n, opts.layout))
+                    stats.normals(rgb, lengths[0], bad)
+                enc = encode_layout(n, opts.layout)
+                stats.encoded(n, enc)
+                w.write_rows(enc)
                 if wn is not None:
                     wn.write_rows((n + 1.0) * 0.5)
                 if progress:
@@ -383,17 +415,115 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
                 if nout is not None:
                     nout.unlink(missing_ok=True)
                 raise
-    if result.invalid_texels:
-        result.warnings.append(f"{src}: {result.invalid_texels} texels are not normals "
-                               f"(zero length, NaN or z <= 0) and were made flat")
-    if fmt == "png8":
-        result.warnings.append(
-            f"{dst}: 8-bit storage of cos dg reads offsets below "
-            f"{quantization_angle_error_deg(fmt):.2f} deg as flat (png16: "
-            f"{quantization_angle_error_deg('png16'):.3f} deg, half EXR: "
-            f"{quantization_angle_error_deg('exr-half'):.2f} deg, float EXR: "
-            f"{quantization_angle_error_deg('exr'):.4f} deg)")
+    result.warnings += stats.warnings(src, dst, info, result.invalid_texels)
     return result
+
+
+def _convention(opts: BakeOptions) -> str:
+    """The effective green convention: ``flip_y`` toggles the one named."""
+    if not opts.flip_y:
+        return opts.convention
+    return "opengl" if opts.convention == "directx" else "directx"
+
+
+#: The options that apply to each source (the metadata stores no others).
+_APPLIES = {"height": ("strength", "filter", "edges", "channel"),
+            "normal": ("convention", "flip_x", "flip_y", "normal_encoding")}
+
+
+def _metadata(opts: BakeOptions, src: Path, fmt: str, info) -> dict:
+    """What the map's file records: layout, encoding, source, and the options that applied."""
+    meta = {"perturbed_brdf": FORMAT_VERSION, "layout": opts.layout,
+            "channels": list(LAYOUTS[opts.layout]), "signed_encoding": "(v+1)/2",
+            "source": opts.source, "source_file": src.name, "convention_out": "opengl",
+            "colorspace": DATA_COLORSPACE, "format": fmt}
+    meta.update({k: getattr(opts, k) for k in _APPLIES[opts.source]})
+    if opts.source == "height" and opts.channel is None:
+        del meta["channel"]  # the mean of the colour channels
+    if info.origin != (0, 0):
+        meta["data_window_origin"] = list(info.origin)
+    return meta
+
+
+class _Stats:
+    """What the bake saw, band by band, for the warnings a map-maker expects."""
+
+    def __init__(self, opts: BakeOptions, fmt: str):
+        self.opts, self.fmt = opts, fmt
+        self.texels = self.tilted = self.flattened = 0
+        self.far = self.z_nonpositive = self.valid = 0
+        self.length_sum = 0.0
+        self.blue = [np.inf, -np.inf]
+
+    def normals(self, rgb: np.ndarray, length: np.ndarray, bad: np.ndarray) -> None:
+        finite = np.isfinite(length)
+        valid = finite & ~bad
+        self.valid += int(np.count_nonzero(valid))
+        self.far += int(np.count_nonzero(valid & (np.abs(length - 1.0) > 0.2)))
+        self.length_sum += float(length[valid].sum())
+        self.z_nonpositive += int(np.count_nonzero(bad & finite & (length > 1e-6)))
+        b = rgb[..., 2][np.isfinite(rgb[..., 2])]
+        if b.size:
+            self.blue = [min(self.blue[0], float(b.min())), max(self.blue[1], float(b.max()))]
+
+    def encoded(self, n: np.ndarray, enc: np.ndarray) -> None:
+        self.texels += n.shape[0] * n.shape[1]
+        if "sin" in LAYOUTS[self.opts.layout]:
+            return  # sin dg is stored: a cos that rounds to 1 loses nothing
+        tilted = np.hypot(n[..., 0], n[..., 1]) > 1e-6
+        self.tilted += int(np.count_nonzero(tilted))
+        self.flattened += int(np.count_nonzero(tilted & (enc[..., 0] > 1.0 - cos_step_near_one(self.fmt) / 2)))
+
+    def warnings(self, src: Path, dst: Path, info, invalid: int) -> list[str]:
+        out, opts = [], self.opts
+        if info.meta.get("perturbed_brdf") is not None and info.meta.get("layout") in LAYOUTS:
+            out.append(f"{src}: is already a perturbed_brdf offset map (layout {info.meta['layout']}); "
+                       f"baking it as a {opts.source} map gives nonsense")
+        if opts.source == "height" and info.pixel_type == "uint8":
+            step = height_step_angle_deg(opts.strength, opts.filter)
+            if step > 1.0:
+                out.append(f"{src}: 8-bit heights at strength {opts.strength:g}: one height step tilts the "
+                           f"normal by {step:.2f} deg (over 1 deg: visible terraces); use a 16-bit or float "
+                           f"height map, or a lower strength")
+        if invalid:
+            out.append(f"{src}: {invalid} texel{'s are' if invalid != 1 else ' is'} not normals "
+                       f"(zero length, NaN or z <= 0) and {'were' if invalid != 1 else 'was'} made flat"
+                       + self._encoding_hint(invalid))
+        if opts.source == "normal" and self.valid and self.far > 0.1 * self.valid:
+            mean = self.length_sum / self.valid
+            out.append(f"{src}: {100 * self.far / self.valid:.0f} % of texels are far from unit length "
+                       f"(mean length {mean:.3g}); is this a tangent-space normal map in this encoding?")
+        if self.tilted and self.flattened > 0.1 * self.tilted:
+            out.append(f"{dst}: {100 * self.flattened / self.tilted:.0f} % of the tilted texels read back "
+                       f"flat: {self.fmt} stores cos dg too coarsely for this map's small offsets "
+                       f"(a layout with sin, or float EXR, keeps them)")
+        if self.fmt == "png8":
+            out.append(f"{dst}: 8-bit storage of cos dg reads offsets below "
+                       f"{quantization_angle_error_deg(self.fmt):.2f} deg as flat (png16: "
+                       f"{quantization_angle_error_deg('png16'):.3f} deg, half EXR: "
+                       f"{quantization_angle_error_deg('exr-half'):.2f} deg, float EXR: "
+                       f"{quantization_angle_error_deg('exr'):.4f} deg)")
+        if alpha_holds_data(self.fmt, len(LAYOUTS[opts.layout])):
+            out.append(f"{dst}: this PNG keeps {LAYOUTS[opts.layout][-1]} in alpha: read it with unassociated "
+                       f"alpha (Blender: Channel Packed, as the add-on sets; OpenImageIO: "
+                       f"oiio:UnassociatedAlpha=1), or choose EXR or TIFF")
+        return out
+
+    def _encoding_hint(self, invalid: int) -> str:
+        opts = self.opts
+        if opts.normal_encoding != "xy" and self.blue[1] - self.blue[0] < 1e-3:
+            return "; blue is constant, as in a two-channel (x, y) map: try --normal-encoding xy"
+        if opts.normal_encoding == "rgb" and invalid > 0.01 * self.texels and self.z_nonpositive >= 0.5 * invalid:
+            return "; most have blue <= 0.5, as when blue holds z in [0, 1]: try --normal-encoding zzero"
+        return ""
+
+
+def height_step_angle_deg(strength: float, filter: str = "central") -> float:
+    """The tilt of the smallest slope an 8-bit height map can have (one step of 1/255 in one
+    neighbour of the filter) at ``strength``."""
+    smooth = _SMOOTH[filter]
+    weight = 1.0 if smooth is None else min(smooth) / sum(smooth)
+    return math.degrees(math.atan(strength * 0.5 * weight / 255.0))
 
 
 def _maybe_writer(path, info, fmt, meta):

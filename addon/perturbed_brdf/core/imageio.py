@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import contextlib
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +28,9 @@ from .io_atomic import temp_beside
 
 META_ATTRIBUTE = "ImageDescription"  # kept by EXR, PNG and TIFF alike
 META_PREFIX = "perturbed_brdf "
+#: The colour space every map records (in its metadata: EXR keeps no OpenImageIO colour-space
+#: attribute, and readers guess one); maps are data, to be read as Blender's Non-Color.
+DATA_COLORSPACE = "Non-Color"
 
 #: --format name -> (file extension, OpenImageIO pixel type)
 FORMATS: dict[str, tuple[str, str]] = {
@@ -37,6 +41,14 @@ FORMATS: dict[str, tuple[str, str]] = {
     "png8": (".png", "uint8"),
 }
 _DEFAULT_BY_EXTENSION = {".exr": "exr", ".png": "png16", ".tif": "tiff16", ".tiff": "tiff16"}
+
+
+def alpha_holds_data(fmt: str, nchannels: int) -> bool:
+    """Whether ``nchannels`` of data in ``fmt`` put one in an *alpha* channel that ordinary
+    readers premultiply (OpenImageIO's default, most viewers and engines). PNG has no other way
+    to store 2 or 4 channels; TIFF stores the fourth as a plain extra channel and EXR readers do
+    not premultiply, so only PNG is affected."""
+    return FORMATS[fmt][0] == ".png" and nchannels in (2, 4)
 
 
 def channel_names(n: int) -> list[str]:
@@ -98,9 +110,12 @@ def format_for(path: Path, name: str | None) -> str:
     """The format name for an output path: explicit, or from the extension."""
     ext = path.suffix.lower()
     if name is None:
+        if not ext:
+            raise ImageError(f"{path}: cannot tell the format: the name has no extension; "
+                             f"end it in .exr, .png or .tif")
         if ext not in _DEFAULT_BY_EXTENSION:
-            raise ImageError(f"{path}: cannot tell the format from the extension {ext or '(none)'}; "
-                             f"use .exr, .png, .tif or --format")
+            raise ImageError(f"{path}: cannot tell the format from the extension {ext}; "
+                             f"name it .exr, .png or .tif (then --format picks the storage)")
         return _DEFAULT_BY_EXTENSION[ext]
     if name not in FORMATS:
         raise ImageError(f"unknown format {name!r}; choose one of {', '.join(FORMATS)}")
@@ -120,6 +135,8 @@ class ImageInfo:
     alpha_channel: int
     channel_names: list[str]
     meta: dict = field(default_factory=dict)
+    origin: tuple[int, int] = (0, 0)  # the data window's top-left corner in the file (EXR)
+    tile: tuple[int, int] = (0, 0)  # tile width and height; (0, 0) for scanline files
 
     @property
     def is_float(self) -> bool:
@@ -142,8 +159,39 @@ def _parse_meta(desc) -> dict:
     return {}
 
 
+def _first_error(source) -> str:
+    """The first line of a pending OpenImageIO error (which also clears it: a pending error
+    left on a destroyed ImageInput is printed to stderr by the library)."""
+    lines = source.geterror().strip().splitlines()
+    return lines[0] if lines else ""
+
+
+@contextlib.contextmanager
+def native_stderr_silenced():
+    """Silence what C libraries print to the process's stderr (libpng, OpenEXR) in this block.
+
+    OpenImageIO also returns those messages through ``geterror``, which is where our one-line
+    errors take them from, so nothing is lost but the duplicate noise."""
+    import sys
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
 class Reader:
-    """An open image, read in bands of scanlines as float32 (integer types scaled to [0, 1])."""
+    """An open image, read in bands of rows as float32 (integer types scaled to [0, 1]).
+
+    Scanline and tiled files alike (tiled ones in whole rows of tiles, the last such block
+    kept for the next band); the data window is the image (row 0 is its top row, wherever
+    it sits in the file), and ``info.origin`` says where it was.
+    """
 
     def __init__(self, path: os.PathLike | str):
         path = Path(path)
@@ -161,32 +209,51 @@ class Reader:
         oiio = _oiio()
         inp = oiio.ImageInput.open(str(path), _config())
         if inp is None:
-            msg = oiio.geterror().strip().splitlines()
-            raise ImageError(f"{path}: cannot be read as an image ({msg[0] if msg else 'unknown format'})")
-        self._inp = inp
+            raise ImageError(f"{path}: cannot be read as an image ({_first_error(oiio) or 'unknown format'})")
         s = inp.spec()
+        if s.width <= 0 or s.height <= 0 or s.depth > 1:
+            inp.close()
+            raise ImageError(f"{path}: image has no pixels ({s.width}x{s.height})" if s.depth <= 1
+                             else f"{path}: volume images ({s.depth} deep) are not maps")
+        self._inp = inp
+        self._block = None  # (y0, y1, ch0, ch1, pixels): the last rows of tiles read
         self.info = ImageInfo(path, s.width, s.height, s.nchannels, str(s.format),
                               s.alpha_channel, list(s.channelnames),
-                              _parse_meta(s.getattribute(META_ATTRIBUTE)))
-        if s.width <= 0 or s.height <= 0:
-            raise ImageError(f"{path}: image has no pixels ({s.width}x{s.height})")
+                              _parse_meta(s.getattribute(META_ATTRIBUTE)),
+                              (s.x, s.y), (s.tile_width, s.tile_height) if s.tile_width > 0 else (0, 0))
 
     def rows(self, y0: int, y1: int, ch0: int = 0, ch1: int | None = None) -> np.ndarray:
         """Rows [y0, y1) (top = 0) as a float32 array (rows, width, channels)."""
         ch1 = self.info.nchannels if ch1 is None else ch1
         if self._px is not None:
             return np.ascontiguousarray(self._px[y0:y1, :, ch0:ch1], dtype=np.float32)
-        a = self._inp.read_scanlines(0, 0, y0, y1, 0, ch0, ch1, "float")
+        if self.info.tile[1]:
+            return self._tiled_rows(y0, y1, ch0, ch1)
+        oy = self.info.origin[1]
+        a = self._inp.read_scanlines(0, 0, oy + y0, oy + y1, 0, ch0, ch1, "float")
+        return self._checked(a, y0, y1, y1 - y0, ch1 - ch0)
+
+    def _tiled_rows(self, y0: int, y1: int, ch0: int, ch1: int) -> np.ndarray:
+        th = self.info.tile[1]
+        b = self._block
+        if b is None or not (b[0] <= y0 and y1 <= b[1] and b[2:4] == (ch0, ch1)):
+            t0, t1 = y0 // th * th, min(self.info.height, -(-y1 // th) * th)
+            (ox, oy), w = self.info.origin, self.info.width
+            a = self._inp.read_tiles(0, 0, ox, ox + w, oy + t0, oy + t1, 0, 1, ch0, ch1, "float")
+            b = self._block = (t0, t1, ch0, ch1, self._checked(a, t0, t1, t1 - t0, ch1 - ch0))
+        return b[4][y0 - b[0]:y1 - b[0]]
+
+    def _checked(self, a, y0: int, y1: int, rows: int, channels: int) -> np.ndarray:
         if a is None or not isinstance(a, np.ndarray):
-            err = self._inp.geterror().strip().splitlines()
             raise ImageError(f"{self.info.path}: read failed at rows {y0}-{y1} "
-                             f"({err[0] if err else 'truncated or corrupt file'})")
-        return np.asarray(a, dtype=np.float32).reshape(y1 - y0, self.info.width, ch1 - ch0)
+                             f"({_first_error(self._inp) or 'truncated or corrupt file'})")
+        return np.asarray(a, dtype=np.float32).reshape(rows, self.info.width, channels)
 
     def close(self) -> None:
-        self._px = None
+        self._px = self._block = None
         if self._inp is not None:
             self._inp.close()
+            _first_error(self._inp)  # a close error is not the caller's problem; don't let it print
             self._inp = None
 
     def __enter__(self) -> "Reader":
@@ -216,16 +283,18 @@ class AtomicWriter:
                                  f"({self._fallback.name} write {', '.join(self._fallback.formats)})")
             self._fmt, self._meta = fmt, meta
             self._buf = np.zeros((height, width, len(channels)), np.float32)
-            self._tmp = temp_beside(self.path, self.path.suffix or ext)
+            self._tmp = self._temp(ext)
             self._out = self._buf
             return
         oiio = _oiio()
-        self._tmp = temp_beside(self.path, self.path.suffix or ext)
+        self._tmp = self._temp(ext)
         spec = oiio.ImageSpec(width, height, len(channels), pixel_type)
         spec.channelnames = tuple(channels)
         spec.attribute(META_ATTRIBUTE, META_PREFIX + json.dumps(meta, sort_keys=True))
         spec.attribute("oiio:UnassociatedAlpha", 1)
         spec.attribute("oiio:ColorSpace", "Raw")  # data, not colour
+        if ext == ".tif":
+            spec.alpha_channel = -1  # a fourth channel is data (an "unspecified" extra sample), not alpha
         if ext == ".exr":
             spec.attribute("compression", "zip")
         out = oiio.ImageOutput.create(str(self._tmp))
@@ -234,6 +303,12 @@ class AtomicWriter:
             self._tmp.unlink(missing_ok=True)
             raise ImageError(f"{self.path}: cannot be written ({err or 'unknown error'})")
         self._out = out
+
+    def _temp(self, ext: str) -> Path:
+        try:
+            return temp_beside(self.path, self.path.suffix or ext)
+        except OSError as e:  # the output's folder refuses new files: name the output, not the input
+            raise ImageError(f"{self.path}: cannot be written ({e.strerror or e})") from None
 
     def write_rows(self, rows: np.ndarray) -> None:
         y0 = self._next
