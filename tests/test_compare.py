@@ -8,9 +8,10 @@ import time
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from conftest import BPY_VERSION_STR, ROOT
-from perturbed_brdf.core import accuracy, imageio, scenes
+from perturbed_brdf.core import imageio, scenes
 
 
 def srgb8(linear):
@@ -40,11 +41,32 @@ def test_report_files_and_structure(report):
             assert x["reference"]["status"] == "ok" and x["reference"]["median_s"] > 0
             names = [v["name"] for v in x["variants"]]
             assert "native" in names and "exact/map" in names and "isotropic/heron2" in names
+            reps = r["timing"]["per_scene"][s["name"]]["repeats"]
+            assert reps >= 3 and len(x["reference"]["measurements"]) == reps
+            clock = r["timing"]["primary_clock"]
             for v in x["variants"]:
                 assert v["status"] == "ok", v
-                assert len(v["times_s"]) == r["settings"]["repeats"]
-                assert abs(v["ratio_to_reference"] - v["median_s"] / x["reference"]["median_s"]) < 1e-9
+                assert len(v["times_s"]) == len(v["measurements"]) == reps
+                # the ratio, recomputed: geometric mean over repeats of the paired per-sample ratios
+                def per_sample(m):
+                    return (m[f"{clock}_high"] - m[f"{clock}_low"]) / (m["samples_high"] - m["samples_low"])
+                paired = [per_sample(a) / per_sample(b) for a, b in zip(v["measurements"], x["reference"]["measurements"])
+                          if per_sample(a) > 0 and per_sample(b) > 0]  # tiny quick renders: noise can win
+                if len(paired) < 2:
+                    continue
+                assert abs(v["ratio_to_reference"] - float(np.exp(np.mean(np.log(paired))))) < 1e-9
+                low, high = v["ratio_interval"]
+                logs = np.log(paired)  # the 95 % interval, recomputed with scipy's Student t
+                half = stats.t.ppf(0.975, len(logs) - 1) * logs.std(ddof=1) / math.sqrt(len(logs))
+                assert low == pytest.approx(math.exp(logs.mean() - half), rel=1e-3)
+                assert high == pytest.approx(math.exp(logs.mean() + half), rel=1e-3)
+                e2e = [a["wall_high"] / b["wall_high"] for a, b in zip(v["measurements"], x["reference"]["measurements"])]
+                if clock == "wall":
+                    assert abs(v["end_to_end_ratio"] - float(np.exp(np.mean(np.log(e2e))))) < 1e-9
                 assert (out / v["image"]).is_file() and (out / v["diff_image"]).is_file()
+    assert r["timing"]["load"]["measured"] and r["timing"]["load_before"]["wall_s"] > 0.5
+    md = (out / "report.md").read_text()
+    assert md.splitlines()[2].startswith(("The machine was quiet", "**The machine was busy"))
 
 
 def test_metrics_recomputed_from_the_saved_renders_match(report):
@@ -76,14 +98,22 @@ def test_pareto_auto_and_cheapest_identical_are_consistent(report):
     for s in r["scenes"]:
         for x in s["exponents"]:
             cand = [v for v in x["variants"] if v["role"] == "variant"]
-            front = accuracy.pareto_front([(v["ratio_to_reference"], v["rmse"]) for v in cand])
+            # faster only when the intervals say so: b beats a if b's interval lies below a's
+            def beats(b, a):
+                return b["ratio_interval"][1] < a["ratio_interval"][0]
+            front = [not any((b["rmse"] <= a["rmse"] and beats(b, a)) or (b["rmse"] < a["rmse"] and not beats(a, b))
+                             for b in cand if b is not a) for a in cand]
             assert [bool(v.get("pareto")) for v in cand] == front
+            assert any(front)
             assert set(x["auto"]) == {"isotropic", "signed", "exact"} and x["auto"]["exact"] == "exact/map"
             for m, n in x["auto"].items():
                 assert next(v for v in cand if v["name"] == n)["auto"]
             ident = [v for v in cand if v["share_8bit_differs"] == 0]
             if ident:
-                assert x["cheapest_identical"] == min(ident, key=lambda v: v["ratio_to_reference"])["name"]
+                cheapest = min(ident, key=lambda v: v["ratio_to_reference"])
+                assert x["cheapest_identical"] == cheapest["name"]
+                assert set(x["cheapest_identical_tied"]) == {v["name"] for v in ident if v is not cheapest
+                                                             and not beats(cheapest, v)}
             else:
                 assert x["cheapest_identical"] is None
 
@@ -154,3 +184,40 @@ def test_a_failed_variant_and_a_crashed_worker_are_results_not_the_end(tmp_path)
     assert rows["bogus/exact"]["status"] == "error" and rows["exact/map"]["status"] == "ok"
     assert "bogus/exact | error" in (tmp_path / "report.md").read_text()
     assert (tmp_path / "report.html").is_file()
+
+
+def _synthetic_report(n_scenes):
+    v = {"name": "exact/map", "method": "exact", "role": "variant", "status": "ok", "ratio_to_reference": 0.9,
+         "ratio_interval": [0.85, 0.95], "rmse": 0.01, "pareto": True}
+    return {"scenes": [{"name": f"scene{i}", "title": f"Scene {i}", "exponents": [
+                {"exponent": 20.0, "reference": {"median_s": 0.2}, "variants": [dict(v)], "auto": {},
+                 "cheapest_identical": None, "auto_on_front": {}}]} for i in range(n_scenes)],
+            "settings": {"resolution": [8, 8], "samples": 2, "repeats": None, "threads": 1},
+            "machine": {"cpu": "test"}, "timing": {}}
+
+
+def test_any_number_of_scenes_plots_and_a_plot_failure_loses_nothing(tmp_path, monkeypatch):
+    from perturbed_brdf.reports import compare_report
+    r = _synthetic_report(6)  # more scenes than any fixed palette had colours for
+    compare_report.plot(r, tmp_path / "six.png")
+    assert (tmp_path / "six.png").stat().st_size > 1000
+
+    def broken(*a, **k):
+        raise KeyError("scene9")
+    monkeypatch.setattr(compare_report, "plot", broken)
+    compare_report.write(tmp_path, r)
+    assert "KeyError" in json.loads((tmp_path / "results.json").read_text())["plot_error"]
+    assert (tmp_path / "report.md").is_file() and "could not be drawn" in (tmp_path / "report.html").read_text()
+
+
+def test_the_auto_choice_is_computed_once_per_question():
+    from perturbed_brdf.core import accuracy
+    accuracy._worst_errors.cache_clear()
+    first = accuracy.auto_sine(73.0)
+    first[1]["candidates"].clear()  # a caller that edits its answer changes nobody else's
+    again = accuracy.auto_sine(73.0)
+    info = accuracy._worst_errors.cache_info()
+    assert info.hits == 1 and info.misses == 1
+    assert again[0] == first[0] and len(again[1]["candidates"]) == len(accuracy.sines.SINE_NAMES)
+    # and the cached answer is the computed one
+    assert again[1]["candidates"][1]["worst_error"] == accuracy.worst_radiance_error(again[1]["candidates"][1]["sine"], 73.0)

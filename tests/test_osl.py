@@ -146,19 +146,25 @@ def test_bench_osl_quick_report_is_consistent(tmp_path):
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
     r = json.loads((tmp_path / "bench_osl.json").read_text())
     by = {v["name"]: v for v in r["variants"]}
+    clock = r["primary_clock"]
+
+    def per_sample(m):
+        return (m[f"{clock}_high"] - m[f"{clock}_low"]) / (m["samples_high"] - m["samples_low"])
     for fmt in ("exr", "png8"):
-        assert by[f"classic {fmt}"]["ratio_to_classic"] == 1.0
+        assert by[f"classic {fmt}"].get("ratio_to_classic", 1.0) == 1.0
         for layout in ("normal", "cos", "cos_tilt", "cos_sin_tilt"):
             assert by[f"fetch {layout} {fmt}"]["median_s"] > 0
+    assert r["timing"]["repeats"] == r["settings"]["repeats"] == 1 and r["timing"]["load"]["measured"]
     for v in r["variants"]:
-        assert len(v["times_s"]) == r["settings"]["repeats"]
-        if v["kind"] == "method":
+        assert len(v["times_s"]) == len(v["measurements"]) == 1
+        if v["kind"] == "method" and "ratio_to_classic" in v:  # tiny quick renders: noise can make it undefined
             sfx = " svm" if v["backend"] == "svm" else ""
-            c = by[f"classic {v['format']}{sfx}"]["median_s"]
-            assert abs(v["ratio_to_classic"] - v["median_s"] / c) < 1e-9
-        if v["backend"] == "svm" and v["kind"] != "stress":
+            c = by[f"classic {v['format']}{sfx}"]["measurements"][0]
+            assert abs(v["ratio_to_classic"] - per_sample(v["measurements"][0]) / per_sample(c)) < 1e-9
+        if v["backend"] == "svm" and v["kind"] != "stress" and "ratio_svm_to_osl" in v:
             twin = by[v["name"][:-len(" svm")]]
-            assert abs(v["ratio_svm_to_osl"] - v["median_s"] / twin["median_s"]) < 1e-9
+            want = per_sample(v["measurements"][0]) / per_sample(twin["measurements"][0])
+            assert abs(v["ratio_svm_to_osl"] - want) < 1e-9
     assert {x["sine"] for x in r["stress"]} == {"exact", "heron2"} and r["stress_repeats"] == [1, 5]
     assert {"isotropic/heron2 exr", "signed/heron2 exr", "exact/heron2 exr", "exact/map png8"} <= set(by)
     assert "ratio to exact" in (tmp_path / "bench_osl.md").read_text()

@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-import time
 from pathlib import Path
 
 import bpy
@@ -108,25 +107,14 @@ def view_vector(camera: bpy.types.Object) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def rotated(items: list, rep: int, repeats: int) -> list:
-    """The run order for repeat ``rep``: rotated so that each item leads once (interleaving
-    cancels slow drift of a shared machine between variants)."""
-    k = rep * max(1, len(items) // max(1, repeats))
-    return items[k:] + items[:k]
+def measure(scene, warm_up: bool = True):
+    """One measurement of the scene as it is, by the timing protocol (``core.timing.measure``:
+    a 1-sample warm-up if asked, then timed renders at 1 sample and at the scene's samples)."""
+    from ..core import timing
 
-
-def timed_render(scene) -> float:
-    """Seconds of one render at the scene's samples, after an untimed 1-sample warm-up render
-    that pays for shader compilation and scene sync (the timing protocol of every benchmark)."""
-    samples = scene.cycles.samples
-    scene.cycles.samples = 1
-    try:
-        bpy.ops.render.render()
-    finally:
-        scene.cycles.samples = samples
-    t = time.perf_counter()
-    bpy.ops.render.render()
-    return time.perf_counter() - t
+    def set_samples(n):
+        scene.cycles.samples = n
+    return timing.measure(lambda: bpy.ops.render.render(), scene.cycles.samples, set_samples, warm_up)
 
 
 def render(scene, path: os.PathLike | str | None = None) -> np.ndarray:

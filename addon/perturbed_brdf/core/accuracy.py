@@ -7,6 +7,9 @@ measured and not the rounding of cos g itself (which alone costs up to 2.4e-4 in
 """
 from __future__ import annotations
 
+import functools
+import os
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,26 +134,49 @@ def radiance_error_curve(method: str, exponent: float, g_deg: np.ndarray,
                          dg_max_deg: float = 30.0, dtype=np.float64) -> np.ndarray:
     """For each base angle g: worst |specular(method) - specular(exact)| over offsets
     dg in [0, dg_max] and both signs, with sin dg exact (the map stores it or is exact)."""
+    return _error_curves((method,), exponent, np.asarray(g_deg), dg_max_deg, dtype)[0]
+
+
+def _error_curves(methods, exponent, g_deg, dg_max_deg, dtype=np.float64) -> list[np.ndarray]:
+    """``radiance_error_curve`` for several methods: the exact reference computed once, the
+    methods on a thread each (numpy releases the GIL: the cores share the work)."""
+    from concurrent.futures import ThreadPoolExecutor
     dg = np.radians(_angle_grid_deg(dg_max_deg)).astype(dtype)[None, :]
     cg = np.cos(np.radians(g_deg)).astype(dtype)[:, None]
     cdg, sdg = np.cos(dg), np.sin(dg)
-    worst = np.zeros(cg.shape[0])
     with np.errstate(all="ignore"):
         s_ref = sines.sin_from_cos(cg, "exact", np.float64)
-        s_apx = sines.sin_from_cos(cg, method, dtype).astype(np.float64)
-        for sign in (1.0, -1.0):
-            ref = np.clip(brdf.angle_sum(cg, s_ref, cdg, sdg, sign), 0, 1) ** exponent
-            apx = np.clip(brdf.angle_sum(cg, s_apx, cdg, sdg, sign), 0, 1) ** exponent
-            worst = np.maximum(worst, np.abs(apx - ref).max(axis=1))
-    return worst
+        refs = [np.clip(brdf.angle_sum(cg, s_ref, cdg, sdg, sign), 0, 1) ** exponent for sign in (1.0, -1.0)]
+
+    def curve(method):
+        worst = np.zeros(cg.shape[0])
+        with np.errstate(all="ignore"):
+            s_apx = sines.sin_from_cos(cg, method, dtype).astype(np.float64)
+            for sign, ref in zip((1.0, -1.0), refs):
+                apx = np.clip(brdf.angle_sum(cg, s_apx, cdg, sdg, sign), 0, 1) ** exponent
+                worst = np.maximum(worst, np.abs(apx - ref).max(axis=1))
+        return worst
+    if len(methods) == 1:
+        return [curve(methods[0])]
+    with ThreadPoolExecutor(max_workers=min(len(methods), os.cpu_count() or 1)) as pool:
+        return list(pool.map(curve, methods))
+
+
+def _visible_grid(exponent: float, dg_max_deg: float) -> np.ndarray:
+    g_vis = np.degrees(np.arccos(255.0 ** (-1.0 / max(exponent, 1.0))))
+    return _angle_grid_deg(min(90.0, g_vis + dg_max_deg))
 
 
 def worst_radiance_error(method: str, exponent: float, dg_max_deg: float = 30.0) -> float:
     """Worst specular error (light strength 1) of ``method`` over every base angle that can
     be visible, g in [0, g_vis(n) + dg_max], and offsets up to ``dg_max_deg``."""
-    g_vis = np.degrees(np.arccos(255.0 ** (-1.0 / max(exponent, 1.0))))
-    g = _angle_grid_deg(min(90.0, g_vis + dg_max_deg))
-    return float(radiance_error_curve(method, exponent, g, dg_max_deg).max())
+    return _worst_errors((method,), float(exponent), float(dg_max_deg))[0]
+
+
+@functools.lru_cache(maxsize=256)
+def _worst_errors(methods: tuple[str, ...], exponent: float, dg_max_deg: float) -> tuple[float, ...]:
+    curves = _error_curves(methods, exponent, _visible_grid(exponent, dg_max_deg), dg_max_deg)
+    return tuple(float(c.max()) for c in curves)
 
 
 def auto_sine(exponent: float, budget: float = 0.5 / 255, dg_max_deg: float = 30.0,
@@ -160,12 +186,10 @@ def auto_sine(exponent: float, budget: float = 0.5 / 255, dg_max_deg: float = 30
     Returns the name and the reasoning: each candidate's cost and worst error. ``exact``
     always qualifies up to float rounding, so a choice always exists.
     """
-    names = candidates or sines.SINE_NAMES
-    rows = []
-    for name in names:
-        m = sines.get(name)
-        rows.append({"sine": name, "cost": m.ops.cost(),
-                     "worst_error": worst_radiance_error(name, exponent, dg_max_deg)})
+    names = tuple(candidates or sines.SINE_NAMES)
+    errors = _worst_errors(names, float(exponent), float(dg_max_deg))  # cached: same arguments, same answer
+    rows = [{"sine": name, "cost": sines.get(name).ops.cost(), "worst_error": err}
+            for name, err in zip(names, errors)]
     ok = [r for r in rows if r["worst_error"] <= budget or r["sine"] == "exact"]
     best = min(ok, key=lambda r: (r["cost"], r["worst_error"]))
     return best["sine"], {"exponent": exponent, "budget": budget, "dg_max_deg": dg_max_deg,

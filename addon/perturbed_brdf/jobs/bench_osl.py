@@ -1,11 +1,12 @@
 """``perturbed-brdf bench-osl``: speed against error inside Cycles (OSL, CPU).
 
 A shading-dominated scene: an orthographic camera over a plane that fills the frame, camera
-rays only, emission, a fixed thread count. Every variant is rendered once per repeat, the
-order rotated between repeats (interleaved), and timed after an untimed 1-sample warm-up
-render that pays for shader compilation. Reported: the median time, its ratio to classic
-normal mapping measured in the same run, and the ratio *net of the texture fetch* (each
-variant minus a material that only fetches the same map, over the same for classic).
+rays only, emission, a fixed thread count. Every variant is measured by the timing protocol
+(``core.timing``: interleaved repeats, a warm-up, renders at 1 sample and at ``--samples`` on
+the wall and CPU clocks; adaptive repeats within ``--time-budget``; the machine's load
+recorded). Reported: the per-sample cost's ratio to classic normal mapping in the same run
+with its 95 % interval (and the end-to-end ratio), and the ratio *net of the texture fetch*
+(each variant minus a material that only fetches the same map, over the same for classic).
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import choice
-from ..reports.machine import machine
+from ..reports.machine import load_sentence, machine
 EPILOG = """\
 Writes DIR/bench_osl.json and DIR/bench_osl.md. Timings are of this machine only; compare
 ratios within one run.
@@ -29,6 +30,7 @@ ratios within one run.
 FORMATS = ("exr", "exr-half", "png16", "png8")
 LIGHT = (0.3, 0.2, 0.93)
 EXPONENT = 50.0
+TIME_BUDGET_S = 420.0
 
 
 @dataclass
@@ -42,11 +44,16 @@ class Variant:
     format: str | None = None
     repeat: int | None = None  # stress: evaluations per shading point
     backend: str = "osl"  # "osl" (script node, OSL shading system) or "svm" (node group, SVM)
-    times: list[float] = field(default_factory=list)
+    measurements: list = field(default_factory=list)  # core.timing.Measurement, one per repeat
+
+    def median(self, figure: str = "end_to_end", clock: str = "wall") -> float:
+        vals = [m.value(figure, clock) for m in self.measurements]
+        return statistics.median(vals) if vals else float("nan")
 
     @property
-    def median(self) -> float:
-        return statistics.median(self.times) if self.times else float("nan")
+    def reference(self) -> str:
+        """The variant this one's ratio is to: classic in the same format and backend."""
+        return f"classic {self.format or 'exr'}" + (" svm" if self.backend == "svm" else "")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,7 +61,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder (created if missing)")
     p.add_argument("--size", type=int, default=512, help="render width = height (default 512)")
     p.add_argument("--samples", type=int, default=16, help="samples per pixel (default 16)")
-    p.add_argument("--repeats", type=int, default=3, help="timed renders per variant (default 3)")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="a fixed number of repeats (default: adaptive, at least 3, until every ratio's "
+                        "95 %% interval is within 3 %% or --time-budget is spent)")
+    p.add_argument("--time-budget", type=float, default=TIME_BUDGET_S, metavar="S",
+                   help=f"seconds for the timed renders (default {TIME_BUDGET_S:g})")
     p.add_argument("--threads", type=int, default=2, help="render threads, fixed (default 2)")
     p.add_argument("--map-size", type=int, default=1024, help="offset/normal map size (default 1024)")
     p.add_argument("--methods", nargs="+", default=list(brdf.METHODS), choices=brdf.METHODS)
@@ -69,21 +80,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.quick:
-        args.size, args.samples, args.repeats, args.map_size = 64, 1, 1, 128
-    for name in ("size", "samples", "repeats", "threads", "map_size"):
-        if getattr(args, name) < 1:
+    if args.quick:  # a few samples: the per-sample figure needs more than the 1-sample render
+        args.size, args.samples, args.repeats, args.map_size = 64, 4, 1, 128
+    for name in ("size", "samples", "repeats", "threads", "map_size", "time_budget"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
             print(f"bench-osl: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
             return 2
     try:
         r = bench(Path(args.out), size=args.size, samples=args.samples, repeats=args.repeats,
+                  time_budget_s=args.time_budget,
                   threads=args.threads, map_size=args.map_size, methods=args.methods,
                   sines=args.sines, formats=args.formats, stress=args.stress, svm=not args.no_svm)
     except (RuntimeError, OSError, ValueError) as e:
         print(f"bench-osl: {e}", file=sys.stderr)
         return 2
-    print(f"bench-osl: {len(r['variants'])} variants x {args.repeats} repeats in {r['seconds']:.0f} s; "
+    print(f"bench-osl: {len(r['variants'])} variants x {r['timing']['repeats']} repeats in {r['seconds']:.0f} s; "
           f"wrote {args.out}/bench_osl.json, .md")
+    if r["timing"]["load"]["busy"]:
+        print(f"bench-osl: the machine was busy while timing (others used up to "
+              f"{100 * r['timing']['load']['others_share_max']:.0f} % of the CPUs)", file=sys.stderr)
     return 0
 
 
@@ -181,12 +197,12 @@ def _material(v: Variant, images: dict):
     return mat
 
 
-def bench(out: Path, *, size: int, samples: int, repeats: int, threads: int, map_size: int,
-          methods, sines, formats, stress: int, svm: bool = True) -> dict:
+def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: int, map_size: int,
+          methods, sines, formats, stress: int, svm: bool = True, time_budget_s: float = TIME_BUDGET_S) -> dict:
     from ..blender import runtime  # noqa: F401 - bpy's OpenImageIO first
     import bpy
     from ..blender import scene as sc
-    from ..core import io_atomic
+    from ..core import io_atomic, timing
 
     t0 = time.perf_counter()
     vs = variants(methods, sines, formats, stress, svm)
@@ -204,25 +220,34 @@ def bench(out: Path, *, size: int, samples: int, repeats: int, threads: int, map
             img.alpha_mode = "CHANNEL_PACKED"
             images[key] = img
         mats = {v.name: _material(v, images) for v in vs}
-        total = len(vs) * repeats
-        done = 0
-        for rep in range(repeats):
-            for v in sc.rotated(vs, rep, repeats):
-                mesh.materials.clear()
-                mesh.materials.append(mats[v.name])
-                scene.cycles.shading_system = v.backend == "osl"
-                v.times.append(sc.timed_render(scene))
-                done += 1
-                el = time.perf_counter() - t0
-                print(f"\rbench-osl: {done}/{total} renders, ETA {el / done * (total - done):4.0f} s ",
-                      end="", file=sys.stderr, flush=True)
+        by = {v.name: v for v in vs}
+        done = [0]
+
+        def measure_one(name, warm_up):
+            mesh.materials.clear()
+            mesh.materials.append(mats[name])
+            scene.cycles.shading_system = by[name].backend == "osl"
+            return sc.measure(scene, warm_up)
+
+        def step():
+            done[0] += 1
+            el = time.perf_counter() - t0
+            print(f"\rbench-osl: {done[0]} renders, {el:4.0f} s of a {time_budget_s:g} s budget ",
+                  end="", file=sys.stderr, flush=True)
+        ms, info = timing.run_repeats([v.name for v in vs], measure_one,
+                                      lambda n: by[n].reference if by[n].reference in by else vs[0].name,
+                                      budget_s=time_budget_s, repeats=repeats, on_step=step)
         print(file=sys.stderr)
+        for v in vs:
+            v.measurements = ms[v.name]
         report = summarize(vs, formats, evals_per_pass=size * size * samples)
+        report["timing"] = dict(info, primary_clock=report["primary_clock"],
+                                failed=info.get("failed", {}))
     report.update({
         "seconds": round(time.perf_counter() - t0, 1),
-        "settings": {"size": size, "samples": samples, "repeats": repeats, "threads": threads,
-                     "map_size": map_size, "exponent": EXPONENT, "light": list(LIGHT),
-                     "statistic": "median", "order": "interleaved, rotated each repeat",
+        "settings": {"size": size, "samples": samples, "repeats": repeats, "time_budget_s": time_budget_s,
+                     "threads": threads, "map_size": map_size, "exponent": EXPONENT, "light": list(LIGHT),
+                     "statistic": timing.STATISTIC, "order": "interleaved, rotated each repeat",
                      "shading_system": "OSL", "device": "CPU"},
         "blender": bpy.app.version_string,
         "machine": machine(),
@@ -236,34 +261,55 @@ def bench(out: Path, *, size: int, samples: int, repeats: int, threads: int, map
 
 
 def summarize(vs: list[Variant], formats, evals_per_pass: int) -> dict:
-    from ..core import accuracy
+    """Ratios (per-sample cost on the steadier clock, with intervals; end to end beside it),
+    net-of-fetch ratios, SVM over OSL, and the stress slopes."""
+    from ..core import accuracy, timing
     by = {v.name: v for v in vs}
+    groups: dict[str, dict] = {}
+    for v in vs:
+        ref = v.reference if v.reference in by else vs[0].name
+        groups.setdefault(ref, {ref: by[ref].measurements})[v.name] = v.measurements
+    rs = {}
+    for ref, group in groups.items():
+        rs.update({k: x for k, x in timing.ratios(group, ref).items() if k != ref or k not in rs})
+    clock = timing.primary_clock(list(timing.ratios(g, r) for r, g in groups.items()))
+
+    def cost(v):
+        return v.median("per_sample", clock)
     rows = []
     for v in vs:
         row = {"name": v.name, "kind": v.kind, "backend": v.backend, "method": v.method, "sine": v.sine,
                "sine_dg": v.sine_dg, "layout": v.layout, "format": v.format, "repeat": v.repeat,
-               "times_s": [round(t, 4) for t in v.times], "median_s": v.median}
+               "measurements": [m.to_json() for m in v.measurements],
+               "times_s": [round(m.wall_high, 4) for m in v.measurements], "median_s": v.median(),
+               f"per_sample_{clock}_median_s": cost(v)}
         if v.kind in ("method", "fetch", "constant") and v.backend == "svm":
             twin = by.get(v.name[:-len(" svm")])
-            if twin and twin.median > 0:
-                row["ratio_svm_to_osl"] = v.median / twin.median
+            if twin and cost(twin) > 0 and cost(v) > 0:
+                row["ratio_svm_to_osl"] = cost(v) / cost(twin)
         if v.kind == "method":
             sfx = " svm" if v.backend == "svm" else ""
             classic, fetch = by.get(f"classic {v.format}{sfx}"), by.get(f"fetch {v.layout} {v.format}{sfx}")
             fetch_n = by.get(f"fetch normal {v.format}{sfx}")
-            if classic:
-                row["ratio_to_classic"] = v.median / classic.median
+            r = rs.get(v.name, {})
+            if classic and r.get(f"per_sample_{clock}"):
+                main, e2e = r[f"per_sample_{clock}"], r.get(f"end_to_end_{clock}")
+                row["ratio_to_classic"] = main["ratio"]
+                row["ratio_interval"] = [main["low"], main["high"]]
+                row["timing"] = r
+                if e2e:
+                    row["end_to_end_ratio"] = e2e["ratio"]
             if classic and fetch and fetch_n:
-                denom = classic.median - fetch_n.median
-                row["net_s"] = v.median - fetch.median
-                row["net_ratio_to_classic_math"] = (v.median - fetch.median) / denom if denom > 0 else None
+                denom = cost(classic) - cost(fetch_n)
+                row["net_s_per_sample"] = cost(v) - cost(fetch)
+                row["net_ratio_to_classic_math"] = (cost(v) - cost(fetch)) / denom if denom > 0 else None
         rows.append(row)
     stress = []
     ks = sorted({v.repeat for v in vs if v.kind == "stress"})
     if len(ks) == 2:
         for s in dict.fromkeys(v.sine for v in vs if v.kind == "stress"):
             lo, hi = by[f"stress {s} x{ks[0]}"], by[f"stress {s} x{ks[1]}"]
-            per_pass = (hi.median - lo.median) / (ks[1] - ks[0])
+            per_pass = (hi.median() - lo.median()) / (ks[1] - ks[0])
             stress.append({"sine": s, "seconds_per_extra_eval_pass": per_pass,
                            "wall_ns_per_eval": per_pass / evals_per_pass * 1e9})
         ex = next((x for x in stress if x["sine"] == "exact"), None)
@@ -272,7 +318,8 @@ def summarize(vs: list[Variant], formats, evals_per_pass: int) -> dict:
                 x["ratio_to_exact"] = x["seconds_per_extra_eval_pass"] / ex["seconds_per_extra_eval_pass"]
             if x["sine"] in accuracy.PAPER_CYCLES:
                 x["paper_ratio_to_exact"] = accuracy.PAPER_CYCLES[x["sine"]] / accuracy.PAPER_CYCLES["exact"]
-    return {"variants": rows, "stress": stress, "stress_repeats": ks, "formats": list(formats)}
+    return {"variants": rows, "stress": stress, "stress_repeats": ks, "formats": list(formats),
+            "primary_clock": clock}
 
 
 def to_markdown(r: dict) -> str:
@@ -280,21 +327,26 @@ def to_markdown(r: dict) -> str:
     m = r["machine"]
     lines = ["# bench-osl: speed against error inside Cycles (OSL, CPU)", "",
              f"{m['cpu']}, {s['threads']} threads, Blender {r['blender']}; {s['size']}x{s['size']} px, "
-             f"{s['samples']} spp, camera rays only, maps {s['map_size']}^2; median of {s['repeats']} "
-             f"interleaved repeats; {r['seconds']:.0f} s in all.", "",
-             "`ratio` is the median time over classic normal mapping's (same map format, same run); "
+             f"{s['samples']} spp, camera rays only, maps {s['map_size']}^2; {r['timing']['repeats']} "
+             f"interleaved repeats ({r['timing']['stopped']}); {r['seconds']:.0f} s in all.", "",
+             load_sentence(r["timing"]["load"]), "",
+             f"`ratio` is the per-sample cost (time at {s['samples']} spp minus time at 1 spp, per extra sample) "
+             f"on the {r['primary_clock']} clock over classic normal mapping's (same map format, same run), "
+             "with its 95 % interval; `end to end` is the whole render's ratio; "
              "`net ratio` subtracts from each a material that only fetches the same map: the cost "
-             "of the method's math over the cost of classic's math.", "",
+             "of the method's math over the cost of classic's math. `median s` is the end-to-end wall time.", "",
              "Rows ending in `svm` are the node-group material on Cycles SVM (ratios to SVM's "
              "classic; `svm/osl` is the time over the same row's OSL time).", "",
-             "| variant | map | median s | ratio | net ratio | svm/osl |", "|---|---|---|---|---|---|"]
+             "| variant | map | median s | ratio | end to end | net ratio | svm/osl |", "|---|---|---|---|---|---|---|"]
     for v in r["variants"]:
         if v["kind"] in ("method", "fetch", "constant"):
-            ratio = f"{v['ratio_to_classic']:.3f}" if "ratio_to_classic" in v else ""
+            iv = v.get("ratio_interval")
+            ratio = f"{v['ratio_to_classic']:.3f} [{iv[0]:.3f}, {iv[1]:.3f}]" if "ratio_to_classic" in v else ""
+            e2e = f"{v['end_to_end_ratio']:.3f}" if "end_to_end_ratio" in v else ""
             net = v.get("net_ratio_to_classic_math")
             so = f"{v['ratio_svm_to_osl']:.3f}" if "ratio_svm_to_osl" in v else ""
             lines.append(f"| {v['name']} | {v['layout'] or ''} {v['format'] or ''} | {v['median_s']:.3f} | "
-                         f"{ratio} | {'' if net is None else f'{net:.2f}'} | {so} |")
+                         f"{ratio} | {e2e} | {'' if net is None else f'{net:.2f}'} | {so} |")
     if r["stress"]:
         k = r["stress_repeats"]
         lines += ["", f"## Sine cost inside OSL (stress: slope between {k[0]} and {k[1]} evaluations per shading point)", "",

@@ -20,9 +20,11 @@ from pathlib import Path
 EPILOG = """\
 Writes DIR/report.html (opens from disk), DIR/report.md, DIR/results.json, DIR/speed_vs_error.png,
 and the images under DIR/images/. Exit 0 when the report was written (failed renders are in it),
-2 on bad arguments.
+2 on bad arguments, 3 with --strict when the machine was busy while timing (timings withheld).
 """
 DEFAULT_METHODS = ("isotropic", "signed", "exact")
+TIME_BUDGET_S = 150.0
+QUICK_TIME_BUDGET_S = 15.0
 QUICK_SINES = ("exact", "cubic", "heron2", "cubic_u")
 
 
@@ -35,7 +37,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="sine approximations (default: all; --quick: a few)")
     p.add_argument("--exponents", nargs="+", type=float, default=None,
                    help="Blinn-Phong exponents (default: each scene's own)")
-    p.add_argument("--repeats", type=int, default=None, help="timed renders per variant (default 3; --quick 1)")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="a fixed number of timing repeats (default: adaptive, at least 3, until every "
+                        "ratio's 95 %% interval is within 3 %% or --time-budget is spent)")
+    p.add_argument("--time-budget", type=float, default=None, metavar="S",
+                   help=f"seconds for the timed phase, all scenes together (default {TIME_BUDGET_S:g}; "
+                        f"--quick {QUICK_TIME_BUDGET_S:g}); at least 3 repeats are always done")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse to publish timings taken while others (processes, hypervisor steal) used over 10 %% of the CPUs "
+                        "(the report is written without them; exit 3)")
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel quality renders (default: cores)")
     p.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="threads of each timed render")
     p.add_argument("--resolution", type=int, nargs=2, default=None, metavar=("W", "H"),
@@ -75,7 +85,7 @@ class Progress:
         with self.lock:
             self.done += n
             el = time.perf_counter() - self.t0
-            eta = el / self.done * (self.total - self.done) if self.done else 0
+            eta = max(0.0, el / self.done * (self.total - self.done)) if self.done else 0
             print(f"\rcompare: {self.label} {self.done}/{self.total} renders, "
                   f"{el:4.0f} s, ETA {eta:4.0f} s ", end="", file=sys.stderr, flush=True)
 
@@ -141,14 +151,23 @@ def _worker(task: dict, progress: Progress, *, stall_timeout: float = STALL_TIME
             for e in task["exponents"] for v in task["variants"]}
 
 
+def _quiet_sample(seconds: float = 1.0) -> dict:
+    """What other processes use of the machine just before the timed phase (we are idle)."""
+    from ..core import timing
+    meter = timing.LoadMeter()
+    time.sleep(seconds)
+    return meter.stop()
+
+
 def run(args: argparse.Namespace) -> int:
     from ..core import sines as sines_mod
     q = args.quick
     sines = args.sines or (list(QUICK_SINES) if q else list(sines_mod.SINE_NAMES))
-    repeats = args.repeats if args.repeats is not None else (1 if q else 3)
+    repeats = args.repeats  # None: adaptive
+    budget_s = args.time_budget if args.time_budget is not None else (QUICK_TIME_BUDGET_S if q else TIME_BUDGET_S)
     res = tuple(args.resolution or ((128, 96) if q else (320, 240)))
     samples = args.samples if args.samples is not None else (4 if q else 16)
-    for name, v in (("repeats", repeats), ("jobs", args.jobs), ("threads", args.threads), ("samples", samples),
+    for name, v in (("repeats", 1 if repeats is None else repeats), ("time-budget", budget_s), ("jobs", args.jobs), ("threads", args.threads), ("samples", samples),
                     ("stall-timeout", args.stall_timeout)):
         if v < 1:
             print(f"compare: --{name} must be at least 1", file=sys.stderr)
@@ -168,7 +187,8 @@ def run(args: argparse.Namespace) -> int:
         user = {"path": str(path.resolve()), "kind": "height" if args.height else "normal", "strength": args.strength}
     try:
         report = compare(Path(args.out), scene_names=args.scenes, user_map=user, methods=args.methods, sines=sines,
-                         exponents=args.exponents, repeats=repeats, jobs=args.jobs, threads=args.threads,
+                         exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
+                         threads=args.threads, strict=args.strict,
                          resolution=res, samples=samples, budget=args.budget, quick=q,
                          stall_timeout=args.stall_timeout)
     except (OSError, ValueError, RuntimeError) as e:
@@ -177,13 +197,22 @@ def run(args: argparse.Namespace) -> int:
     failed = sum(1 for s in report["scenes"] for x in s["exponents"] for v in x["variants"] if v["status"] != "ok")
     print(f"compare: report written to {args.out}/report.html (+ report.md, results.json, speed_vs_error.png) "
           f"in {report['durations']['total_s']:.0f} s" + (f"; {failed} renders failed" if failed else ""))
+    load = report["timing"]["load"]
+    if load["busy"]:
+        print(f"compare: the machine was busy while timing (others used up to "
+              f"{100 * load['others_share_max']:.0f} % of the CPUs)"
+              + ("; --strict: timings withheld" if args.strict else "; timings are not ratios of shading cost"),
+              file=sys.stderr)
+        if args.strict:
+            return 3
     return 0
 
 
-def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents, repeats: int, jobs: int, threads: int,
+def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents, repeats: int | None,
+            time_budget_s: float, jobs: int, threads: int, strict: bool = False,
             resolution, samples: int, budget: float, quick: bool, stall_timeout: float = STALL_TIMEOUT_S) -> dict:
     from concurrent.futures import ThreadPoolExecutor
-    from ..core import scenes
+    from ..core import scenes, timing
     from ..reports import compare_report
 
     t0 = time.perf_counter()
@@ -201,6 +230,7 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
             return {"scene": spec.name, "mode": mode, "exponents": exps[spec.name], "variants": variants,
                     "out": str(renders / spec.name), "work": str(tmp / spec.name), "resolution": list(resolution),
                     "samples": samples, "threads": thr, "repeats": repeats, "map_size": map_size,
+                    "time_budget_s": time_budget_s / max(1, len(specs)),
                     "result": str(tmp / f"{spec.name}_{mode}.json"), "user_map": user_map}
         for s in specs:
             (renders / s.name).mkdir(exist_ok=True)
@@ -211,15 +241,18 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
                                ex.map(lambda s: _worker(task(s, "quality", 1), pg, stall_timeout=stall_timeout), specs)))
         pg.close()
         t1 = time.perf_counter()
-        pg = Progress(n_quality * repeats, "timed renders")
-        timing = {s.name: _worker(task(s, "timing", threads), pg, stall_timeout=stall_timeout) for s in specs}  # one at a time
+        load_before = _quiet_sample()
+        pg = Progress(n_quality * (repeats or timing.MIN_REPEATS), "timed renders (estimate)")
+        timed = {s.name: _worker(task(s, "timing", threads), pg, stall_timeout=stall_timeout) for s in specs}  # one at a time
         pg.close()
         t2 = time.perf_counter()
-    report = compare_report.build(out, specs, exps, variants, quality, timing, budget=budget,
+    report = compare_report.build(out, specs, exps, variants, quality, timed, budget=budget, load_before=load_before,
+                                  strict=strict,
                                   settings={"resolution": list(resolution), "samples": samples, "repeats": repeats,
-                                            "threads": threads, "jobs": jobs, "quick": quick,
-                                            "methods": list(methods), "sines": list(sines),
-                                            "budget": budget, "statistic": "median", "order": "interleaved, rotated each repeat",
+                                            "time_budget_s": time_budget_s, "threads": threads, "jobs": jobs,
+                                            "quick": quick, "methods": list(methods), "sines": list(sines),
+                                            "budget": budget, "statistic": timing.STATISTIC,
+                                            "order": "interleaved, rotated each repeat",
                                             "shading_system": "OSL", "device": "CPU"})
     report["durations"] = {"quality_s": round(t1 - t0, 1), "timing_s": round(t2 - t1, 1),
                            "report_s": round(time.perf_counter() - t2, 1), "total_s": round(time.perf_counter() - t0, 1)}

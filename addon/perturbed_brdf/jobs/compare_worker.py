@@ -1,9 +1,11 @@
 """One comparison worker: builds one scene in its own bpy process and renders its variants.
 
 ``python -m perturbed_brdf.jobs.compare_worker TASK.json`` (started by ``compare``). Modes:
-``quality`` renders each variant once to EXR; ``timing`` renders each variant ``repeats``
-times, order rotated per repeat, each timed render after an untimed 1-sample warm-up. A failed
-variant is recorded with its error; the others go on. Progress lines: ``PROGRESS done total``.
+``quality`` renders each variant once to EXR; ``timing`` measures each variant by the timing
+protocol (``core.timing``: interleaved repeats, warm-up, low- and high-sample renders on the
+wall and CPU clocks), a fixed number of repeats or adaptively within a time budget, and records
+the load. A failed variant is recorded with its error; the others go on. Progress lines:
+``PROGRESS done total`` (the total is an estimate when the repeats are adaptive).
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ def main(task_file: str) -> int:
     from ..blender import runtime  # noqa: F401 - bpy's paths first
     import bpy
     from ..blender import scene as sc, scene_build as sb
-    from ..core import scenes
+    from ..core import scenes, timing
     from ..core.io_atomic import atomic_write_text
 
     spec = scenes.get(task["scene"], task.get("user_map"))
@@ -40,7 +42,7 @@ def main(task_file: str) -> int:
                 results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
     keys = [k for k in mats]
     scene = h["scene"]
-    total = len(keys) * (task["repeats"] if task["mode"] == "timing" else 1)
+    total = len(keys) * (task.get("repeats") or timing.MIN_REPEATS if task["mode"] == "timing" else 1)
     done = 0
     if task["mode"] == "quality":
         for key in keys:
@@ -56,18 +58,23 @@ def main(task_file: str) -> int:
             done += 1
             print(f"PROGRESS {done} {total}", flush=True)
     else:
-        for rep in range(task["repeats"]):
-            for key in sc.rotated(keys, rep, task["repeats"]):
-                if results[key]["status"] != "ok":
-                    done += 1
-                    continue
-                try:
-                    sb.use(h, *mats[key])
-                    results[key].setdefault("times_s", []).append(sc.timed_render(scene))
-                except Exception as ex:  # noqa: BLE001
-                    results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
-                done += 1
-                print(f"PROGRESS {done} {total}", flush=True)
+        def measure_one(key, warm_up):
+            sb.use(h, *mats[key])
+            return sc.measure(scene, warm_up)
+
+        def step():
+            nonlocal done
+            done += 1
+            print(f"PROGRESS {done} {total}", flush=True)
+        ms, info = timing.run_repeats(keys, measure_one, lambda k: f"{k.split('/')[0]}/classic",
+                                      budget_s=task.get("time_budget_s"), repeats=task.get("repeats"),
+                                      on_step=step)
+        for key, why in info.pop("failed").items():
+            results[key] = {"status": "error", "error": why}
+        for key in keys:
+            if results[key]["status"] == "ok":
+                results[key]["measurements"] = [m.to_json() for m in ms[key]]
+        results["_timing"] = info
     atomic_write_text(Path(task["result"]), json.dumps(results, indent=1))
     return 0
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core import accuracy, choice, imageio, metrics
+from ..core import choice, imageio, metrics, timing
 from ..core.io_atomic import atomic_save_figure, atomic_write_text
-from .machine import machine as _machine
+from .machine import load_sentence, machine as _machine
 
 AMPLIFY = 10.0  # difference heat maps show |variant - reference| x this, in display units
 ERROR_KEY = "rmse"  # the error axis of the Pareto front and the plot
@@ -43,30 +43,77 @@ def _heat(diff: np.ndarray) -> np.ndarray:
     return cmap(np.clip(diff, 0, 1))[..., :3]
 
 
-def pareto(points: list[tuple[float, float]]) -> list[bool]:
-    return accuracy.pareto_front(points)
+def _measurements(t: dict) -> dict[str, list[timing.Measurement]]:
+    return {k: [timing.Measurement.from_json(m) for m in v.get("measurements", [])]
+            for k, v in t.items() if not k.startswith("_")}
 
 
-def build(out: Path, specs, exps, variants, quality, timing, *, budget: float, settings: dict) -> dict:
+def _timing_summary(specs, exps, variants, timed, load_before, strict) -> tuple[dict, dict]:
+    """The run's timing facts (the primary clock, the load, repeats, what did not converge)
+    and every (scene, exponent)'s ratios to its reference."""
+    ratios = {}
+    for spec in specs:
+        ms = _measurements(timed[spec.name])
+        for e in exps[spec.name]:
+            keys = [f"{e:g}/{v['name']}" for v in variants]
+            ratios[spec.name, e] = timing.ratios({k: ms.get(k, []) for k in keys}, keys[0])
+    per_scene = {s.name: dict(timed[s.name].get("_timing", {})) for s in specs}
+    records = [r for info in per_scene.values() for r in info.get("load_per_repeat", [])]
+    load = timing.busy(records + ([load_before] if load_before else []))
+    return {"primary_clock": timing.primary_clock(list(ratios.values())), "primary_figure": "per_sample",
+            "statistic": timing.STATISTIC, "target_half_width": timing.TARGET_HALF_WIDTH,
+            "load_before": load_before, "load": load, "withheld": bool(strict and load["busy"]),
+            "per_scene": per_scene}, ratios
+
+
+def _timing_fields(row: dict, rs: dict, clock: str, withheld: bool) -> None:
+    """The row's ratios: every figure x clock, and the primary per-sample one on top."""
+    if withheld:
+        return
+    row["timing"] = rs
+    main = rs.get(f"per_sample_{clock}")
+    if main:
+        row["ratio_to_reference"] = main["ratio"]
+        row["ratio_interval"] = [main["low"], main["high"]]
+        row["ratio_half_width_rel"] = main["half_width_rel"]
+    e2e = rs.get(f"end_to_end_{clock}")
+    if e2e:
+        row["end_to_end_ratio"] = e2e["ratio"]
+        row["end_to_end_interval"] = [e2e["low"], e2e["high"]]
+
+
+def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, settings: dict,
+          load_before: dict | None = None, strict: bool = False) -> dict:
     img_dir = out / "images"
     img_dir.mkdir(exist_ok=True)
+    summary, all_ratios = _timing_summary(specs, exps, variants, timed, load_before, strict)
+    clock, withheld = summary["primary_clock"], summary["withheld"]
     scenes_out = []
     for spec in specs:
-        q, t = quality[spec.name], timing[spec.name]
+        q, t = quality[spec.name], timed[spec.name]
+        ms = _measurements(t)
         ex_out = []
         for e in exps[spec.name]:
-            def rec(v):
-                key = f"{e:g}/{v['name']}"
+            keys = [f"{e:g}/{v['name']}" for v in variants]
+            rs = all_ratios[spec.name, e]
+
+            def rec(v, key):
                 r = dict(q.get(key, {"status": "error", "error": "not rendered"}))
                 tt = t.get(key, {})
+                mm = ms.get(key, [])
                 row = {"name": v["name"], "method": v["method"], "sine_g": v["sine_g"], "sine_dg": v["sine_dg"],
                        "role": v["role"], "status": r.get("status"), "error": r.get("error"),
-                       "times_s": [round(x, 4) for x in tt.get("times_s", [])]}
+                       "times_s": [round(m.wall_high, 4) for m in mm],
+                       "measurements": [m.to_json() for m in mm]}
                 if tt.get("status") == "error" and row["status"] == "ok":
                     row["status"], row["error"] = "error", tt.get("error")
                 row["median_s"] = statistics.median(row["times_s"]) if row["times_s"] else None
+                per = [m.value("per_sample", clock) for m in mm]
+                row[f"per_sample_{clock}_median_s"] = statistics.median(per) if per else None
+                if row["status"] == "ok" and mm:
+                    _timing_fields(row, rs.get(key, {}), clock, withheld)
                 return row, r.get("path")
-            rows = [rec(v) for v in variants]
+            rows = [rec(v, k) for v, k in zip(variants, keys)]
             ref_row, ref_path = rows[0]
             ref = imageio.read_image(ref_path)[0][..., :3] if ref_row["status"] == "ok" and ref_path else None
             stem = f"{spec.name}_n{e:g}"
@@ -74,8 +121,6 @@ def build(out: Path, specs, exps, variants, quality, timing, *, budget: float, s
                 _png(img_dir / f"{stem}_reference.png", metrics.to_display(ref))
                 ref_row["image"] = f"images/{stem}_reference.png"
             for row, path in rows:
-                if row["median_s"] and ref_row["median_s"]:
-                    row["ratio_to_reference"] = row["median_s"] / ref_row["median_s"]
                 if row is ref_row or row["status"] != "ok" or ref is None or not path:
                     continue
                 img = imageio.read_image(path)[0][..., :3]
@@ -88,7 +133,7 @@ def build(out: Path, specs, exps, variants, quality, timing, *, budget: float, s
                 row["image"], row["diff_image"] = f"images/{stem}_{safe}.png", f"images/{stem}_{safe}_diff.png"
             cand = [r for r, _ in rows if r["role"] == "variant" and r["status"] == "ok"
                     and r.get("ratio_to_reference") is not None and ERROR_KEY in r]
-            front = pareto([(r["ratio_to_reference"], r[ERROR_KEY]) for r in cand])
+            front = timing.pareto_front([(r["timing"][f"per_sample_{clock}"], r[ERROR_KEY]) for r in cand])
             for r, f in zip(cand, front):
                 r["pareto"] = bool(f)
             auto = {}
@@ -107,12 +152,17 @@ def build(out: Path, specs, exps, variants, quality, timing, *, budget: float, s
                 r["auto"] = r["name"] in auto.values()
             identical = [r for r in cand if r["share_8bit_differs"] == 0.0]
             cheapest = min(identical, key=lambda r: r["ratio_to_reference"]) if identical else None
+            # variants as cheap as the cheapest within their intervals: not counted as slower
+            tied = [r["name"] for r in identical if r is not cheapest and not timing.faster(
+                cheapest["timing"][f"per_sample_{clock}"], r["timing"][f"per_sample_{clock}"])] if cheapest else []
             ex_out.append({"exponent": e, "reference": ref_row, "variants": [r for r, _ in rows[1:]],
                            "auto": auto, "cheapest_identical": cheapest["name"] if cheapest else None,
+                           "cheapest_identical_tied": tied,
                            "auto_on_front": {m: any(r.get("pareto") for r in cand if r["name"] == n)
                                              for m, n in auto.items()}})
         scenes_out.append({"name": spec.name, "title": spec.title, "notes": spec.notes, "exponents": ex_out})
-    return {"scenes": scenes_out, "settings": settings, "machine": _machine(), "versions": _versions(),
+    return {"scenes": scenes_out, "settings": settings, "timing": summary, "machine": _machine(),
+            "versions": _versions(),
             "metrics": {"error_axis": ERROR_KEY, "rmse_psnr_max_abs": "linear RGB, PSNR peak 1",
                         "flip_mean": "LDR FLIP (flip-evaluator) of the sRGB display images",
                         "share_8bit_differs": "share of pixels whose 8-bit display value differs",
@@ -126,10 +176,50 @@ def _fmt(x, spec=".3g"):
     return format(x, spec)
 
 
+def ratio_cell(v: dict, key: str = "ratio") -> str:
+    """A ratio with its 95 % interval: ``0.83 [0.80, 0.86]``."""
+    if key == "ratio":
+        r, iv = v.get("ratio_to_reference"), v.get("ratio_interval")
+    else:
+        r, iv = v.get("end_to_end_ratio"), v.get("end_to_end_interval")
+    if r is None:
+        return "—"
+    return f"{r:.2f} [{iv[0]:.2f}, {iv[1]:.2f}]" if iv else f"{r:.2f}"
+
+
+def load_line(r: dict) -> str:
+    """The report's first line about the machine: quiet or busy while timing, and how much."""
+    t = r.get("timing", {})
+    return load_sentence(t.get("load", {}), t.get("withheld", False))
+
+
+def timing_lines(r: dict) -> list[str]:
+    """How to read the time columns, and what the repeats reached."""
+    t = r.get("timing", {})
+    if not t:
+        return []
+    per = t.get("per_scene", {})
+    left = {s: info.get("unconverged", []) for s, info in per.items()}
+    reps = ", ".join(f"{s} {info.get('repeats', 0)} ({info.get('stopped', '')})" for s, info in per.items())
+    lines = [f"Time columns: **per-sample cost** (time at the scene's samples minus time at 1 sample, per extra "
+             f"sample: the shading work without each render's fixed cost) on the **{t['primary_clock']}** clock "
+             f"(the steadier of wall and process-CPU time in this run), as a ratio to classic with its 95 % "
+             f"interval `ratio [low, high]` ({t['statistic']}); `end to end` is the whole render at the "
+             f"scene's samples. results.json has every figure on both clocks.",
+             "", f"Repeats per scene: {reps}."]
+    n_left = sum(len(v) for v in left.values())
+    if n_left:
+        lines.append(f"Intervals wider than ±{100 * t['target_half_width']:.0f} % when the time budget ran out: "
+                     + "; ".join(f"{s}: {', '.join(v)}" for s, v in left.items() if v) + ".")
+    else:
+        lines.append(f"Every interval reached ±{100 * t['target_half_width']:.0f} %.")
+    return lines
+
+
 def headline(report: dict) -> str:
     """The README's headline table: per scene x exponent, the reference, the paper's isotropic
     method with its best sine, exact, and the cheapest 8-bit-identical variant."""
-    lines = ["| scene | n | variant | time / classic | RMSE | PSNR dB | mean FLIP | 8-bit px differ |",
+    lines = ["| scene | n | variant | time / classic (per sample) | RMSE | PSNR dB | mean FLIP | 8-bit px differ |",
              "|---|---|---|---|---|---|---|---|"]
     for s in report["scenes"]:
         for x in s["exponents"]:
@@ -144,7 +234,7 @@ def headline(report: dict) -> str:
             for n in pick:
                 v = by[n]
                 tag = " (cheapest identical)" if n == x.get("cheapest_identical") else ""
-                lines.append(f"| {s['name']} | {x['exponent']:g} | {n}{tag} | {_fmt(v.get('ratio_to_reference'), '.2f')} | "
+                lines.append(f"| {s['name']} | {x['exponent']:g} | {n}{tag} | {ratio_cell(v)} | "
                              f"{_fmt(v.get('rmse'))} | {_fmt(v.get('psnr_db'), '.1f')} | {_fmt(v.get('flip_mean'))} | "
                              f"{_fmt(v.get('share_8bit_differs'), '.1%') if v.get('share_8bit_differs') is not None else '—'} |")
     return "\n".join(lines)
@@ -153,9 +243,10 @@ def headline(report: dict) -> str:
 def to_markdown(r: dict) -> str:
     st = r["settings"]
     lines = ["# Speed against error: angle-perturbed BRDF vs classic normal mapping", "",
+             load_line(r), "",
              f"{r['machine']['cpu']}, {st['threads']} threads for timed renders; {st['resolution'][0]}x{st['resolution'][1]} px, "
-             f"{st['samples']} spp, Cycles OSL (CPU); median of {st['repeats']} interleaved repeats. "
-             f"Durations: {r.get('durations', {})}.", "",
+             f"{st['samples']} spp, Cycles OSL (CPU); interleaved repeats. "
+             f"Durations: {r.get('durations', {})}.", "", *timing_lines(r), "",
              "Errors against the classic normal-mapping render (same lamp, camera and samples): RMSE, PSNR (peak 1) "
              "and max abs on linear RGB; mean FLIP and the share of pixels whose 8-bit value differs on the "
              "display image. `native` is Blender's Principled BSDF + Normal Map node with the real lamp "
@@ -166,11 +257,13 @@ def to_markdown(r: dict) -> str:
                       f"Reference time {_fmt(x['reference'].get('median_s'), '.3f')} s. Auto picks: "
                       + ", ".join(f"{m} → `{n}` ({'on' if x['auto_on_front'].get(m) else 'off'} the front)"
                                   for m, n in sorted(x["auto"].items())) + ". Cheapest 8-bit-identical: "
-                      + (f"`{x['cheapest_identical']}`" if x["cheapest_identical"] else "**none of the angle methods**") + ".",
-                      "", "| variant | status | time / classic | RMSE | PSNR dB | max abs | mean FLIP | 8-bit differ | front | auto |",
-                      "|---|---|---|---|---|---|---|---|---|---|"]
+                      + (f"`{x['cheapest_identical']}`" if x["cheapest_identical"] else "**none of the angle methods**")
+                      + (f" (as cheap within the intervals: {', '.join(x['cheapest_identical_tied'])})"
+                         if x.get("cheapest_identical_tied") else "") + ".",
+                      "", "| variant | status | time / classic (per sample) | end to end | RMSE | PSNR dB | max abs | mean FLIP | 8-bit differ | front | auto |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|"]
             for v in x["variants"]:
-                lines.append(f"| {v['name']} | {v['status']} | {_fmt(v.get('ratio_to_reference'), '.3f')} | {_fmt(v.get('rmse'))} | "
+                lines.append(f"| {v['name']} | {v['status']} | {ratio_cell(v)} | {ratio_cell(v, 'end_to_end')} | {_fmt(v.get('rmse'))} | "
                              f"{_fmt(v.get('psnr_db'), '.1f')} | {_fmt(v.get('max_abs'))} | {_fmt(v.get('flip_mean'))} | "
                              f"{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'} | "
                              f"{'yes' if v.get('pareto') else ''} | {'yes' if v.get('auto') else ''} |")
@@ -183,8 +276,9 @@ def plot(r: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     exps = sorted({x["exponent"] for s in r["scenes"] for x in s["exponents"]})
-    fig, axes = plt.subplots(1, len(exps), figsize=(5.2 * len(exps), 4.2), squeeze=False)
-    colors = dict(zip([s["name"] for s in r["scenes"]], ["tab:blue", "tab:orange", "tab:green", "tab:red"]))
+    fig, axes = plt.subplots(1, max(1, len(exps)), figsize=(5.2 * max(1, len(exps)), 4.2), squeeze=False)
+    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]  # any number of scenes
+    colors = {s["name"]: cycle[i % len(cycle)] for i, s in enumerate(r["scenes"])}
     for ax, e in zip(axes[0], exps):
         for s in r["scenes"]:
             for x in s["exponents"]:
@@ -196,16 +290,20 @@ def plot(r: dict, path: Path) -> None:
                     continue
                 xs = [max(v[ERROR_KEY], 1e-7) for v in pts]
                 ys = [v["ratio_to_reference"] for v in pts]
-                ax.scatter(xs, ys, s=14, color=colors[s["name"]], alpha=0.7, label=s["name"])
+                lo = [y - (v.get("ratio_interval") or [y, y])[0] for y, v in zip(ys, pts)]
+                hi = [(v.get("ratio_interval") or [y, y])[1] - y for y, v in zip(ys, pts)]
+                ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", ms=3.5, color=colors[s["name"]], alpha=0.7,
+                            elinewidth=0.8, capsize=1.5, label=s["name"])
                 front = sorted([(max(v[ERROR_KEY], 1e-7), v["ratio_to_reference"]) for v in pts if v.get("pareto")])
                 if front:
                     ax.plot(*zip(*front), "-o", color=colors[s["name"]], ms=5, mfc="none")
         ax.axhline(1.0, color="grey", lw=0.8, ls="--")
         ax.set_xscale("log")
         ax.set_xlabel("RMSE against classic normal mapping (linear)")
-        ax.set_ylabel("render time / classic (same run)")
+        ax.set_ylabel("per-sample time / classic (95 % interval)")
         ax.set_title(f"n = {e:g} (line and open circles: Pareto front)")
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     fig.tight_layout()
     atomic_save_figure(fig, path)
     plt.close(fig)
@@ -219,10 +317,14 @@ def to_html(r: dict) -> str:
              ".grid{display:grid;grid-template-columns:repeat(3,auto);gap:6px;align-items:start}"
              ".grid img{width:100%;max-width:400px;image-rendering:pixelated}.cap{font-size:12px}</style></head><body>",
              "<h1>Angle-perturbed BRDF against classic normal mapping</h1>",
+             f"<p id='load'>{e(load_line(r).replace('**', ''))}</p>",
              f"<p>{e(r['machine']['cpu'])}; {r['settings']['resolution'][0]}x{r['settings']['resolution'][1]} px, "
-             f"{r['settings']['samples']} spp; timings: median of {r['settings']['repeats']} interleaved repeats, "
-             f"{r['settings']['threads']} threads. Difference heat maps: |variant − reference| × {AMPLIFY:g} in display units.</p>",
-             "<h2>Speed against error</h2><img id='plot' src='speed_vs_error.png' alt='speed against error' style='max-width:100%'>",
+             f"{r['settings']['samples']} spp; {r['settings']['threads']} threads, interleaved repeats. "
+             f"Difference heat maps: |variant − reference| × {AMPLIFY:g} in display units.</p>",
+             "".join(f"<p>{e(line)}</p>" for line in timing_lines(r) if line),
+             "<h2>Speed against error</h2>" + (
+                 f"<p>The plot could not be drawn: {e(r['plot_error'])}</p>" if r.get("plot_error") else
+                 "<img id='plot' src='speed_vs_error.png' alt='speed against error' style='max-width:100%'>"),
              "<h2>Headline</h2>", _md_table_html(headline(r))]
     for s in r["scenes"]:
         for x in s["exponents"]:
@@ -237,13 +339,13 @@ def to_html(r: dict) -> str:
                 ref = x["reference"].get("image", "")
                 parts.append(f"<div><img src='{e(ref)}' alt='reference'><div class='cap'>classic (reference)</div></div>"
                              f"<div><img src='{e(v['image'])}' alt='{e(v['name'])}'><div class='cap'>{e(v['name'])}"
-                             f" — PSNR {_fmt(v.get('psnr_db'), '.1f')} dB, time ×{_fmt(v.get('ratio_to_reference'), '.2f')}</div></div>"
+                             f" — PSNR {_fmt(v.get('psnr_db'), '.1f')} dB, time ×{e(ratio_cell(v))}</div></div>"
                              f"<div><img src='{e(v.get('diff_image', ''))}' alt='difference'><div class='cap'>difference ×{AMPLIFY:g}</div></div>")
             parts.append("</div><details><summary>all variants</summary><table><tr><th>variant</th><th>status</th>"
                          "<th>time/classic</th><th>RMSE</th><th>PSNR</th><th>max abs</th><th>FLIP</th><th>8-bit differ</th>"
                          "<th>front</th><th>auto</th></tr>")
             for v in x["variants"]:
-                parts.append(f"<tr><td>{e(v['name'])}</td><td>{e(str(v['status']))}</td><td>{_fmt(v.get('ratio_to_reference'), '.3f')}</td>"
+                parts.append(f"<tr><td>{e(v['name'])}</td><td>{e(str(v['status']))}</td><td>{e(ratio_cell(v))}</td>"
                              f"<td>{_fmt(v.get('rmse'))}</td><td>{_fmt(v.get('psnr_db'), '.1f')}</td><td>{_fmt(v.get('max_abs'))}</td>"
                              f"<td>{_fmt(v.get('flip_mean'))}</td><td>{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'}</td>"
                              f"<td>{'yes' if v.get('pareto') else ''}</td><td>{'yes' if v.get('auto') else ''}</td></tr>")
@@ -277,7 +379,11 @@ def _clean(o):
 
 
 def write(out: Path, r: dict) -> None:
-    plot(r, out / "speed_vs_error.png")
+    """Every report file; a plot that fails is named in the report, and nothing else is lost."""
+    try:
+        plot(r, out / "speed_vs_error.png")
+    except Exception as ex:  # noqa: BLE001 - the renders and tables must survive a plotting bug
+        r["plot_error"] = f"{type(ex).__name__}: {ex}"
     atomic_write_text(out / "results.json", json.dumps(_clean(r), indent=1))
     atomic_write_text(out / "report.md", to_markdown(r))
     atomic_write_text(out / "report.html", to_html(r))
