@@ -132,7 +132,10 @@ def test_load_meter_sees_another_process_and_not_its_own_work():
         spinner.kill()
         spinner.wait()
     cores = loaded["cores"]
-    assert loaded["others_share"] - quiet["others_share"] > 0.6 / cores  # one busy core of `cores`
+
+    def processes(rec):  # others less the hypervisor's steal, which varies on its own
+        return rec["others_share"] - rec["steal_share"]
+    assert processes(loaded) - processes(quiet) > 0.6 / cores  # one busy core of `cores`
     assert timing.busy([loaded])["busy"] and loaded["own_cpu_s"] < 0.2
 
 
@@ -159,5 +162,8 @@ def test_the_protocol_under_load_flags_the_run(tmp_path):
     assert lo["timing"]["load"]["busy"] and lo["timing"]["withheld"]
     assert (tmp_path / "loaded" / "report.md").read_text().splitlines()[2].startswith("**The machine was busy")
     assert all("ratio_to_reference" not in v for s in lo["scenes"] for x in s["exponents"] for v in x["variants"])
-    assert lo["timing"]["load"]["others_share_max"] - q["timing"]["load"]["others_share_max"] > 0.25
+    def processes(r):  # the most other processes (not the hypervisor's steal) took in one repeat
+        return max(x["others_share"] - x["steal_share"] for info in r["timing"]["per_scene"].values()
+                   for x in info["load_per_repeat"])
+    assert processes(lo) - processes(q) > 0.2, (processes(lo), processes(q))
     assert pq.returncode in (0, 3)  # 3 only if this machine itself was busy: then it said so
