@@ -29,6 +29,14 @@ def temp_beside(target: Path, suffix: str) -> Path:
     return Path(tmp)
 
 
+def temporaries_of(target: Path) -> list[Path]:
+    """The temporary files ``temp_beside`` made for ``target`` that are still there (what a
+    writer killed mid-write leaves)."""
+    import glob
+    target = Path(target)
+    return sorted(target.parent.glob(f".{glob.escape(target.name)}.*"))
+
+
 @contextlib.contextmanager
 def atomic_path(target: os.PathLike | str, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path in the target's folder; rename it onto ``target`` on success.

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import glob
 import os
 import sys
 import time
@@ -21,6 +20,7 @@ from typing import Callable
 from ..core.bake import (CONVENTIONS, EDGES, FILTERS, LAYOUTS, NORMAL_ENCODINGS, BakeOptions,
                          bake_file)
 from ..core.imageio import FORMATS, ImageError, Reader, native_stderr_silenced
+from ..core.io_atomic import temporaries_of
 
 IMAGE_EXTENSIONS = {".png", ".exr", ".tif", ".tiff", ".jpg", ".jpeg", ".tga", ".bmp", ".hdr"}
 PROGRESS_MIN_PIXELS = 4 * 1024 * 1024
@@ -231,10 +231,9 @@ class _Contained:
 
 
 def _remove_temporaries(*targets: str | None) -> None:
-    """What a dead worker left: the temporary files beside its outputs (see io_atomic.temp_beside)."""
+    """What a dead worker left: the temporary files beside its outputs."""
     for t in filter(None, targets):
-        t = Path(t)
-        for tmp in t.parent.glob(f".{glob.escape(t.name)}.*"):
+        for tmp in temporaries_of(Path(t)):
             with contextlib.suppress(OSError):
                 tmp.unlink()
 
