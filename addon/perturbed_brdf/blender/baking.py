@@ -26,11 +26,7 @@ def image_pixels(image: bpy.types.Image) -> np.ndarray:
     w, h = image.size
     if w == 0 or h == 0 or not image.has_data and not image_io.ensure_loaded(image):
         raise BakeInputError(f"image {image.name!r} has no pixels (missing file or empty image)")
-    w, h = image.size
-    ch = image.channels
-    px = np.empty(w * h * ch, np.float32)
-    image.pixels.foreach_get(px)
-    return np.ascontiguousarray(px.reshape(h, w, ch)[::-1])
+    return image_io.pixels(image)
 
 
 def output_folder(setting: str) -> Path:

@@ -48,10 +48,8 @@ class _BlenderImages:
             if w <= 0 or h <= 0 or not image.has_data and not ensure_loaded(image):
                 raise imageio.ImageError(f"{path}: cannot be read as an image (no pixels)")
             w, h = image.size
-            px = np.empty(w * h * image.channels, np.float32)
-            image.pixels.foreach_get(px)
             n = min(_channels(image), image.channels)
-            px = np.ascontiguousarray(px.reshape(h, w, image.channels)[::-1, :, :n])
+            px = np.ascontiguousarray(pixels(image)[..., :n])
             info = imageio.ImageInfo(Path(path), w, h, n, "float" if image.is_float else "uint8",
                                      3 if n == 4 else -1, imageio.channel_names(n), {})
             return px, info
@@ -77,6 +75,14 @@ class _BlenderImages:
                 raise imageio.ImageError(str(e).strip() or "Blender could not save it") from None
         finally:
             bpy.data.images.remove(image)
+
+
+def pixels(image: bpy.types.Image) -> np.ndarray:
+    """A loaded image's pixels as float32 (rows, cols, channels), row 0 at the *top* (file order)."""
+    w, h = image.size
+    px = np.empty(w * h * image.channels, np.float32)
+    image.pixels.foreach_get(px)
+    return np.ascontiguousarray(px.reshape(h, w, image.channels)[::-1])
 
 
 def ensure_loaded(image: bpy.types.Image) -> bool:

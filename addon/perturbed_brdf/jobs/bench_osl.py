@@ -234,8 +234,7 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
             el = time.perf_counter() - t0
             print(f"\rbench-osl: {done[0]} renders, {el:4.0f} s of a {time_budget_s:g} s budget ",
                   end="", file=sys.stderr, flush=True)
-        ms, info = timing.run_repeats([v.name for v in vs], measure_one,
-                                      lambda n: by[n].reference if by[n].reference in by else vs[0].name,
+        ms, info = timing.run_repeats([v.name for v in vs], measure_one, lambda n: _reference(n, by, vs),
                                       budget_s=time_budget_s, repeats=repeats, on_step=step)
         print(file=sys.stderr)
         for v in vs:
@@ -260,6 +259,13 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
 
 
 
+def _reference(name: str, by: dict[str, Variant], vs: list[Variant]) -> str:
+    """The variant ``name``'s ratio is to: its classic twin, or the first variant when the run
+    has no such classic (e.g. ``--methods`` without classic)."""
+    ref = by[name].reference
+    return ref if ref in by else vs[0].name
+
+
 def summarize(vs: list[Variant], formats, evals_per_pass: int) -> dict:
     """Ratios (per-sample cost on the steadier clock, with intervals; end to end beside it),
     net-of-fetch ratios, SVM over OSL, and the stress slopes."""
@@ -267,12 +273,13 @@ def summarize(vs: list[Variant], formats, evals_per_pass: int) -> dict:
     by = {v.name: v for v in vs}
     groups: dict[str, dict] = {}
     for v in vs:
-        ref = v.reference if v.reference in by else vs[0].name
+        ref = _reference(v.name, by, vs)
         groups.setdefault(ref, {ref: by[ref].measurements})[v.name] = v.measurements
+    per_group = [timing.ratios(group, ref) for ref, group in groups.items()]
     rs = {}
-    for ref, group in groups.items():
-        rs.update({k: x for k, x in timing.ratios(group, ref).items() if k != ref or k not in rs})
-    clock = timing.primary_clock(list(timing.ratios(g, r) for r, g in groups.items()))
+    for ratios in per_group:  # a reference is also in its own group (ratio 1): keep the first
+        rs.update({k: x for k, x in ratios.items() if k not in rs})
+    clock = timing.primary_clock(per_group)
 
     def cost(v):
         return v.median("per_sample", clock)
