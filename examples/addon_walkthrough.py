@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 
 import perturbed_brdf
-from perturbed_brdf.blender import scene as sc
+from perturbed_brdf.harness import scene as sc
 
 
 def main() -> None:

@@ -3,9 +3,9 @@
     .venv/bin/python examples/render_scene.py --scene disk --method exact --out out/disk_exact.png
     .venv/bin/python examples/render_scene.py --scene grazing --method isotropic --sine heron2
 
-The scenes are defined in perturbed_brdf/core/scenes.py (disk with concentric relief and a
+The scenes are defined in perturbed_brdf/harness/scenes.py (disk with concentric relief and a
 sun, sphere with bumps and a point lamp, tiled plane at a grazing angle); the maps are baked
-and the material built by the add-on's own operators (perturbed_brdf/blender/scene_build.py).
+and the material built by the add-on's own operators (perturbed_brdf/harness/scene_build.py).
 """
 import argparse
 import tempfile
@@ -14,8 +14,9 @@ from pathlib import Path
 from perturbed_brdf.blender import runtime  # noqa: F401 - bpy's paths first
 import bpy
 
-from perturbed_brdf.blender import scene_build
-from perturbed_brdf.core import scenes, sines
+from perturbed_brdf.harness import scene_build
+from perturbed_brdf.core import sines
+from perturbed_brdf.harness import scenes
 
 
 def main() -> None:

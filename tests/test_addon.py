@@ -9,44 +9,20 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import BPY_VERSION, ROOT, run_bpy
+from conftest import BPY_VERSION, ROOT, call_in_blender, run_bpy
 from perturbed_brdf.core import bake, brdf, imageio
 
-# A scene every end-to-end test starts from: a 96x96 float height image, a plane filling an
-# orthographic top view at one pixel per texel, one sample at the pixel centre.
+# The scene every end-to-end test starts from (tests/inside_blender/addon_scene.py), and the
+# render settings whose pixels are compared.
 SETUP = """
 import json, math
 import numpy as np
-import perturbed_brdf
-perturbed_brdf.register()
-from perturbed_brdf.blender import scene as sc
-bpy.ops.wm.read_factory_settings(use_empty=True)
-scene = bpy.context.scene
-N = 96
-y, x = (np.mgrid[0:N, 0:N] + 0.5) / N
-h = 0.5 + 0.35 * np.sin(2 * np.pi * 3 * x) * np.sin(2 * np.pi * 2 * y)
-img = sc.float_image("bumps", np.repeat(h[..., None], 3, -1))
-s = scene.perturbed_brdf
-s.source_kind, s.image, s.source, s.strength = "IMAGE", img, "height", 6.0
-s.layout, s.format, s.output_dir = "cos_sin_tilt", "exr", OUT
-s.exponent = 60.0
-bpy.ops.mesh.primitive_plane_add(size=2.0)
-plane = bpy.context.active_object
-sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
-scene.render.resolution_x = scene.render.resolution_y = N
-scene.render.resolution_percentage = 100
+from inside_blender.addon_scene import bumps_scene
+scene, plane, s = bumps_scene(OUT)
 """
-
 CYCLES = """
-scene.cycles.samples = 1
-scene.cycles.use_denoising = False
-scene.cycles.use_adaptive_sampling = False
-scene.cycles.pixel_filter_type = "BOX"
-scene.cycles.filter_width = 0.01
-scene.cycles.max_bounces = 0
-scene.view_settings.view_transform = "Standard"
-scene.render.image_settings.file_format = "OPEN_EXR"
-scene.render.image_settings.color_depth = "32"
+from inside_blender.addon_scene import exact_cycles
+exact_cycles(scene)
 """
 
 
@@ -94,42 +70,7 @@ def test_register_unregister_register_leaves_nothing_behind():
 
 @pytest.mark.parametrize("backend", ["osl", "nodes"])
 def test_bake_material_sun_render_matches_the_core_and_follows_the_sun(tmp_path, backend):
-    out = run_bpy(f"OUT = {str(tmp_path)!r}\nBACKEND = {backend!r}", SETUP, CYCLES, """
-        r1 = bpy.ops.perturbed_brdf.bake_offset_map()
-        s.backend = BACKEND
-        r2 = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
-        if BACKEND == "osl":
-            assert scene.render.engine == "CYCLES" and scene.cycles.shading_system
-        else:  # the node group renders with SVM
-            scene.render.engine = "CYCLES"
-            scene.cycles.shading_system = False
-        bpy.ops.object.light_add(type="SUN", rotation=(math.radians(25), math.radians(10), 0))
-        sun = bpy.context.active_object
-        sun.data.energy = 1.5
-        r3 = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name)
-        r3b = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name)  # idempotent
-        def sun_dir():
-            bpy.context.view_layer.update()
-            m = sun.matrix_world
-            return [m[0][2], m[1][2], m[2][2]]
-        renders = []
-        for i, rot in enumerate([(25, 10, 0), (-30, 20, 0)]):
-            sun.rotation_euler = tuple(math.radians(a) for a in rot)
-            d = sun_dir()
-            scene.render.filepath = f"{OUT}/render{i}.exr"
-            bpy.ops.render.render(write_still=True)
-            renders.append({"path": scene.render.filepath, "light": d})
-        mat = plane.active_material
-        tree = mat.node_tree
-        scripts = [n for n in tree.nodes if n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup")]
-        bpy.ops.wm.save_as_mainfile(filepath=f"{OUT}/scene.blend")
-        print(json.dumps({"ops": [list(r) for r in (r1, r2, r3, r3b)], "renders": renders,
-                          "map": bpy.path.abspath(s.map_image.filepath), "packed": bool(s.map_image.packed_file),
-                          "scripts": len(scripts), "record": json.loads(mat["perturbed_brdf"]),
-                          "drivers": len(tree.animation_data.drivers), "energy": sun.data.energy,
-                          "kd": list(s.diffuse_color), "ks": list(s.specular_color), "ambient": s.ambient}))
-    """)
-    r = _last_json(out)
+    r = call_in_blender("addon_cases.bake_material_sun_renders", str(tmp_path), backend)
     assert all(x == ["FINISHED"] for x in r["ops"])
     assert r["scripts"] == 1 and r["drivers"] == 7  # LightVector x3, LightColor x3, Strength
     assert r["record"]["chosen_sine_dg"] == "map" and r["record"]["lamps"] == ["Sun"]
@@ -248,17 +189,78 @@ def test_auto_sine_is_recorded_for_the_isotropic_method(tmp_path):
         bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
         node = next(n for n in plane.active_material.node_tree.nodes
                     if n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup"))
-        print(json.dumps({"rec": json.loads(plane.active_material["perturbed_brdf"]),
-                          "sine_g": node.inputs["SineG"].default_value, "sine_dg": node.inputs["SineDg"].default_value,
-                          "layout": node.inputs["Layout"].default_value}))
+        from perturbed_brdf.blender import node_group
+        from perturbed_brdf.core import contract
+        spec = node_group.spec_of(node.node_tree) if node.bl_idname == "ShaderNodeGroup" else None
+        if spec is None:  # the script node (or the generic group): its selector values, as names
+            spec = node_group.Spec.from_sockets({k: node.inputs[k].default_value for k in contract.SELECTORS})
+        print(json.dumps({"rec": json.loads(plane.active_material["perturbed_brdf"]), "kind": node.bl_idname,
+                          "sine_g": spec.sine_g, "sine_dg": spec.sine_dg, "layout": spec.layout}))
     """)
     r = _last_json(out)
-    from perturbed_brdf.core import accuracy, osl_source
+    from perturbed_brdf.core import accuracy
     chosen, _ = accuracy.auto_sine(60.0, 0.5 / 255)
-    sel = osl_source.selector_values()
     assert r["rec"]["chosen_sine_g"] == chosen and r["rec"]["auto"]["candidates"]
-    assert r["sine_g"] == sel["SineG"][chosen] and r["sine_dg"] == sel["SineDg"][chosen]
-    assert r["layout"] == sel["Layout"]["cos"]
+    assert (r["sine_g"], r["sine_dg"], r["layout"]) == (chosen, chosen, "cos"), r
+
+
+# What Blender's own Python offers an add-on besides the standard library (numpy and
+# OpenImageIO are bundled; 4.2 has no OpenImageIO, which core.imageio handles).
+BLENDER_MODULES = {"bpy", "bpy_extras", "bmesh", "mathutils", "gpu", "idprop", "addon_utils",
+                   "numpy", "OpenImageIO", "cycles", "_cycles"}
+
+
+def zip_imports_outside_blender(zf) -> list[str]:
+    """Every import in the zip's Python files that Blender cannot satisfy: a module neither in
+    the standard library nor bundled, or a relative import of a module the zip does not hold
+    (``from ..core import x`` needs ``core/x.py`` unless ``core/__init__.py`` defines x)."""
+    import ast
+    names = set(zf.namelist())
+
+    def is_module(parts):
+        return f"{'/'.join(parts)}.py" in names or f"{'/'.join(parts)}/__init__.py" in names
+
+    def defines(parts, name):
+        init = f"{'/'.join(parts)}/__init__.py" if parts else "__init__.py"
+        tree = ast.parse(zf.read(init).decode("utf-8"))
+        return any(getattr(t, "id", None) == name or getattr(t, "name", None) == name for t in ast.walk(tree))
+
+    bad = []
+    for n in sorted(x for x in names if x.endswith(".py")):
+        here = n.split("/")[:-1]
+        for node in ast.walk(ast.parse(zf.read(n).decode("utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                base = here[: len(here) - node.level + 1] + (node.module.split(".") if node.module else [])
+                if node.module and not is_module(base):
+                    bad.append(f"{n}:{node.lineno}: .{'.'.join(base)} is not in the zip")
+                    continue
+                package = f"{'/'.join(base)}/__init__.py" in names or not base
+                for a in node.names:
+                    if package and not is_module(base + [a.name]) and not defines(base, a.name):
+                        bad.append(f"{n}:{node.lineno}: .{'.'.join(base + [a.name])} is not in the zip")
+            elif isinstance(node, (ast.Import, ast.ImportFrom)):
+                for top in ([a.name for a in node.names] if isinstance(node, ast.Import) else [node.module]):
+                    root = top.split(".")[0]
+                    if root not in sys.stdlib_module_names and root not in BLENDER_MODULES:
+                        bad.append(f"{n}:{node.lineno}: {top} is not in Blender")
+    return bad
+
+
+def test_the_zip_import_check_has_power(tmp_path):
+    import zipfile
+    z = tmp_path / "probe.zip"
+    with zipfile.ZipFile(z, "w") as zf:
+        zf.writestr("__init__.py", "def register(): pass\n")
+        zf.writestr("core/__init__.py", "")
+        zf.writestr("core/bake.py", "import numpy, json\nimport flip_evaluator\nfrom . import bake\n")
+        zf.writestr("blender/__init__.py", "")
+        zf.writestr("blender/x.py", "from ..harness import scene\nfrom ..core import metrics, bake\n"
+                                    "from . import y\nfrom .. import register\nfrom ..core.bake import LAYOUTS\n")
+    bad = zip_imports_outside_blender(zipfile.ZipFile(z))
+    assert bad == ["blender/x.py:1: .harness is not in the zip",
+                   "blender/x.py:2: .core.metrics is not in the zip",
+                   "blender/x.py:3: .blender.y is not in the zip",
+                   "core/bake.py:2: flip_evaluator is not in Blender"], bad
 
 
 def test_extension_zip_validates_installs_and_registers(tmp_path):
@@ -271,6 +273,11 @@ def test_extension_zip_validates_installs_and_registers(tmp_path):
     names = zipfile.ZipFile(zips[0]).namelist()
     assert "blender_manifest.toml" in names and "osl/perturbed_brdf.osl" in names and "osl/pb_sines.h" in names
     assert not any("__pycache__" in n for n in names)
+    # What ships is what runs: no scaffolding, and nothing imports outside Blender's own Python.
+    assert not any(n.split("/")[0] in ("harness", "jobs", "reports") or n == "cli.py" for n in names), names
+    assert "osl/pb_sine_stress.osl" not in names and "osl/pb_contract.h" in names
+    outside = zip_imports_outside_blender(zipfile.ZipFile(zips[0]))
+    assert not outside, outside
     # Install with Blender's own extension system into a throwaway user folder, enabled.
     user = tmp_path / "user"
     user.mkdir()
@@ -285,10 +292,13 @@ bpy.ops.mesh.primitive_plane_add()
 made = bpy.ops.perturbed_brdf.create_material.poll() and hasattr(bpy.types.Scene, "perturbed_brdf")
 from importlib import import_module
 material = import_module(name + ".blender.material")
+# every module the zip ships imports inside Blender
+shipped = [n[:-3].replace("/", ".").removesuffix(".__init__") for n in {names!r} if n.endswith(".py")]
+imported = [import_module(name + ("." + m if m != "__init__" else "")).__name__ for m in shipped]
 mat, node = material.osl_material("check")
 print(json.dumps({{"install": list(r), "enabled": name in bpy.context.preferences.addons,
                   "file": mod.__file__, "osl": str(osl.shader_dir()), "ok": made,
-                  "sockets": len(node.inputs)}}))
+                  "sockets": len(node.inputs), "imported": len(imported)}}))
 """
     env = dict(os.environ, BLENDER_USER_RESOURCES=str(user), PYTHONPATH="")
     p = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True, timeout=300,
@@ -298,49 +308,20 @@ print(json.dumps({{"install": list(r), "enabled": name in bpy.context.preference
     assert r["install"] == ["FINISHED"] and r["enabled"] and r["ok"]
     assert r["file"].startswith(str(user)) and r["osl"].startswith(str(user))
     assert r["sockets"] == 20  # the shader compiled from the installed copy
+    assert r["imported"] == sum(n.endswith(".py") for n in names) > 15
 
 
-def test_wire_lights_sums_one_node_per_lamp_and_is_idempotent(tmp_path):
-    out = run_bpy(f"OUT = {str(tmp_path)!r}", SETUP, CYCLES, """
-        bpy.ops.perturbed_brdf.bake_offset_map()
-        bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
-        bpy.ops.object.light_add(type="SUN")
-        bpy.ops.object.light_add(type="POINT", location=(0.5, -0.3, 1.2))
-        point = bpy.context.active_object
-        point.data.energy = 40.0
-        bpy.ops.object.light_add(type="SPOT")
-        tree = plane.active_material.node_tree
-        count = lambda: (sum(n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup") for n in tree.nodes),
-                         sum(n.bl_idname == "ShaderNodeAddShader" for n in tree.nodes),
-                         len(tree.animation_data.drivers) if tree.animation_data else 0)
-        bpy.context.view_layer.objects.active = plane
-        for o in bpy.context.selected_objects:
-            o.select_set(False)
-        r1 = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name)
-        first = count()
-        r2 = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name)
-        second = count()
-        r3 = bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name, lights=point.name)
-        third = count()
-        scripts = [n for n in tree.nodes if n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup")]
-        bpy.context.view_layer.update()
-        pn = scripts[0]
-        vals = {"type": pn.inputs["LightType"].default_value, "vec": list(pn.inputs["LightVector"].default_value),
-                "strength": pn.inputs["Strength"].default_value, "ambient": pn.inputs["Ambient"].default_value}
-        try:
-            bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name, lights="Spot")
-            spot = ""
-        except RuntimeError as e:
-            spot = str(e)
-        print(json.dumps({"r": [list(r1), list(r2), list(r3)], "first": first, "second": second,
-                          "third": third, "vals": vals, "spot": spot}))
-    """)
-    r = _last_json(out)
+@pytest.mark.parametrize("backend", ["osl", "nodes"])
+def test_wire_lights_sums_one_node_per_lamp_and_is_idempotent(tmp_path, backend):
+    r = call_in_blender("addon_cases.wire_lights_twice_then_one", str(tmp_path), backend)
     assert r["r"] == [["FINISHED"]] * 3
+    assert r["kinds"] == ["ShaderNodeScript" if backend == "osl" else "ShaderNodeGroup"] * 2
     assert r["first"] == r["second"] == [2, 1, 14]  # sun + point, one Add Shader, 7 drivers each
     assert r["third"] == [1, 0, 7]
+    # the ambient term is added once, whatever the backend (it was once per lamp on nodes)
+    assert r["ambients"][0] == 0.0 and r["ambients"][1] > 0, r["ambients"]
     v = r["vals"]
-    assert v["type"] == 1 and np.allclose(v["vec"], [0.5, -0.3, 1.2], atol=1e-6)
+    assert v["type"] == "point" and np.allclose(v["vec"], [0.5, -0.3, 1.2], atol=1e-6)
     assert abs(v["strength"] - 40.0 / (4 * np.pi)) < 1e-4 and v["ambient"] > 0
     assert "only sun and point lamps" in r["spot"]
 

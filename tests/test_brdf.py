@@ -33,6 +33,13 @@ def upper(N, n):
     return np.where((np.sum(v * N, -1) < 0)[:, None], -v, v)
 
 
+def random_case(n):
+    """(N, T, texels, L, V) for n pixels: random frames, offsets and lights above the surface."""
+    N, T = random_frame(n)
+    tx, _, _ = random_texels(n)
+    return N, T, tx, upper(N, n), upper(N, n)
+
+
 def blender_normal_map(N, T, sign, nts):
     """Cycles' Normal Map node (tangent space), as in its source: B = sign cross(N, T)."""
     B = sign * np.cross(N, T)
@@ -65,6 +72,37 @@ def test_exact_method_equals_classic_for_an_orthonormal_frame():
     assert np.max(np.abs(a.cos_g - b.cos_g)) < 1e-12
     assert np.max(np.abs(a.cos_q - b.cos_q)) < 1e-12
     assert np.max(np.abs(a.specular - b.specular)) < 1e-9
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_exact_with_the_cos_dxdy_layout_is_normal_mapping_with_no_sine(sign):
+    # The map stores (cos dg, sin dg d) = the normal's z, x, y: cos g' = cos g cos dg + (sin dg d).(H.T, H.B)
+    from perturbed_brdf.core import bake
+    N, T, tx, L, V = random_case(20000)
+    px = bake.encode_layout(tx.normal, "cos_dxdy").astype(np.float64)
+    dec = bake.decode_layout(px, "cos_dxdy", np.float64)
+    assert dec.scaled is not None and np.allclose(dec.scaled, tx.normal[:, :2], atol=1e-6)
+    sh = brdf.shade("exact", normal=N, tangent=T, light=L, view=V, texels=dec, exponent=200.0,
+                    bitangent_sign=sign, sine_dg="map", dtype=np.float64)
+    H = unit(L + V)
+    # the stored normal, not renormalized (the 16-bit-exact product): x T + y B + z N
+    stored = np.concatenate([dec.scaled, dec.cos[:, None]], -1)
+    B = sign * np.cross(N, T)
+    raw = stored[:, :1] * T + stored[:, 1:2] * B + stored[:, 2:3] * N
+    assert np.max(np.abs(sh.cos_g - np.sum(raw * H, -1))) < 1e-12
+    assert np.max(np.abs(sh.cos_q - np.sum(raw * L, -1))) < 1e-12
+    # and Blender's Normal Map node (renormalized) to the float32 storage's rounding
+    Np = blender_normal_map(N, T, sign, stored)
+    assert np.max(np.abs(sh.cos_g - np.sum(Np * H, -1))) < 1e-6
+    # the stored product is what is used: no sine (an approximation named for sin dg is ignored)
+    other = brdf.shade("exact", normal=N, tangent=T, light=L, view=V, texels=dec, exponent=200.0,
+                       bitangent_sign=sign, sine_dg="heron2", dtype=np.float64)
+    assert np.array_equal(other.cos_g, sh.cos_g)
+    # and the same texels as the four-channel map give the same result to float rounding
+    four = bake.decode_layout(bake.encode_layout(tx.normal, "cos_sin_tilt").astype(np.float64), "cos_sin_tilt")
+    ref = brdf.shade("exact", normal=N, tangent=T, light=L, view=V, texels=four, exponent=200.0,
+                     bitangent_sign=sign, sine_dg="map", dtype=np.float64)
+    assert np.max(np.abs(ref.cos_g - sh.cos_g)) < 1e-6
 
 
 def test_isotropic_is_the_cosine_of_an_angle_difference():

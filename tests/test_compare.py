@@ -11,11 +11,13 @@ import pytest
 from scipy import stats
 
 from conftest import BPY_VERSION_STR, ROOT
-from perturbed_brdf.core import imageio, scenes
+from perturbed_brdf.core import imageio
+from perturbed_brdf.harness import scenes
+from perturbed_brdf.harness.scenes import Variant
 
 
 def srgb8(linear):
-    """8-bit sRGB display values, written out independently of core.metrics."""
+    """8-bit sRGB display values, written out independently of harness.metrics."""
     x = np.clip(linear.astype(np.float64), 0, 1)
     v = np.where(x <= 0.0031308, x * 12.92, 1.055 * x ** (1 / 2.4) - 0.055)
     return np.round(v * 255)
@@ -73,9 +75,9 @@ def test_metrics_recomputed_from_the_saved_renders_match(report):
     out, r = report
     for s in r["scenes"]:
         x = s["exponents"][0]
-        ref = imageio.read_image(out / "renders" / s["name"] / f"{x['exponent']:g}__classic.exr")[0][..., :3]
+        ref = imageio.read_image(out / "renders" / s["name"] / f"{Variant(x['exponent'], 'classic').stem}.exr")[0][..., :3]
         for v in x["variants"]:
-            img = imageio.read_image(out / "renders" / s["name"] / f"{x['exponent']:g}__{v['name'].replace('/', '__')}.exr")[0][..., :3]
+            img = imageio.read_image(out / "renders" / s["name"] / f"{Variant(x['exponent'], v['name']).stem}.exr")[0][..., :3]
             d = img.astype(np.float64) - ref
             rmse = math.sqrt(float(np.mean(d * d)))
             assert abs(rmse - v["rmse"]) <= 1e-9 * max(1, rmse)

@@ -8,42 +8,55 @@ import sys
 import pytest
 
 from conftest import ROOT, run_bpy
-from perturbed_brdf.core import brdf, osl_source, sines
+from perturbed_brdf.core import bake, brdf, codegen, osl_source, sines
 
 SHADER = ROOT / "osl" / osl_source.SHADER_NAME
 
 
-def test_generated_header_is_up_to_date():
-    committed = (ROOT / "osl" / osl_source.HEADER_NAME).read_text(encoding="utf-8")
-    assert committed == osl_source.sines_header(), \
-        "osl/pb_sines.h is stale: python -m perturbed_brdf.core.osl_source --write"
+@pytest.mark.parametrize("name", osl_source.HEADER_NAMES)
+def test_generated_header_is_up_to_date(name):
+    committed = (ROOT / "osl" / name).read_text(encoding="utf-8")
+    assert committed == codegen.HEADERS[name](), \
+        f"osl/{name} is stale: python -m perturbed_brdf.core.osl_source --write"
 
 
 def test_inlined_source_is_self_contained():
     src = osl_source.shader_source()
     assert not re.search(r"^\s*#\s*include", src, re.M)
     assert "float pb_sin_from_cos(float c, int method)" in src
+    assert src.count("#define PB_CONTRACT_H") == 1  # pb_sines.h includes it too: inlined once
 
 
-def _help(param: str) -> str:
-    m = re.search(rf"\b{param}\s*=[^\n]*\n\s*\[\[\s*string help\s*=\s*\"([^\"]*)\"", SHADER.read_text())
-    assert m, f"no help for {param}"
-    return m.group(1)
+def _defines() -> dict[str, str]:
+    text = (ROOT / "osl" / "pb_contract.h").read_text()
+    return dict(re.findall(r"^#define (\w+) (.+)$", text, re.M))
 
 
 @pytest.mark.parametrize("param,names", [
     ("Method", brdf.METHODS), ("SineG", sines.SINE_NAMES),
     ("SineDg", sines.SINE_NAMES + (brdf.SINE_DG_FROM_MAP,)),
-    ("Layout", tuple(osl_source.selector_values()["Layout"]))])
-def test_selector_help_lists_the_core_names_in_order(param, names):
-    listed = re.findall(r"(\d+) ([a-z0-9_]+)", _help(param))
+    ("Layout", tuple(bake.LAYOUTS)), ("LightType", ("sun", "point"))])
+def test_selector_constants_and_help_follow_the_core_order(param, names):
+    d = _defines()
+    for i, n in enumerate(names):
+        prefix = "PB_SINE" if param.startswith("Sine") else {"Method": "PB_METHOD", "Layout": "PB_LAYOUT",
+                                                              "LightType": "PB_LIGHT"}[param]
+        assert d[f"{prefix}_{n.upper()}"] == str(i)
+    listed = re.findall(r"(\d+) ([a-z0-9_]+)", d[f"PB_HELP_{param.upper()}"].split(":")[-1])
     assert [(int(i), n) for i, n in listed] == list(enumerate(names))
 
 
-def test_header_defines_match_the_core_order():
-    text = (ROOT / "osl" / osl_source.HEADER_NAME).read_text()
-    for i, name in enumerate(sines.SINE_NAMES):
-        assert f"#define PB_SINE_{name.upper()} {i}\n" in text
+def test_the_shader_and_the_node_builder_type_no_selector_number():
+    # Every selector comparison goes through a generated constant: no `Layout == 2`.
+    shader = SHADER.read_text()
+    selectors = ("Method", "SineG", "SineDg", "Layout", "LightType", "method", "layout")
+    found = re.findall(rf"\b({'|'.join(selectors)})\s*(?:==|!=|>=|<=|<|>)\s*\d", shader)
+    assert not found, found
+    for param in ("Method", "SineG", "SineDg", "Layout", "LightType"):
+        assert re.search(rf"int {param} = PB_DEFAULT_{param.upper()}\b", shader), param
+    nodes = (ROOT / "addon" / "perturbed_brdf" / "blender" / "node_group.py").read_text()
+    assert not re.findall(r'gi\["(?:Method|SineG|SineDg|Layout|LightType)"\],\s*\d', nodes)
+    assert not re.findall(r'\("(?:Method|SineG|SineDg|Layout|LightType)", "NodeSocketInt", \d', nodes)
 
 
 def test_shader_compiles_cleanly_and_the_script_node_gets_every_socket():
@@ -96,6 +109,10 @@ def test_verify_osl_reduced(tmp_path):
     assert r["all_pass"] and r["nan_count"] == 0
     combos = {(c["method"], c["sine"], c["sine_dg"]) for c in r["cases"]}
     assert len(combos) == 1 + 3 * (len(sines.SINE_NAMES) + 1)
+    # sin dg from the map in every layout a method can use (isotropic: all five)
+    layouts = {(c["method"], c["layout"]) for c in r["cases"] if c["sine_dg"] == "map"}
+    assert {lay for m, lay in layouts if m == "isotropic"} == set(bake.LAYOUTS)
+    assert {lay for m, lay in layouts if m == "exact"} == {"cos_tilt", "cos_sin_tilt", "cos_dxdy"}
     assert {c["exponent"] for c in r["cases"]} == {1.0, 50.0, 1000.0, 10000.0}
     for c in r["cases"]:
         assert c["pixels"] > 0 and c["max_abs_error"] <= 1e-4 + c["exponent"] * 1e-7
@@ -114,8 +131,9 @@ def test_the_comparison_has_power():
     out = run_bpy("""
         import json
         import numpy as np
-        from perturbed_brdf.blender import material, pattern_scene
-        from perturbed_brdf.core import patterns
+        from perturbed_brdf.blender import material
+        from perturbed_brdf.harness import pattern_scene
+        from perturbed_brdf.harness import patterns
         from perturbed_brdf.jobs import verify_osl as vo
         pat = patterns.build(exponents=(50.0,), **vo.quick_pattern())
         ps = pattern_scene.build(pat)
@@ -152,19 +170,26 @@ def test_bench_osl_quick_report_is_consistent(tmp_path):
         return (m[f"{clock}_high"] - m[f"{clock}_low"]) / (m["samples_high"] - m["samples_low"])
     for fmt in ("exr", "png8"):
         assert by[f"classic {fmt}"].get("ratio_to_classic", 1.0) == 1.0
-        for layout in ("normal", "cos", "cos_tilt", "cos_sin_tilt"):
+        for layout in ("normal", "cos", "cos_tilt", "cos_sin_tilt", "cos_dxdy"):
             assert by[f"fetch {layout} {fmt}"]["median_s"] > 0
     assert r["timing"]["repeats"] == r["settings"]["repeats"] == 1 and r["timing"]["load"]["measured"]
     for v in r["variants"]:
         assert len(v["times_s"]) == len(v["measurements"]) == 1
+        # both node kinds are timed against SVM's specialized classic
+        sfx = {"osl": "", "svm": " svm", "svm_generic": " svm-generic"}[v["backend"]]
         if v["kind"] == "method" and "ratio_to_classic" in v:  # tiny quick renders: noise can make it undefined
-            sfx = " svm" if v["backend"] == "svm" else ""
-            c = by[f"classic {v['format']}{sfx}"]["measurements"][0]
+            c = by[f"classic {v['format']}{' svm' if sfx else ''}"]["measurements"][0]
             assert abs(v["ratio_to_classic"] - per_sample(v["measurements"][0]) / per_sample(c)) < 1e-9
-        if v["backend"] == "svm" and v["kind"] != "stress" and "ratio_svm_to_osl" in v:
-            twin = by[v["name"][:-len(" svm")]]
-            want = per_sample(v["measurements"][0]) / per_sample(twin["measurements"][0])
-            assert abs(v["ratio_svm_to_osl"] - want) < 1e-9
+        base = v["name"][:len(v["name"]) - len(sfx)]
+        for key, twin in (("ratio_svm_to_osl", base), ("ratio_to_specialized", base + " svm"),
+                          ("ratio_to_normal_map_node", f"classic normal-map-node {v['format']} svm")):
+            if sfx and v["kind"] != "stress" and key in v:
+                want = per_sample(v["measurements"][0]) / per_sample(by[twin]["measurements"][0])
+                assert abs(v[key] - want) < 1e-9, (v["name"], key)
+        if v["backend"] == "svm" and v["kind"] == "method":
+            assert 20 < v["nodes"] < 200, v["name"]  # a specialized tree: a few dozen nodes
+    generic = [v for v in r["variants"] if v["backend"] == "svm_generic"]
+    assert generic and all("ratio_to_specialized" in v for v in generic if v["median_s"] > 0)
     assert {x["sine"] for x in r["stress"]} == {"exact", "heron2"} and r["stress_repeats"] == [1, 5]
     assert {"isotropic/heron2 exr", "signed/heron2 exr", "exact/heron2 exr", "exact/map png8"} <= set(by)
     assert "ratio to exact" in (tmp_path / "bench_osl.md").read_text()
@@ -176,8 +201,8 @@ def test_packed_maps_are_read_unfiltered_in_osl_file_maps_are_mipmapped(tmp_path
     out = run_bpy(f"WORK = {str(tmp_path)!r}", """
         import json
         from pathlib import Path
-        from perturbed_brdf.blender import scene_build as sb, scene as sc
-        from perturbed_brdf.core import scenes, metrics
+        from perturbed_brdf.harness import scene_build as sb, scene as sc
+        from perturbed_brdf.harness import scenes, metrics
         h = sb.build(scenes.SCENES["disk"], Path(WORK), resolution=(128, 96), samples=1, threads=2, map_size=128)
         h["scene"].cycles.filter_width = 0.01
         res = {}

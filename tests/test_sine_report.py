@@ -1,4 +1,4 @@
-"""The sine report: its claims against DESIGN.md section 2 and an independent computation,
+"""The sine report: its claims against values measured independently beforehand,
 its files, and the compiled cost kernel against the numpy core."""
 import json
 import subprocess
@@ -10,7 +10,8 @@ import pytest
 from perturbed_brdf.core import accuracy, sines
 from perturbed_brdf.reports import sine_cost
 
-# DESIGN.md section 2, "measured from the published formulas" (computed before this code).
+# Measured from the published formulas by a separate float64 computation before this code
+# was written (the project's design notes, section 2; they are not part of the repository).
 DESIGN = {"cubic_r1": 0.01543, "cubic_r2": 0.0206, "cubic_r3": 0.713,
           "heron4_s_gt_0.002": 0.0061, "heron2_s_gt_0.005": 0.0119, "heron2_s_0.0003_0.005": 0.0477}
 PAPER = {"cubic_r1": 0.0154, "cubic_r2": 0.017, "cubic_r3": 0.013,
@@ -20,8 +21,9 @@ PAPER = {"cubic_r1": 0.0154, "cubic_r2": 0.017, "cubic_r3": 0.013,
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("sine")
+    # half the report's grid (the CLI's default): every claim within 0.2 % of the full grid's
     proc = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "sine-report", "--out",
-                           str(out), "--no-cost"], capture_output=True, text=True)
+                           str(out), "--no-cost", "--grid", "1000001"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     return out, json.loads((out / "sine_report.json").read_text())
 
@@ -100,8 +102,8 @@ def test_compiled_kernels_compute_the_core_formulas(tmp_path):
     assert got.shape == (c.size, len(sines.SINE_NAMES))
     for j, name in enumerate(sines.SINE_NAMES):
         expect = sines.sin_from_cos(c32, name, np.float32).astype(np.float64)
-        scale = 3e5 if name == "cubic" else 1.0  # large coefficients amplify float32 rounding
-        assert np.max(np.abs(got[:, j] - expect)) < 2e-6 * scale, name
+        # one emitter writes the OSL and this C: the same operations as the core, to rounding
+        assert np.max(np.abs(got[:, j] - expect)) < 2e-6, name
 
 
 def test_cost_benchmark_runs_and_reports_ratios():
@@ -126,3 +128,9 @@ def test_auto_choice_respects_the_budget():
     # a loose budget admits a cheap approximation at a low exponent
     name, _ = accuracy.auto_sine(5, budget=0.05, candidates=("heron2_tuned", "heron4", "exact"))
     assert name in ("heron2_tuned", "exact")
+
+
+def test_a_grid_too_coarse_for_maximum_errors_is_refused(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "sine-report", "--out", str(tmp_path / "x"),
+                        "--no-cost", "--grid", "100"], capture_output=True, text=True)
+    assert p.returncode == 2 and "too coarse" in p.stderr and not (tmp_path / "x").exists()

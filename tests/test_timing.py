@@ -1,4 +1,4 @@
-"""The timing protocol (core.timing): per-sample cost, paired intervals, interval-aware Pareto
+"""The timing protocol (harness.timing): per-sample cost, paired intervals, interval-aware Pareto
 front, the steadier clock, adaptive repeats, and load measured from outside our process."""
 import json
 import subprocess
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from perturbed_brdf.core import timing
+from perturbed_brdf.harness import timing
 
 
 def _m(fixed, per_sample, samples=16, noise=0.0, rng=None, cpu_scale=1.0):

@@ -11,12 +11,19 @@ from pathlib import Path
 
 def _sine_report(args: argparse.Namespace) -> int:
     from .reports import sine_report
-    r = sine_report.write(Path(args.out), with_cost=not args.no_cost)
+    r = sine_report.write(Path(args.out), with_cost=not args.no_cost, grid=args.grid)
     bad = [c["id"] for c in r["claims"] if not c["reproduced"]]
     print(f"sine report written to {args.out}/sine_report.md (+ .json, sine_error.png, radiance_error.png)")
     print(f"paper claims reproduced: {len(r['claims']) - len(bad)}/{len(r['claims'])}"
           + (f" (not: {', '.join(bad)})" if bad else ""))
     return 0
+
+
+def _grid_points(text: str) -> int:
+    n = int(text)
+    if n < 1001:
+        raise argparse.ArgumentTypeError(f"{n} points is too coarse for maximum errors; give at least 1001")
+    return n
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -45,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "sine_report.md/.json, sine_error.png and radiance_error.png.")
     p.add_argument("--out", required=True, help="output folder (created if missing)")
     p.add_argument("--no-cost", action="store_true", help="skip the compiled cost benchmark")
+    p.add_argument("--grid", type=_grid_points, default=2_000_001,
+                   help="points per dense error grid (default 2000001, what the README's numbers use)")
     p.set_defaults(func=_sine_report)
 
     from .jobs import bake as bake_job

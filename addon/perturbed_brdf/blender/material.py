@@ -1,15 +1,16 @@
 """Material builders: the shader material (OSL script node with the shader text embedded, or
 the node group), the artist's material on an object, and the lamp wiring.
 
-Selector values come from ``core.osl_source.selector_values`` (the core's names and order).
+Selector values come from ``core.contract`` (the core's names and order).
 """
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import bpy
 
-from ..core import osl_source
+from ..core import contract, osl_source
 from . import runtime
 
 TEXT_NAME = "perturbed_brdf.osl"
@@ -18,18 +19,12 @@ TEXT_NAME = "perturbed_brdf.osl"
 def settings_to_sockets(method: str = "exact", sine_g: str = "exact", sine_dg: str = "map",
                         layout: str = "cos_sin_tilt", perturb_diffuse: bool = True,
                         iso_sign: float = 1.0, light_type: str = "sun", **values: Any) -> dict:
-    """Socket values for the script node from core names (unknown names raise ValueError)."""
-    sel = osl_source.selector_values()
-
-    def pick(sock, name):
-        try:
-            return sel[sock][name]
-        except KeyError:
-            raise ValueError(f"unknown {sock} {name!r}; choose one of {', '.join(sel[sock])}") from None
-    out = {"Method": pick("Method", method), "SineG": pick("SineG", sine_g),
-           "SineDg": pick("SineDg", sine_dg), "Layout": pick("Layout", layout),
+    """Socket values for the shader node from core names (unknown names raise ValueError)."""
+    v = contract.value
+    out = {"Method": v("Method", method), "SineG": v("SineG", sine_g),
+           "SineDg": v("SineDg", sine_dg), "Layout": v("Layout", layout),
            "PerturbDiffuse": int(bool(perturb_diffuse)), "IsotropicSign": float(iso_sign),
-           "LightType": pick("LightType", light_type)}
+           "LightType": v("LightType", light_type)}
     out.update(values)
     return out
 
@@ -52,7 +47,9 @@ def new_material(name: str) -> tuple[bpy.types.Material, bpy.types.NodeTree]:
     return mat, tree
 
 
-BACKENDS = ("osl", "nodes")
+#: osl: the script node; nodes: a node group specialized for the material's choices;
+#: nodes_generic: the switchable ``Perturbed BRDF`` group (every selector an input).
+BACKENDS = ("osl", "nodes", "nodes_generic")
 
 
 def osl_material(name: str, **kw) -> tuple[bpy.types.Material, bpy.types.Node]:
@@ -62,12 +59,16 @@ def osl_material(name: str, **kw) -> tuple[bpy.types.Material, bpy.types.Node]:
 
 def shader_material(name: str, *, backend: str = "osl", offset_image=None, normal_image=None,
                     closest: bool = False, sockets: dict | None = None, links: dict | None = None,
-                    uv_map: str = "") -> tuple[bpy.types.Material, bpy.types.Node]:
+                    uv_map: str = "", normal_node: bool = False) -> tuple[bpy.types.Material, bpy.types.Node]:
     """Image Texture(s) -> the shader node -> Emission output. ``backend``: ``osl`` (a script
-    node, internal, the shader embedded) or ``nodes`` (the ``Perturbed BRDF`` node group).
+    node, internal, the shader embedded), ``nodes`` (a node group built for the selector
+    values in ``sockets``: only the nodes they evaluate) or ``nodes_generic`` (the
+    switchable ``Perturbed BRDF`` group).
 
     ``sockets``: constant input values by socket name; ``links``: input name -> a callable
     ``tree -> output socket`` that makes the source node in the material's tree (or a socket).
+    ``normal_node`` (``nodes``, classic): the normal map goes through Blender's own Normal Map
+    node into the lighting nodes, as a hand-built node material would.
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
@@ -77,7 +78,10 @@ def shader_material(name: str, *, backend: str = "osl", offset_image=None, norma
     else:
         from . import node_group
         node = tree.nodes.new("ShaderNodeGroup")
-        node.node_tree = node_group.get()
+        spec = node_group.Spec.from_sockets(sockets or {}) if backend == "nodes" else None
+        if spec is not None and normal_node:
+            spec = dataclasses.replace(spec, normal_node=True)
+        node.node_tree = node_group.get(spec)
         node.name = node.label = "Perturbed BRDF"
     node.location = (0, 0)
     out = tree.nodes.new("ShaderNodeOutputMaterial")
@@ -90,22 +94,34 @@ def shader_material(name: str, *, backend: str = "osl", offset_image=None, norma
     tangent.direction_type = "UV_MAP"
     tangent.uv_map = uv_map
     tangent.location = (-300, -400)
-    tree.links.new(coords.outputs["UV"], node.inputs["UV"])
-    tree.links.new(tangent.outputs["Tangent"], node.inputs["Tangent"])
+    has = {s.name for s in node.inputs}  # a specialized group has only the inputs it reads
+    if "UV" in has:
+        tree.links.new(coords.outputs["UV"], node.inputs["UV"])
+    if "Tangent" in has:
+        tree.links.new(tangent.outputs["Tangent"], node.inputs["Tangent"])
     for img, sock, alpha, y in ((offset_image, "OffsetMap", "OffsetMapAlpha", 200),
                                 (normal_image, "NormalMap", None, -100)):
-        if img is None:
+        if img is None or sock not in has | ({"NormalMap"} if "Normal" in has else set()):
             continue
         t = image_node(tree, img, sock, closest)
         t.location = (-600, y)
         tree.links.new(coords.outputs["UV"], t.inputs["Vector"])
+        if sock == "NormalMap" and "Normal" in has:
+            nm = tree.nodes.new("ShaderNodeNormalMap")
+            nm.space, nm.uv_map = "TANGENT", uv_map
+            nm.location = (-300, -150)
+            tree.links.new(t.outputs["Color"], nm.inputs["Color"])
+            tree.links.new(nm.outputs["Normal"], node.inputs["Normal"])
+            continue
         tree.links.new(t.outputs["Color"], node.inputs[sock])
-        if alpha:
+        if alpha and alpha in has:
             tree.links.new(t.outputs["Alpha"], node.inputs[alpha])
     for k, v in (sockets or {}).items():
-        set_input(node, k, v)
+        if k in has:
+            set_input(node, k, v)
     for k, src in (links or {}).items():
-        tree.links.new(src(tree) if callable(src) else src, node.inputs[k])
+        if k in has:
+            tree.links.new(src(tree) if callable(src) else src, node.inputs[k])
     return mat, node
 
 
@@ -179,13 +195,16 @@ def _clear_drivers(tree, node) -> None:
 
 
 def _copy_inputs(src, dst) -> None:
+    """Links and values of ``src``'s inputs onto ``dst``'s inputs of the same name."""
     tree = src.id_data
-    to = {s.identifier: s for s in dst.inputs}
+    to = {s.name: s for s in dst.inputs}
     for s in src.inputs:
+        if s.name not in to:
+            continue
         if s.is_linked:
-            tree.links.new(s.links[0].from_socket, to[s.identifier])
+            tree.links.new(s.links[0].from_socket, to[s.name])
         elif hasattr(s, "default_value"):
-            to[s.identifier].default_value = s.default_value
+            to[s.name].default_value = s.default_value
 
 
 def wire_lights(mat: bpy.types.Material, lamps: list) -> list[str]:
@@ -204,26 +223,42 @@ def wire_lights(mat: bpy.types.Material, lamps: list) -> list[str]:
         tree.nodes.remove(n)
     out = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
     emissions = []
+    spec = None
+    if base.bl_idname == "ShaderNodeGroup":
+        from . import node_group
+        spec = node_group.spec_of(base.node_tree)
     for i, lamp in enumerate(lamps):
+        point = lamp.data.type == "POINT"
+        light_type = "point" if point else "sun"
         if i == 0:
             node = base
-        elif base.bl_idname == "ShaderNodeGroup":
-            node = tree.nodes.new("ShaderNodeGroup")
-            node.node_tree = base.node_tree
-            _copy_inputs(base, node)
         else:
-            node = tree.nodes.new("ShaderNodeScript")
-            node.mode, node.script = "INTERNAL", base.script
-            runtime.update_script(node)
+            if base.bl_idname == "ShaderNodeGroup":
+                node = tree.nodes.new("ShaderNodeGroup")
+                node.node_tree = base.node_tree
+            else:
+                node = tree.nodes.new("ShaderNodeScript")
+                node.mode, node.script = "INTERNAL", base.script
+                runtime.update_script(node)
             _copy_inputs(base, node)
             node.inputs["Ambient"].default_value = 0.0  # the ambient term is added once
             node.location = (base.location[0], base.location[1] - 520 * i)
+        if spec is not None and spec.light_type != light_type:
+            # a specialized group is built for one lamp type: this lamp's twin, wiring kept
+            twin = tree.nodes.new("ShaderNodeGroup")
+            twin.node_tree = node_group.get(dataclasses.replace(spec, light_type=light_type))
+            twin.location = node.location
+            _copy_inputs(node, twin)
+            if node is base:
+                base = twin
+            tree.nodes.remove(node)
+            node = twin
         node[ROLE] = "lamp"
         node["perturbed_brdf_lamp_index"] = i
         node["perturbed_brdf_lamp"] = lamp.name
         node.label = f"Perturbed BRDF: {lamp.name}"
-        point = lamp.data.type == "POINT"
-        node.inputs["LightType"].default_value = 1 if point else 0
+        if "LightType" in node.inputs:
+            node.inputs["LightType"].default_value = contract.value("LightType", light_type)
         col = 3 if point else 2  # position, or the lamp's +z (towards the lamp) for a sun
         for k in range(3):
             # RNA stores matrices column-major: the path [c][r] is Python's m[r][c]

@@ -85,6 +85,10 @@ class E:
     def clamp(self, a, lo, hi):
         return self.max(self.min(a, hi), lo)
 
+    def clamp01(self, a):
+        """clamp(a, 0, 1) in one node: a Math node's own clamp (one SVM instruction, not two)."""
+        return self._op("ShaderNodeMath", "MAXIMUM", (a, 0.0), use_clamp=True)
+
     def lt(self, a, b):
         """1 where a < b, else 0."""
         return self.math("LESS_THAN", a, b)

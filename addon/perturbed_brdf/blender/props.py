@@ -6,27 +6,18 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
                        PointerProperty, StringProperty)
 
 from ..core import bake, brdf, sines
-
-AUTO = "AUTO"
+from ..core.choice import AUTO
 
 
 def _items(names, descriptions=None):
     d = descriptions or {}
-    return [(n, n.replace("_", " ").title() if n not in ("cos", "cos_sin", "cos_tilt", "cos_sin_tilt") else n,
+    return [(n, n.replace("_", " ").title() if n not in bake.LAYOUTS else n,
              d.get(n, "")) for n in names]
 
 
 _SINE_DESC = {m.name: m.summary for m in sines.SINE_METHODS}
-_METHOD_DESC = {
-    "classic": "Normal mapping: the reference (needs the normal map)",
-    "isotropic": "The paper as written: one sign for the whole map, no tangents",
-    "signed": "The sign from the texel's tilt direction (needs a map with tilt)",
-    "exact": "Equals normal mapping, no normalization, no sin g (needs a map with tilt)",
-}
-_LAYOUT_DESC = {"cos": "cos dg only: the paper's one-channel map (isotropic)",
-                "cos_sin": "cos dg and sin dg",
-                "cos_tilt": "cos dg and the tilt direction (signed, exact)",
-                "cos_sin_tilt": "cos dg, sin dg and the tilt: nothing approximated"}
+_METHOD_DESC = {k: v[0].upper() + v[1:] for k, v in brdf.METHOD_SUMMARY.items()}
+_LAYOUT_DESC = bake.LAYOUT_SUMMARY
 _FORMAT_EXT = {"exr": "float EXR", "exr-half": "half EXR", "png16": "16-bit PNG",
                "tiff16": "16-bit TIFF", "png8": "8-bit PNG (offsets under 3.6 deg read as flat)"}
 
@@ -61,7 +52,7 @@ class PerturbedBRDFSettings(bpy.types.PropertyGroup):
     sine_g: EnumProperty(name="Sine", items=[(AUTO, "Auto", "The cheapest approximation within the error budget")]
                          + _items(sines.SINE_NAMES, _SINE_DESC), default=AUTO)
     sine_dg: EnumProperty(name="Offset Sine", items=[(AUTO, "Auto", "From the map when it stores sin dg, else as Sine")]
-                          + _items(sines.SINE_NAMES, _SINE_DESC) + [("map", "Map", "Read sin dg from the map")],
+                          + _items(sines.SINE_NAMES, _SINE_DESC) + [(brdf.SINE_DG_FROM_MAP, "Map", "Read sin dg from the map")],
                           default=AUTO)
     budget: FloatProperty(name="Error Budget", default=0.5 / 255, min=1e-6, max=1.0, precision=5,
                           description="Worst radiance error Auto may accept (0.5/255: invisible in 8 bit)")

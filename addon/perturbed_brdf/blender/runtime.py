@@ -1,4 +1,4 @@
-"""The one home of the bpy / OSL quirks (DESIGN.md section 3).
+"""The one home of the bpy / OSL quirks.
 
 * ``oslquery`` (which Cycles' script-node update imports) and bpy's own ``OpenImageIO`` live in
   bpy's bundled ``python/lib/python3.X/site-packages`` (4.5 and 5.0; 4.2 has no such folder:

@@ -56,9 +56,9 @@ def _cos_grid(variable: str, lo: float, hi: float, lo_open: bool, n: int = GRID)
 
 
 def measure(method: str, variable: str, lo: float, hi: float, metric: str,
-            lo_open: bool = False, dtype=np.float64) -> float:
+            lo_open: bool = False, dtype=np.float64, grid: int = GRID) -> float:
     """Max relative or absolute error of ``method`` on the dense grid of ``variable`` in [lo, hi]."""
-    c = _cos_grid(variable, lo, hi, lo_open).astype(dtype)
+    c = _cos_grid(variable, lo, hi, lo_open, grid).astype(dtype)
     cd = c.astype(np.float64)
     ref = np.sqrt((1.0 - cd) * (1.0 + cd))
     err = np.abs(sines.sin_from_cos(c, method, dtype).astype(np.float64) - ref)
@@ -68,11 +68,11 @@ def measure(method: str, variable: str, lo: float, hi: float, metric: str,
     return float((err[ok] / ref[ok]).max())
 
 
-def claim_results() -> list[dict]:
+def claim_results(grid: int = GRID) -> list[dict]:
     """Each paper claim beside our measurement and a verdict (errors as fractions)."""
     out = []
     for cl in PAPER_CLAIMS:
-        m = measure(cl.method, cl.variable, cl.lo, cl.hi, cl.metric, cl.lo_open)
+        m = measure(cl.method, cl.variable, cl.lo, cl.hi, cl.metric, cl.lo_open, grid=grid)
         out.append({"id": cl.id, "method": cl.method, "variable": cl.variable,
                     "lo": cl.lo, "hi": cl.hi, "lo_open": cl.lo_open, "metric": cl.metric,
                     "paper": cl.paper, "measured": m,
@@ -80,9 +80,9 @@ def claim_results() -> list[dict]:
     return out
 
 
-def heron4_closed_form_vs_iterations() -> float:
+def heron4_closed_form_vs_iterations(grid: int = GRID) -> float:
     """Max |eq. (8) - four plain Heron steps from 1/4| over S in [0, 1] (the paper: identical)."""
-    s = np.linspace(0.0, 1.0, GRID)
+    s = np.linspace(0.0, 1.0, grid)
     x = np.full_like(s, 0.25)
     for _ in range(4):
         x = 0.5 * (x + s / x)
@@ -90,19 +90,19 @@ def heron4_closed_form_vs_iterations() -> float:
     return float(np.max(np.abs(closed - x)))
 
 
-def highlight_cos_grid(dtype=np.float64) -> np.ndarray:
+def highlight_cos_grid(dtype=np.float64, grid: int = GRID) -> np.ndarray:
     """cos g for g in [0, HIGHLIGHT_MAX_DEG], uniform in angle plus a fine grid near g = 0."""
-    g = np.concatenate([np.linspace(0.0, sines.HIGHLIGHT_MAX_DEG, GRID // 2),
+    g = np.concatenate([np.linspace(0.0, sines.HIGHLIGHT_MAX_DEG, grid // 2),
                         np.geomspace(1e-4, 2.0, 20001)])
     return np.cos(np.radians(g)).astype(dtype)
 
 
-def method_errors(method: str) -> dict:
+def method_errors(method: str, grid: int = GRID) -> dict:
     """Max errors of one method: full range, highlight range, relative above S = 3e-4; f64 and f32."""
     out: dict = {}
-    full = np.cos(np.radians(np.linspace(0.0, 90.0, GRID)))
+    full = np.cos(np.radians(np.linspace(0.0, 90.0, grid)))
     for tag, dtype in (("", np.float64), ("_f32", np.float32)):
-        for rng, c in (("", full), ("_highlight", highlight_cos_grid())):
+        for rng, c in (("", full), ("_highlight", highlight_cos_grid(grid=grid))):
             cx = c.astype(dtype)
             cd = cx.astype(np.float64)
             ref = np.sqrt((1.0 - cd) * (1.0 + cd))

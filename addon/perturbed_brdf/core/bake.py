@@ -38,13 +38,26 @@ from . import brdf
 from .imageio import (DATA_COLORSPACE, AtomicWriter, FORMATS, ImageError, Reader, alpha_holds_data,
                       channel_names, format_for)
 
+#: The offset map layouts: the parts each stores, channel by channel. ``dx, dy`` is the unit
+#: tilt direction d; ``sdx, sdy`` is sin dg * d (the normal's own x and y). The order is the
+#: shader's ``Layout`` selector (``core.contract``); append, never reorder.
 LAYOUTS: dict[str, tuple[str, ...]] = {
     "cos": ("cos",),
     "cos_sin": ("cos", "sin"),
     "cos_tilt": ("cos", "dx", "dy"),
     "cos_sin_tilt": ("cos", "sin", "dx", "dy"),
+    "cos_dxdy": ("cos", "sdx", "sdy"),
 }
-SIGNED = {"dx", "dy"}
+#: One line per layout, for the panel and the command line.
+LAYOUT_SUMMARY = {
+    "cos": "cos dg only: the paper's one-channel map (isotropic)",
+    "cos_sin": "cos dg and sin dg",
+    "cos_tilt": "cos dg and the unit tilt direction (signed, exact)",
+    "cos_sin_tilt": "cos dg, sin dg and the unit tilt: nothing approximated",
+    "cos_dxdy": "cos dg and sin dg times the tilt: exact with no sine, no normalization",
+}
+#: Parts stored signed, as (v + 1) / 2.
+SIGNED = {"dx", "dy", "sdx", "sdy"}
 FILTERS = ("central", "sobel", "scharr")
 EDGES = ("wrap", "clamp")
 CONVENTIONS = ("opengl", "directx")
@@ -196,24 +209,19 @@ def encode_layout(n: np.ndarray, layout: str) -> np.ndarray:
     names = LAYOUTS[layout]
     n = np.asarray(n, dtype=np.float32)
     out = np.empty(n.shape[:-1] + (len(names),), np.float32)
-    out[..., 0] = n[..., 2]
-    if len(names) == 1:
-        return out
     sin = np.hypot(n[..., 0], n[..., 1])
-    if "sin" in names:
-        out[..., 1] = sin
+    parts = {"cos": n[..., 2], "sin": sin, "sdx": n[..., 0], "sdy": n[..., 1]}
     if "dx" in names:
         flat = sin <= np.finfo(np.float32).tiny
-        sin[flat] = 1.0
-        i = names.index("dx")
-        dx, dy = out[..., i], out[..., i + 1]
-        np.divide(n[..., 0], sin, out=dx)
-        np.divide(n[..., 1], sin, out=dy)
-        dx[flat] = 1.0  # a flat texel has no tilt: (1, 0) by convention, as in brdf
-        dy[flat] = 0.0
-        for ch in (dx, dy):  # signed -> (v + 1) / 2
-            ch += np.float32(1.0)
-            ch *= np.float32(0.5)
+        safe = np.where(flat, np.float32(1.0), sin)
+        # a flat texel has no tilt: (1, 0) by convention, as in brdf
+        parts["dx"] = np.where(flat, np.float32(1.0), n[..., 0] / safe)
+        parts["dy"] = np.where(flat, np.float32(0.0), n[..., 1] / safe)
+    for i, name in enumerate(names):
+        out[..., i] = parts[name]
+        if name in SIGNED:  # signed -> (v + 1) / 2
+            out[..., i] += np.float32(1.0)
+            out[..., i] *= np.float32(0.5)
     return out
 
 
@@ -221,23 +229,33 @@ def decode_layout(px: np.ndarray, layout: str, dtype=np.float64) -> brdf.Texels:
     """Texels from a map's channels (the inverse of ``encode_layout``; missing parts derived).
 
     ``cos`` alone gives sin = sqrt(1 - cos^2) and no tilt (unit x); used by readers of maps.
+    ``sdx, sdy`` give sin = |(sdx, sdy)| and keep the product itself (``Texels.scaled``).
     In float32 this is, operation for operation, what the OSL shader and the node group do.
     """
     t = np.dtype(dtype).type
     names = LAYOUTS[layout]
     ch = {c: np.asarray(px[..., i], dtype) for i, c in enumerate(names)}
     one = t(1.0)
+    for c in SIGNED & set(ch):
+        ch[c] = t(2) * ch[c] - one
     cos = np.clip(ch["cos"], -one, one)
-    sin = ch["sin"] if "sin" in ch else np.sqrt((one - np.abs(cos)) * (one + np.abs(cos)))
+    scaled = None
+    if "sdx" in ch:
+        scaled = np.stack([ch["sdx"], ch["sdy"]], -1)
+        sin = np.sqrt(ch["sdx"] * ch["sdx"] + ch["sdy"] * ch["sdy"])
+        d = scaled / np.maximum(sin, t(1e-12))[..., None]
+        d[sin <= t(1e-12)] = (one, t(0.0))
+    else:
+        sin = ch["sin"] if "sin" in ch else np.sqrt((one - np.abs(cos)) * (one + np.abs(cos)))
     if "dx" in ch:
-        d = np.stack([t(2) * ch["dx"] - one, t(2) * ch["dy"] - one], -1)
+        d = np.stack([ch["dx"], ch["dy"]], -1)
         length = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
         d = d / np.maximum(length, t(1e-12))[..., None]
-    else:
+    elif scaled is None:
         d = np.zeros(cos.shape + (2,), dtype)
         d[..., 0] = one
     normal = np.concatenate([d * sin[..., None], cos[..., None]], -1)
-    return brdf.Texels(normal, cos, sin, d)
+    return brdf.Texels(normal, cos, sin, d, scaled)
 
 
 # ---------------------------------------------------------------------------------------

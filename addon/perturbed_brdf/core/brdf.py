@@ -30,6 +30,13 @@ import numpy as np
 from . import sines
 
 METHODS: tuple[str, ...] = ("classic", "isotropic", "signed", "exact")
+#: One line per method, for the panel and the shader's help.
+METHOD_SUMMARY = {
+    "classic": "normal mapping: the reference (needs the normal map)",
+    "isotropic": "the paper as written: one sign for the whole map, no tangents",
+    "signed": "the sign from the texel's tilt direction (needs a map with tilt)",
+    "exact": "equals normal mapping, no normalization, no sin g (needs a map with tilt)",
+}
 #: ``sine_dg`` may also name the map itself: sin dg stored in the map instead of approximated.
 SINE_DG_FROM_MAP = "map"
 
@@ -42,6 +49,9 @@ class Texels:
     cos: np.ndarray  # cos dg = z
     sin: np.ndarray  # sin dg = |(x, y)|
     tilt: np.ndarray  # (..., 2) unit tilt direction; (1, 0) where the texel is flat
+    #: (..., 2) sin dg * tilt as a map stores it (layout ``cos_dxdy``), or None: with it the
+    #: exact method is cos g cos dg + scaled . (H.T, H.B), no sine and no normalization.
+    scaled: np.ndarray | None = None
 
 
 def texels_from_normal(n_ts, dtype=np.float64) -> Texels:
@@ -112,6 +122,8 @@ def shade(method: str, *, normal, tangent, light, view, texels: Texels, exponent
                 sin_dg = np.asarray(texels.sin, dtype)
             else:
                 sin_dg = sines.sin_from_cos(cos_dg, sine_dg, dtype)
+            if method == "exact" and texels.scaled is not None:
+                tilt, sin_dg = np.asarray(texels.scaled, dtype), t(1.0)
             cg = _perturb(method, _dot(N, H), H, T, B, cos_dg, sin_dg, tilt, sine_g, iso_sign, t)
             cq = _dot(N, L)
             if perturb_diffuse:

@@ -9,6 +9,7 @@ from __future__ import annotations
 from . import accuracy, bake, brdf, sines
 
 AUTO = "AUTO"
+MAP = brdf.SINE_DG_FROM_MAP
 NEEDS_TILT = {"signed", "exact"}
 #: The least a scene ships for each method: the map layout its variants render with.
 #: sin dg read from the map ("map") needs the layout that stores it, ``STORED_SIN_LAYOUT``.
@@ -16,11 +17,21 @@ LAYOUT_FOR = {"isotropic": "cos", "signed": "cos_tilt", "exact": "cos_tilt"}
 STORED_SIN_LAYOUT = "cos_sin_tilt"
 
 
+def stores_scaled_tilt(layout: str) -> bool:
+    """Whether the layout stores sin dg times the tilt (so sin dg is in the map)."""
+    return "sdx" in bake.LAYOUTS[layout]
+
+
+def has_tilt(layout: str) -> bool:
+    """Whether the layout stores the tilt direction (unit or scaled by sin dg)."""
+    return any(c in bake.LAYOUTS[layout] for c in ("dx", "sdx"))
+
+
 def layout_for(method: str, sine_dg: str) -> str | None:
     """The map layout a variant renders with (None for classic: it uses the normal map)."""
     if method == "classic":
         return None
-    return STORED_SIN_LAYOUT if sine_dg == "map" else LAYOUT_FOR[method]
+    return STORED_SIN_LAYOUT if sine_dg == MAP else LAYOUT_FOR[method]
 
 
 class ChoiceError(ValueError):
@@ -39,13 +50,15 @@ def choose_sines(method: str, layout: str | None, exponent: float, budget: float
     if layout not in bake.LAYOUTS:
         raise ChoiceError(f"the offset map has no known layout ({layout!r}); bake it with this add-on")
     channels = bake.LAYOUTS[layout]
-    if method in NEEDS_TILT and "dx" not in channels:
+    if method in NEEDS_TILT and not has_tilt(layout):
+        with_tilt = ", ".join(n for n in bake.LAYOUTS if has_tilt(n))
         raise ChoiceError(f"the {method} method needs the tilt direction; the map's layout {layout!r} has "
-                          f"none (bake cos_tilt or cos_sin_tilt, or use isotropic)")
+                          f"none (bake one of {with_tilt}, or use isotropic)")
     for name, value in (("sine", sine_g), ("offset sine", sine_dg)):
-        if value != AUTO and value not in sines.SINE_NAMES and not (name == "offset sine" and value == "map"):
+        if value != AUTO and value not in sines.SINE_NAMES and not (name == "offset sine" and value == MAP):
             raise ChoiceError(f"unknown {name} {value!r}")
-    if sine_dg == "map" and "sin" not in channels:
+    stores_sin = "sin" in channels or stores_scaled_tilt(layout)
+    if sine_dg == MAP and not stores_sin:
         raise ChoiceError(f"sin dg from the map needs a layout with sin; {layout!r} has none")
     auto = None
     if AUTO in (sine_g, sine_dg):
@@ -61,8 +74,8 @@ def choose_sines(method: str, layout: str | None, exponent: float, budget: float
         g = sine_g
         why["sine_g"] = "chosen by the user"
     if sine_dg == AUTO:
-        dg = "map" if "sin" in channels else auto["chosen"]
-        why["sine_dg"] = "stored in the map" if dg == "map" else f"auto: cheapest within {budget:.3g}"
+        dg = MAP if stores_sin else auto["chosen"]
+        why["sine_dg"] = "stored in the map" if dg == MAP else f"auto: cheapest within {budget:.3g}"
     else:
         dg = sine_dg
         why["sine_dg"] = "chosen by the user"

@@ -138,10 +138,6 @@ class ImageInfo:
     origin: tuple[int, int] = (0, 0)  # the data window's top-left corner in the file (EXR)
     tile: tuple[int, int] = (0, 0)  # tile width and height; (0, 0) for scanline files
 
-    @property
-    def is_float(self) -> bool:
-        return self.pixel_type in ("float", "half", "double")
-
 
 def _config():
     oiio = _oiio()

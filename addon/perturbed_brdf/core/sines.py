@@ -26,7 +26,7 @@ HIGHLIGHT_MAX_DEG = float(np.degrees(np.arccos(255.0 ** (-1.0 / 20.0))))
 
 
 #: Cost model for choosing between approximations, in FMA-equivalents: on GPUs a division or
-#: a square root is a special-function op at 1/4 of FMA throughput (DESIGN.md section 2) and a
+#: a square root is a special-function op at 1/4 of FMA throughput (NVIDIA's and AMD's SFUs) and a
 #: table read is a memory access; everything else counts 1. Measured CPU costs are in the
 #: sine report (``perturbed-brdf sine-report``); pass other weights to ``Ops.cost`` to use them.
 COST_WEIGHTS: dict[str, float] = {"mul": 1, "add": 1, "cmp": 1, "other": 1, "div": 4, "sqrt": 4, "load": 4}

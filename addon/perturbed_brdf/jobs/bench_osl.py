@@ -2,7 +2,7 @@
 
 A shading-dominated scene: an orthographic camera over a plane that fills the frame, camera
 rays only, emission, a fixed thread count. Every variant is measured by the timing protocol
-(``core.timing``: interleaved repeats, a warm-up, renders at 1 sample and at ``--samples`` on
+(``harness.timing``: interleaved repeats, a warm-up, renders at 1 sample and at ``--samples`` on
 the wall and CPU clocks; adaptive repeats within ``--time-budget``; the machine's load
 recorded). Reported: the per-sample cost's ratio to classic normal mapping in the same run
 with its 95 % interval (and the end-to-end ratio), and the ratio *net of the texture fetch*
@@ -31,6 +31,9 @@ FORMATS = ("exr", "exr-half", "png16", "png8")
 LIGHT = (0.3, 0.2, 0.93)
 EXPONENT = 50.0
 TIME_BUDGET_S = 420.0
+SUFFIX = {"osl": "", "svm": " svm", "svm_generic": " svm-generic"}
+#: The generic group's rows: the variants the specialized trees are measured against.
+GENERIC_ROWS = ("classic", "exact/map", "isotropic/lut", "isotropic/cubic", "isotropic/rsqrt2")
 
 
 @dataclass
@@ -43,8 +46,11 @@ class Variant:
     layout: str | None = None  # "normal" for the classic normal map
     format: str | None = None
     repeat: int | None = None  # stress: evaluations per shading point
-    backend: str = "osl"  # "osl" (script node, OSL shading system) or "svm" (node group, SVM)
-    measurements: list = field(default_factory=list)  # core.timing.Measurement, one per repeat
+    #: "osl" (script node, OSL shading system), "svm" (the node tree built for the variant, SVM)
+    #: or "svm_generic" (the switchable node group, SVM)
+    backend: str = "osl"
+    normal_node: bool = False  # classic on SVM through Blender's Normal Map node
+    measurements: list = field(default_factory=list)  # harness.timing.Measurement, one per repeat
 
     def median(self, figure: str = "end_to_end", clock: str = "wall") -> float:
         vals = [m.value(figure, clock) for m in self.measurements]
@@ -52,8 +58,9 @@ class Variant:
 
     @property
     def reference(self) -> str:
-        """The variant this one's ratio is to: classic in the same format and backend."""
-        return f"classic {self.format or 'exr'}" + (" svm" if self.backend == "svm" else "")
+        """The variant this one's ratio is to: classic in the same format and shading system
+        (the specialized classic tree for both node kinds)."""
+        return f"classic {self.format or 'exr'}" + ("" if self.backend == "osl" else SUFFIX["svm"])
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -76,6 +83,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="sine evaluations per shading point in the stress mode (default 33; 0 = off)")
     p.add_argument("--no-svm", action="store_true",
                    help="skip the node-group material on Cycles SVM (timed against OSL in the same run)")
+    p.add_argument("--eevee-compile", action="store_true",
+                   help="also time EEVEE's shader compile of the specialized and generic node materials "
+                        "(" + ", ".join(EEVEE_ROWS) + "; about a minute each under software GL)")
     p.add_argument("--quick", action="store_true", help="tiny renders, one repeat (for tests)")
 
 
@@ -91,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
         r = bench(Path(args.out), size=args.size, samples=args.samples, repeats=args.repeats,
                   time_budget_s=args.time_budget,
                   threads=args.threads, map_size=args.map_size, methods=args.methods,
-                  sines=args.sines, formats=args.formats, stress=args.stress, svm=not args.no_svm)
+                  sines=args.sines, formats=args.formats, stress=args.stress, svm=not args.no_svm,
+                  eevee_compile=args.eevee_compile)
     except (RuntimeError, OSError, ValueError) as e:
         print(f"bench-osl: {e}", file=sys.stderr)
         return 2
@@ -118,7 +129,7 @@ def make_maps(folder: Path, size: int, formats) -> dict[tuple[str, str], Path]:
     ext = {f: imageio.FORMATS[f][0] for f in formats}
     maps = {}
     for fmt in formats:
-        for layout in ("cos", "cos_tilt", "cos_sin_tilt"):
+        for layout in MAP_LAYOUTS:
             dst = folder / f"{layout}_{fmt}{ext[fmt]}"
             nout = folder / f"normal_{fmt}{ext[fmt]}" if layout == "cos" else None
             opts = bake.BakeOptions(source="height", strength=8.0, layout=layout, format=fmt)
@@ -129,34 +140,45 @@ def make_maps(folder: Path, size: int, formats) -> dict[tuple[str, str], Path]:
     return maps
 
 
+#: The layouts the variants render with (the fetch-only rows read each).
+MAP_LAYOUTS = ("cos", "cos_tilt", "cos_sin_tilt", "cos_dxdy")
+
+
 def variants(methods, sines, formats, stress: int, svm: bool = True) -> list[Variant]:
     out: list[Variant] = [Variant("constant", "constant")]
     main = "exr" if "exr" in formats else formats[0]
-    for fmt in formats:
-        for layout in ("normal", "cos", "cos_tilt", "cos_sin_tilt"):
-            out.append(Variant(f"fetch {layout} {fmt}", "fetch", layout=layout, format=fmt))
+
+    def method_rows(fmt: str, backend: str, sine_list) -> list[Variant]:
+        sfx = SUFFIX[backend]
+        rows = []
         if "classic" in methods:
-            out.append(Variant(f"classic {fmt}", "method", "classic", "exact", "exact", "normal", fmt))
+            rows.append(Variant(f"classic {fmt}{sfx}", "method", "classic", "exact", "exact", "normal", fmt,
+                                backend=backend))
         if "exact" in methods:
-            out.append(Variant(f"exact/map {fmt}", "method", "exact", "exact", "map", "cos_sin_tilt", fmt))
-        for m in ("isotropic", "signed", "exact"):
-            if m not in methods:
-                continue
-            for s in (sines if fmt == main else ["exact"]):
-                out.append(Variant(f"{m}/{s} {fmt}", "method", m, s, s, choice.LAYOUT_FOR[m], fmt))
-    if svm:  # the node group on SVM, main format: the same rows, timed in the same run
-        out.append(Variant("constant svm", "constant", backend="svm"))
-        for layout in ("normal", "cos", "cos_tilt", "cos_sin_tilt"):
-            out.append(Variant(f"fetch {layout} {main} svm", "fetch", layout=layout, format=main, backend="svm"))
-        if "classic" in methods:
-            out.append(Variant(f"classic {main} svm", "method", "classic", "exact", "exact", "normal", main, backend="svm"))
-        if "exact" in methods:
-            out.append(Variant(f"exact/map {main} svm", "method", "exact", "exact", "map", "cos_sin_tilt", main,
-                               backend="svm"))
+            for layout in ("cos_sin_tilt", "cos_dxdy"):
+                tag = "" if layout == "cos_sin_tilt" else f" {layout}"
+                rows.append(Variant(f"exact/map{tag} {fmt}{sfx}", "method", "exact", "exact", "map", layout, fmt,
+                                    backend=backend))
         for m in ("isotropic", "signed", "exact"):
             if m in methods:
-                for s in (sines if m == "isotropic" else ["exact"]):
-                    out.append(Variant(f"{m}/{s} {main} svm", "method", m, s, s, choice.LAYOUT_FOR[m], main, backend="svm"))
+                for s in (sine_list if m == "isotropic" or backend == "osl" else ["exact"]):
+                    rows.append(Variant(f"{m}/{s} {fmt}{sfx}", "method", m, s, s, choice.LAYOUT_FOR[m], fmt,
+                                        backend=backend))
+        return rows
+    for fmt in formats:
+        for layout in ("normal",) + MAP_LAYOUTS:
+            out.append(Variant(f"fetch {layout} {fmt}", "fetch", layout=layout, format=fmt))
+        out += method_rows(fmt, "osl", sines if fmt == main else ["exact"])
+    if svm:  # the node materials on SVM, main format: the same rows, timed in the same run
+        out.append(Variant("constant svm", "constant", backend="svm"))
+        for layout in ("normal",) + MAP_LAYOUTS:
+            out.append(Variant(f"fetch {layout} {main} svm", "fetch", layout=layout, format=main, backend="svm"))
+        out += method_rows(main, "svm", sines)
+        if "classic" in methods:  # what a node-material user builds for normal mapping
+            out.append(Variant(f"classic normal-map-node {main} svm", "method", "classic", "exact", "exact",
+                               "normal", main, backend="svm", normal_node=True))
+        out += [v for v in method_rows(main, "svm_generic", sines)
+                if v.name.split(" ")[0] in GENERIC_ROWS]
     if stress:
         for s in sines:
             for k in (1, stress):
@@ -166,22 +188,23 @@ def variants(methods, sines, formats, stress: int, svm: bool = True) -> list[Var
 
 def _material(v: Variant, images: dict):
     from ..blender import material, runtime
-    from ..core import osl_source
+    from ..core import contract, osl_source
     if v.kind == "method":
         img = images[(v.layout, v.format)]
         kw = {"normal_image": img} if v.method == "classic" else {"offset_image": img}
         sockets = material.settings_to_sockets(v.method, v.sine, v.sine_dg,
                                                layout=v.layout if v.method != "classic" else "cos_sin_tilt",
                                                LightVector=LIGHT, Exponent=EXPONENT, TangentSign=1.0)
-        mat, _ = material.shader_material(v.name, backend="nodes" if v.backend == "svm" else "osl",
-                                          sockets=sockets, **kw)
+        backend = {"osl": "osl", "svm": "nodes", "svm_generic": "nodes_generic"}[v.backend]
+        mat, _ = material.shader_material(v.name, backend=backend, sockets=sockets, normal_node=v.normal_node,
+                                          **kw)
         return mat
     mat, tree = material.new_material(v.name)
     out = tree.nodes.new("ShaderNodeOutputMaterial")
     if v.kind == "stress":
         node = runtime.script_node(tree, osl_source.shader_source(osl_source.STRESS_NAME), "pb_sine_stress.osl",
                                    name="Sine stress")
-        node.inputs["Sine"].default_value = osl_source.selector_values()["SineG"][v.sine]
+        node.inputs["Sine"].default_value = contract.selector_values()["SineG"][v.sine]
         node.inputs["Repeat"].default_value = v.repeat
         tex = material.image_node(tree, images[(v.layout, v.format)], "map")
         tree.links.new(tex.outputs["Color"], node.inputs["OffsetMap"])
@@ -198,11 +221,13 @@ def _material(v: Variant, images: dict):
 
 
 def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: int, map_size: int,
-          methods, sines, formats, stress: int, svm: bool = True, time_budget_s: float = TIME_BUDGET_S) -> dict:
+          methods, sines, formats, stress: int, svm: bool = True, time_budget_s: float = TIME_BUDGET_S,
+          eevee_compile: bool = False) -> dict:
     from ..blender import runtime  # noqa: F401 - bpy's OpenImageIO first
     import bpy
-    from ..blender import scene as sc
-    from ..core import io_atomic, timing
+    from ..harness import scene as sc
+    from ..core import io_atomic
+    from ..harness import timing
 
     t0 = time.perf_counter()
     vs = variants(methods, sines, formats, stress, svm)
@@ -226,7 +251,7 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
         def measure_one(name, warm_up):
             mesh.materials.clear()
             mesh.materials.append(mats[name])
-            scene.cycles.shading_system = by[name].backend == "osl"
+            scene.cycles.shading_system = by[name].backend == "osl"  # the node kinds render on SVM
             return sc.measure(scene, warm_up)
 
         def step():
@@ -239,7 +264,13 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
         print(file=sys.stderr)
         for v in vs:
             v.measurements = ms[v.name]
-        report = summarize(vs, formats, evals_per_pass=size * size * samples)
+        counts = {v.name: _node_count(mats[v.name]) for v in vs if v.kind == "method" and v.backend != "osl"}
+        report = summarize(vs, formats, evals_per_pass=size * size * samples, node_counts=counts)
+        report["node_counts"] = counts
+        if eevee_compile:
+            report["eevee_compile"] = eevee_compile_times(scene, mesh, {
+                v.name: mats[v.name] for v in vs if v.kind == "method" and v.backend != "osl"
+                and v.name.split(" ")[0] in EEVEE_ROWS and not v.normal_node})
         report["timing"] = dict(info, primary_clock=report["primary_clock"],
                                 failed=info.get("failed", {}))
     report.update({
@@ -259,6 +290,52 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
 
 
 
+def _node_count(mat) -> int:
+    from ..blender import node_group
+    return node_group.node_count(mat.node_tree)
+
+
+#: The materials --eevee-compile times (specialized and generic), by variant name stem.
+EEVEE_ROWS = ("classic", "exact/map", "isotropic/cubic")
+
+
+def eevee_compile_times(scene, mesh, mats: dict) -> dict:
+    """EEVEE's cost of a material's first use, per material, in the given order: the time of
+    its first two renders (EEVEE compiles while rendering) minus the same for a plain
+    emission material rendered before them all (the engine's own shaders). Under software GL
+    this is CPU work. A tree whose generated code EEVEE compiled before comes from its cache:
+    the generic group's selector values are uniforms, so only its first material compiles."""
+    import bpy
+    from ..blender import material, runtime
+    keep = (scene.render.engine, scene.render.resolution_x, scene.render.resolution_y)
+    scene.render.engine = runtime.eevee_engine()
+    scene.render.resolution_x = scene.render.resolution_y = 32
+    plain, tree = material.new_material("pb_eevee_plain")
+    em, out = tree.nodes.new("ShaderNodeEmission"), tree.nodes.new("ShaderNodeOutputMaterial")
+    tree.links.new(em.outputs["Emission"], out.inputs["Surface"])
+
+    def first_use(mat) -> float:
+        mesh.materials.clear()
+        mesh.materials.append(mat)
+        t = time.perf_counter()
+        for _ in range(2):
+            bpy.ops.render.render(write_still=False)
+        return time.perf_counter() - t
+    out_: dict = {}
+    try:
+        base = first_use(plain)
+        base = min(base, first_use(plain))  # the second time: the plain material itself cached
+        out_["plain_s"] = round(base, 3)
+        for name, mat in mats.items():
+            t = first_use(mat)
+            out_[name] = {"first_use_s": round(t, 3), "compile_s": round(max(t - base, 0.0), 3)}
+    except RuntimeError as e:  # no GL context: say so, keep what was measured
+        out_["error"] = str(e).splitlines()[0]
+    finally:
+        scene.render.engine, scene.render.resolution_x, scene.render.resolution_y = keep
+    return out_
+
+
 def _reference(name: str, by: dict[str, Variant], vs: list[Variant]) -> str:
     """The variant ``name``'s ratio is to: its classic twin, or the first variant when the run
     has no such classic (e.g. ``--methods`` without classic)."""
@@ -266,11 +343,13 @@ def _reference(name: str, by: dict[str, Variant], vs: list[Variant]) -> str:
     return ref if ref in by else vs[0].name
 
 
-def summarize(vs: list[Variant], formats, evals_per_pass: int) -> dict:
+def summarize(vs: list[Variant], formats, evals_per_pass: int, node_counts: dict | None = None) -> dict:
     """Ratios (per-sample cost on the steadier clock, with intervals; end to end beside it),
     net-of-fetch ratios, SVM over OSL, and the stress slopes."""
-    from ..core import accuracy, timing
+    from ..core import accuracy
+    from ..harness import timing
     by = {v.name: v for v in vs}
+    node_counts = node_counts or {}
     groups: dict[str, dict] = {}
     for v in vs:
         ref = _reference(v.name, by, vs)
@@ -290,12 +369,16 @@ def summarize(vs: list[Variant], formats, evals_per_pass: int) -> dict:
                "measurements": [m.to_json() for m in v.measurements],
                "times_s": [round(m.wall_high, 4) for m in v.measurements], "median_s": v.median(),
                f"per_sample_{clock}_median_s": cost(v)}
-        if v.kind in ("method", "fetch", "constant") and v.backend == "svm":
-            twin = by.get(v.name[:-len(" svm")])
-            if twin and cost(twin) > 0 and cost(v) > 0:
-                row["ratio_svm_to_osl"] = cost(v) / cost(twin)
+        if v.kind in ("method", "fetch", "constant") and v.backend != "osl":
+            base = v.name[:-len(SUFFIX[v.backend])]
+            for key, twin in (("ratio_svm_to_osl", by.get(base)), ("ratio_to_specialized", by.get(base + SUFFIX["svm"])),
+                              ("ratio_to_normal_map_node", by.get(f"classic normal-map-node {v.format} svm"))):
+                if twin and twin is not v and cost(twin) > 0 and cost(v) > 0:
+                    row[key] = cost(v) / cost(twin)
+            if v.kind == "method" and v.backend == "svm":
+                row["nodes"] = node_counts.get(v.name)
         if v.kind == "method":
-            sfx = " svm" if v.backend == "svm" else ""
+            sfx = SUFFIX["svm"] if v.backend != "osl" else ""
             classic, fetch = by.get(f"classic {v.format}{sfx}"), by.get(f"fetch {v.layout} {v.format}{sfx}")
             fetch_n = by.get(f"fetch normal {v.format}{sfx}")
             r = rs.get(v.name, {})
@@ -342,18 +425,38 @@ def to_markdown(r: dict) -> str:
              "with its 95 % interval; `end to end` is the whole render's ratio; "
              "`net ratio` subtracts from each a material that only fetches the same map: the cost "
              "of the method's math over the cost of classic's math. `median s` is the end-to-end wall time.", "",
-             "Rows ending in `svm` are the node-group material on Cycles SVM (ratios to SVM's "
-             "classic; `svm/osl` is the time over the same row's OSL time).", "",
-             "| variant | map | median s | ratio | end to end | net ratio | svm/osl |", "|---|---|---|---|---|---|---|"]
+             "Rows ending in `svm` are the node material built for that variant (only the nodes it "
+             "evaluates), on Cycles SVM; `svm-generic` rows are the switchable group. Their ratios "
+             "are to SVM's specialized classic; `svm/osl` is the per-sample cost over the same row's "
+             "OSL cost, `/spec.` over the specialized tree's, `/NM node` over classic built from "
+             "Blender's Normal Map node feeding the same lighting nodes (what a node-material user "
+             "builds); `nodes` counts the nodes a render evaluates at most.", "",
+             "| variant | map | median s | ratio | end to end | net ratio | svm/osl | /spec. | /NM node | nodes |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+
+    def num(v, key, digits=3):
+        return f"{v[key]:.{digits}f}" if v.get(key) is not None else ""
     for v in r["variants"]:
         if v["kind"] in ("method", "fetch", "constant"):
             iv = v.get("ratio_interval")
             ratio = f"{v['ratio_to_classic']:.3f} [{iv[0]:.3f}, {iv[1]:.3f}]" if "ratio_to_classic" in v else ""
-            e2e = f"{v['end_to_end_ratio']:.3f}" if "end_to_end_ratio" in v else ""
-            net = v.get("net_ratio_to_classic_math")
-            so = f"{v['ratio_svm_to_osl']:.3f}" if "ratio_svm_to_osl" in v else ""
             lines.append(f"| {v['name']} | {v['layout'] or ''} {v['format'] or ''} | {v['median_s']:.3f} | "
-                         f"{ratio} | {e2e} | {'' if net is None else f'{net:.2f}'} | {so} |")
+                         f"{ratio} | {num(v, 'end_to_end_ratio')} | {num(v, 'net_ratio_to_classic_math', 2)} | "
+                         f"{num(v, 'ratio_svm_to_osl')} | {num(v, 'ratio_to_specialized')} | "
+                         f"{num(v, 'ratio_to_normal_map_node')} | {v.get('nodes') or ''} |")
+    ee = r.get("eevee_compile") or {}
+    if ee:
+        lines += ["", "## EEVEE shader compile (software GL: CPU work)", "",
+                  "The first two 32x32 renders of each material (EEVEE compiles while it renders) "
+                  f"minus the same for a plain emission material ({ee.get('plain_s', float('nan')):.2f} s), "
+                  "one process, in this order. The generic group's selectors are uniforms: EEVEE "
+                  "compiles its code once and serves the other selector values from its cache.", "",
+                  "| material | compile s | first use s |", "|---|---|---|"]
+        if "error" in ee:
+            lines.append(f"| (EEVEE failed: {ee['error']}) | | |")
+        for name, x in ee.items():
+            if isinstance(x, dict):
+                lines.append(f"| {name} | {x['compile_s']:.2f} | {x['first_use_s']:.2f} |")
     if r["stress"]:
         k = r["stress_repeats"]
         lines += ["", f"## Sine cost inside OSL (stress: slope between {k[0]} and {k[1]} evaluations per shading point)", "",

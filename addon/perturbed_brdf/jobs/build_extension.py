@@ -44,8 +44,8 @@ def stage(dst: Path) -> Path:
     shutil.copytree(PACKAGE, pkg, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "osl"))
     src = osl_source.shader_dir()
     (pkg / "osl").mkdir()
-    for f in sorted(src.iterdir()):
-        if f.suffix in (".osl", ".h"):
+    for f in sorted(src.iterdir()):  # the shader and its headers; not the benchmark's stress shader
+        if f.suffix in (".osl", ".h") and f.name != osl_source.STRESS_NAME:
             shutil.copy2(f, pkg / "osl" / f.name)
     return pkg
 

@@ -29,7 +29,8 @@ QUICK_SINES = ("exact", "cubic", "heron2", "cubic_u")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..core import scenes, sines
+    from ..core import sines
+    from ..harness import scenes
     p.add_argument("--out", required=True, help="output folder (created if missing)")
     p.add_argument("--scene", nargs="+", default=list(scenes.SCENES), choices=list(scenes.SCENES), dest="scenes")
     p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=DEFAULT_METHODS)
@@ -68,8 +69,10 @@ def plan(methods, sines) -> list[dict]:
     for m in methods:
         for s in sines:
             out.append({"name": f"{m}/{s}", "method": m, "sine_g": s, "sine_dg": s, "role": "variant"})
-        if m == "exact":
+        if m == "exact":  # sin dg as the map stores it: the four-channel map, and sin dg d itself
             out.append({"name": "exact/map", "method": "exact", "sine_g": "exact", "sine_dg": "map", "role": "variant"})
+            out.append({"name": "exact/map cos_dxdy", "method": "exact", "sine_g": "exact", "sine_dg": "map",
+                        "layout": "cos_dxdy", "role": "variant"})
     return out
 
 
@@ -147,13 +150,13 @@ def _worker(task: dict, progress: Progress, *, stall_timeout: float = STALL_TIME
         why = f"worker made no progress for {stall_timeout:g} s and was killed"
     else:
         why = f"worker exited with status {rc}: " + "".join(err_lines[-5:]).strip()[-500:]
-    return {f"{e:g}/{v['name']}": {"status": "error", "error": why}
-            for e in task["exponents"] for v in task["variants"]}
+    from ..harness.scenes import Variant
+    return {x.key: {"status": "error", "error": why} for x in Variant.all(task["exponents"], task["variants"])}
 
 
 def _quiet_sample(seconds: float = 1.0) -> dict:
     """What other processes use of the machine just before the timed phase (we are idle)."""
-    from ..core import timing
+    from ..harness import timing
     meter = timing.LoadMeter()
     time.sleep(seconds)
     return meter.stop()
@@ -212,7 +215,7 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
             time_budget_s: float, jobs: int, threads: int, strict: bool = False,
             resolution, samples: int, budget: float, quick: bool, stall_timeout: float = STALL_TIMEOUT_S) -> dict:
     from concurrent.futures import ThreadPoolExecutor
-    from ..core import scenes, timing
+    from ..harness import scenes, timing
     from ..reports import compare_report
 
     t0 = time.perf_counter()

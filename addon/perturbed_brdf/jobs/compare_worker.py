@@ -2,7 +2,7 @@
 
 ``python -m perturbed_brdf.jobs.compare_worker TASK.json`` (started by ``compare``). Modes:
 ``quality`` renders each variant once to EXR; ``timing`` measures each variant by the timing
-protocol (``core.timing``: interleaved repeats, warm-up, low- and high-sample renders on the
+protocol (``harness.timing``: interleaved repeats, warm-up, low- and high-sample renders on the
 wall and CPU clocks), a fixed number of repeats or adaptively within a time budget, and records
 the load. A failed variant is recorded with its error; the others go on. Progress lines:
 ``PROGRESS done total`` (the total is an estimate when the repeats are adaptive).
@@ -19,8 +19,8 @@ def main(task_file: str) -> int:
     task = json.loads(Path(task_file).read_text())
     from ..blender import runtime  # noqa: F401 - bpy's paths first
     import bpy
-    from ..blender import scene as sc, scene_build as sb
-    from ..core import scenes, timing
+    from ..harness import scene as sc, scene_build as sb
+    from ..harness import scenes, timing
     from ..core.io_atomic import atomic_write_text
 
     spec = scenes.get(task["scene"], task.get("user_map"))
@@ -29,17 +29,20 @@ def main(task_file: str) -> int:
     h = sb.build(spec, Path(task["work"]), resolution=tuple(task["resolution"]), samples=task["samples"],
                  threads=task["threads"], map_size=task.get("map_size"))
     mats = {}
-    for e in task["exponents"]:
-        for v in task["variants"]:
-            key = f"{e:g}/{v['name']}"
-            try:
-                if v["method"] == "native":
-                    mats[key] = (sb.add_native(h, key, e), True)
-                else:
-                    mats[key] = (sb.add_variant(h, key, v["method"], v["sine_g"], v["sine_dg"], e), False)
-                results[key] = {"status": "ok"}
-            except Exception as ex:  # noqa: BLE001 - one variant's failure is a result, not the end
-                results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
+    by_name = {v["name"]: v for v in task["variants"]}
+    stems = {}
+    for x in scenes.Variant.all(task["exponents"], task["variants"]):
+        key, e, v = x.key, x.exponent, by_name[x.name]
+        stems[key] = x.stem
+        try:
+            if v["method"] == "native":
+                mats[key] = (sb.add_native(h, key, e), True)
+            else:
+                mats[key] = (sb.add_variant(h, key, v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout")),
+                             False)
+            results[key] = {"status": "ok"}
+        except Exception as ex:  # noqa: BLE001 - one variant's failure is a result, not the end
+            results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
     keys = [k for k in mats]
     scene = h["scene"]
     total = len(keys) * (task.get("repeats") or timing.MIN_REPEATS if task["mode"] == "timing" else 1)
@@ -48,7 +51,7 @@ def main(task_file: str) -> int:
         for key in keys:
             try:
                 sb.use(h, *mats[key])
-                path = out / f"{key.replace('/', '__')}.exr"
+                path = out / f"{stems[key]}.exr"
                 scene.render.filepath = str(path)
                 bpy.ops.render.render(write_still=True)
                 results[key]["path"] = str(path)

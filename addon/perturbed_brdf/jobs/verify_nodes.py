@@ -26,12 +26,14 @@ EEVEE_MAX_ABS = 4e-3
 def add_arguments(p: argparse.ArgumentParser) -> None:
     verify_osl.add_arguments(p)
     p.add_argument("--no-eevee", action="store_true", help="skip the EEVEE check (software GL is slow)")
+    p.add_argument("--generic", action="store_true",
+                   help="check the switchable Perturbed BRDF group instead of the trees built per case")
 
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     try:
-        report = verify_osl.verify(out, backend="nodes", methods=args.methods, sines=args.sines,
+        report = verify_osl.verify(out, backend="nodes_generic" if args.generic else "nodes", methods=args.methods, sines=args.sines,
                                    exponents=args.exponents, views=args.views, quick=args.quick,
                                    stem="verify_nodes", tol_abs=TOL_ABS, tol_per_n=TOL_PER_N,
                                    extra=lambda: extra(not args.no_eevee))
@@ -50,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
 
 def extra(with_eevee: bool) -> dict:
     """The EEVEE and GPU parts (run after the pattern cases, in the same process)."""
-    from ..blender import engine_check
+    from ..harness import engine_check
     out: dict = {"unexpressible_sines": [],
                  "notes": ["every sine of the core has a node form; the LUT is a 257 x 1 float image "
                            "read with Closest interpolation",

@@ -1,6 +1,6 @@
 """``perturbed-brdf verify-osl``: the OSL shader in Cycles against the numpy core, per pixel.
 
-Renders the test-pattern scene (``blender/pattern_scene.py``) for every method x sine
+Renders the test-pattern scene (``harness/pattern_scene.py``) for every method x sine
 approximation, from several views, and compares each pixel with ``brdf.shade`` + ``radiance``
 evaluated in float32 on the same inputs. Tolerance per exponent n: ``1e-4 + n * 1e-7``.
 """
@@ -30,21 +30,25 @@ def tolerance(exponent: float, abs_tol: float = TOL_ABS, per_n: float = TOL_PER_
     return abs_tol + exponent * per_n
 
 
-def case_list(methods, sines) -> list[tuple[str, str, str]]:
-    """(method, sine for sin g, sine for sin dg): every sine in both places, plus sin dg
-    from the map; classic uses no sine."""
+def case_list(methods, sines) -> list[tuple[str, str, str, str]]:
+    """(method, sine for sin g, sine for sin dg, layout): every sine in both places with the
+    cos_sin_tilt map, plus sin dg from the map in every layout the method can use; classic
+    uses no sine (nor an offset map)."""
+    from ..core import bake, choice
     out = []
     for m in methods:
         if m == "classic":
-            out.append((m, "exact", "exact"))
+            out.append((m, "exact", "exact", "cos_sin_tilt"))
             continue
-        out += [(m, s, s) for s in sines]
-        out.append((m, "exact", "map"))
+        out += [(m, s, s, "cos_sin_tilt") for s in sines]
+        out += [(m, "exact", "map", lay) for lay in bake.LAYOUTS
+                if m not in choice.NEEDS_TILT or choice.has_tilt(lay)]
     return out
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from ..core import brdf, patterns, sines
+    from ..core import brdf, sines
+    from ..harness import patterns
     p.add_argument("--out", required=True, help="output folder (created if missing)")
     p.add_argument("--methods", nargs="+", default=list(brdf.METHODS), choices=brdf.METHODS)
     p.add_argument("--sines", nargs="+", default=list(sines.SINE_NAMES), choices=sines.SINE_NAMES)
@@ -84,13 +88,15 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
     """Render and compare; write ``out/<stem>.json`` and ``.md``; return the report."""
     from ..blender import runtime  # noqa: F401 - sets up bpy's paths before OpenImageIO loads
     import bpy
-    from ..blender import material, pattern_scene
-    from ..core import io_atomic, patterns
+    from ..blender import material
+    from ..harness import pattern_scene
+    from ..core import io_atomic
+    from ..harness import patterns
     from ..reports.machine import machine
 
     t0 = time.perf_counter()
     pat = patterns.build(exponents=tuple(exponents), **(quick_pattern() if quick else {}))
-    if backend not in ("osl", "nodes"):
+    if backend not in material.BACKENDS:
         raise ValueError(f"unknown backend {backend!r}")
     ps = pattern_scene.build(pat, osl=(backend == "osl"))
     links = {"LightVector": lambda tree: _light_node(tree, ps).outputs["Color"],
@@ -98,12 +104,15 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
     mat_kw = {"Ambient": MATERIAL["ambient"], "Strength": MATERIAL["strength"],
               "DiffuseColor": MATERIAL["diffuse_color"], "SpecularColor": MATERIAL["specular_color"],
               "LightColor": MATERIAL["light_color"]}
-    # The OSL material always; for "nodes" the node group too, compared against the OSL render
-    # (and, for the record, against the core).
-    built = {b: material.shader_material(f"pb_verify_{b}", backend=b, offset_image=ps.images["offset"],
-                                         normal_image=ps.images["normal"], closest=True,
-                                         sockets=mat_kw, links=links)
-             for b in dict.fromkeys(("osl", backend))}
+    def make(b: str, selectors: dict):
+        return material.shader_material(f"pb_verify_{b}", backend=b, offset_image=ps.images["offset"],
+                                        normal_image=ps.images["normal"], closest=True,
+                                        sockets={**mat_kw, **selectors}, links=links)
+    # The OSL material always; for a node backend its material too, compared against the OSL
+    # render (and, for the record, against the core). "nodes" builds one specialized tree per
+    # case; the others switch their selectors.
+    specialized = {}
+    built = {b: make(b, {}) for b in dict.fromkeys(("osl", backend)) if b != "nodes"}
     mats = ps.plane.data.materials
 
     def render_with(b: str) -> np.ndarray:
@@ -111,7 +120,6 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
         mats.append(built[b][0])
         ps.scene.cycles.shading_system = b == "osl"
         return pattern_scene.sc.render(ps.scene)
-    mats.append(built[backend][0])
 
     rows: dict[tuple, dict] = {}
     renders = 0
@@ -124,14 +132,22 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
         bsign = 1.0 if front else -1.0  # sign(cross(N, T) . dP/dv), T = +x, dP/dv = +y
         idx = (r[valid], c[valid])
         expo = pat.exponent[idx]
-        for method, sg, sdg in case_list(methods, sines):
-            for _, node in built.values():
-                for k, v in material.settings_to_sockets(method, sg, sdg).items():
-                    material.set_input(node, k, v)
+        for method, sg, sdg, layout in case_list(methods, sines):
+            selectors = material.settings_to_sockets(method, sg, sdg, layout)
+            if backend == "nodes":
+                key = (method, sg, sdg, layout)
+                if key not in specialized:
+                    specialized[key] = make("nodes", selectors)
+                built["nodes"] = specialized[key]
+            for mat, node in built.values():
+                for k, v in selectors.items():
+                    if k in node.inputs:
+                        material.set_input(node, k, v)
+                _use_offset_image(mat, ps, layout)
             got = render_with(backend)[valid]
             renders += 1
             core = patterns.expected(pat, method, view=V, normal=N, bitangent_sign=bsign,
-                                     sine_g=sg, sine_dg=sdg, texel_index=idx, **MATERIAL)
+                                     sine_g=sg, sine_dg=sdg, layout=layout, texel_index=idx, **MATERIAL)
             if backend == "osl":
                 want = core
             else:
@@ -142,8 +158,8 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
             nan = ~np.all(np.isfinite(got), -1) | ~np.all(np.isfinite(want), -1)
             for e in np.unique(expo):
                 m = expo == e
-                key = (method, sg, sdg, float(e))
-                row = rows.setdefault(key, {"method": method, "sine": sg, "sine_dg": sdg,
+                key = (method, sg, sdg, layout, float(e))
+                row = rows.setdefault(key, {"method": method, "sine": sg, "sine_dg": sdg, "layout": layout,
                                             "exponent": float(e), "max_abs_error": 0.0,
                                             "nan_count": 0, "pixels": 0, "worst_view": None,
                                             "max_abs_error_vs_core": 0.0})
@@ -159,7 +175,7 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
               f"{int(valid.sum())} pixels compared", file=sys.stderr)
     normal_map = []
     if backend == "osl" and "classic" in methods:
-        from ..blender import normal_map_check
+        from ..harness import normal_map_check
         for mesh, sign in (("uv_sphere", 0.0), ("mirrored_uv", 0.0), ("mirrored_uv", 1.0)):
             normal_map.append(normal_map_check.compare(mesh, sign))
             renders += 2
@@ -170,6 +186,7 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
     report = {
         "backend": backend,
         "reference": "the numpy core (float32)" if backend == "osl" else "the OSL shader's render",
+        "node_counts": {"/".join(k): node_group_count(m[1]) for k, m in specialized.items()},
         "cases": cases,
         "max_abs_error": max((c["max_abs_error"] for c in cases), default=0.0),
         "nan_count": sum(c["nan_count"] for c in cases),
@@ -198,6 +215,18 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
     return report
 
 
+def node_group_count(node) -> int:
+    from ..blender import node_group
+    return node_group.node_count(node.node_tree)
+
+
+def _use_offset_image(mat, ps, layout: str) -> None:
+    """Point the material's offset-map texture at the pattern's map in ``layout``."""
+    for n in mat.node_tree.nodes:
+        if n.bl_idname == "ShaderNodeTexImage" and n.image is not None and n.image.name.startswith("pb_offset"):
+            n.image = ps.images[f"offset {layout}"]
+
+
 def _light_node(tree, ps):
     """The (one) image node reading the pattern's light direction and exponent."""
     for n in tree.nodes:
@@ -218,10 +247,10 @@ def to_markdown(r: dict, stem: str) -> str:
              f"pattern {r['pattern']['width']}x{r['pattern']['height']} px, {r['seconds']} s. "
              f"Tolerance {r['tolerance']['abs']:g} + n * {r['tolerance']['per_exponent']:g}.",
              "",
-             "| method | sine (g) | sine (dg) | n | max abs error | tolerance | NaN | pass |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| method | sine (g) | sine (dg) | layout | n | max abs error | tolerance | NaN | pass |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for c in r["cases"]:
-        lines.append(f"| {c['method']} | {c['sine']} | {c['sine_dg']} | {c['exponent']:g} | "
+        lines.append(f"| {c['method']} | {c['sine']} | {c['sine_dg']} | {c['layout']} | {c['exponent']:g} | "
                      f"{c['max_abs_error']:.3g} | {c['tolerance']:.3g} | {c['nan_count']} | "
                      f"{'yes' if c['pass'] else '**no**'} |")
     lines += ["", f"Overall max abs error {r['max_abs_error']:.3g}; all pass: {r['all_pass']}.", ""]

@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core import choice, imageio, metrics, timing
+from ..core import choice, imageio
+from ..harness import metrics, timing
+from ..harness.scenes import Variant
 from ..core.io_atomic import atomic_save_figure, atomic_write_text
 from .machine import load_sentence, machine as _machine
 
@@ -55,7 +57,7 @@ def _timing_summary(specs, exps, variants, timed, load_before, strict) -> tuple[
     for spec in specs:
         ms = _measurements(timed[spec.name])
         for e in exps[spec.name]:
-            keys = [f"{e:g}/{v['name']}" for v in variants]
+            keys = [Variant(e, v["name"]).key for v in variants]
             ratios[spec.name, e] = timing.ratios({k: ms.get(k, []) for k in keys}, keys[0])
     per_scene = {s.name: dict(timed[s.name].get("_timing", {})) for s in specs}
     records = [r for info in per_scene.values() for r in info.get("load_per_repeat", [])]
@@ -94,7 +96,7 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
         ms = _measurements(t)
         ex_out = []
         for e in exps[spec.name]:
-            keys = [f"{e:g}/{v['name']}" for v in variants]
+            keys = [Variant(e, v["name"]).key for v in variants]
             rs = all_ratios[spec.name, e]
 
             def rec(v, key):
@@ -145,7 +147,7 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
                 except choice.ChoiceError:  # not a method the add-on builds (a failed variant)
                     continue
                 name = f"{m}/{dg if m == 'exact' else g}"
-                if m == "exact" and dg == "map":
+                if m == "exact" and dg == choice.MAP:
                     name = "exact/map"
                 auto[m] = name
             for r, _ in rows:

@@ -21,7 +21,7 @@ def machine() -> dict:
 
 
 def load_sentence(load: dict, withheld: bool = False) -> str:
-    """A report's line about the machine while timing (``core.timing.busy``'s summary)."""
+    """A report's line about the machine while timing (``harness.timing.busy``'s summary)."""
     if not load.get("measured"):
         return "Machine load while timing: not measured (no /proc/stat)."
     share = 100 * load["others_share_max"]

@@ -1,7 +1,8 @@
 """Cost per evaluation of each sine approximation in a compiled kernel (C, system compiler).
 
-The C source is generated from the same tables as the numpy core (``core.sines``), so the
-kernel computes exactly the formulas the report measures. Each method runs over a large
+The C source comes from ``core.codegen``, the emitter that writes the OSL header, from the
+same tables as the numpy core (``core.sines``), so the kernel computes exactly the formulas
+the report measures. Each method runs over a large
 float32 array, several repeats, best taken; two loops are timed:
 
 * ``throughput``: independent elements (what a shader core full of pixels sees);
@@ -20,82 +21,24 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from ..core import sines
+from ..core import codegen, sines
 from .machine import cpu_model
 
 CFLAGS = ["-O2", "-fno-fast-math", "-fno-tree-vectorize", "-std=c11"]
 
 
-def _f(x: float) -> str:
-    return repr(float(x)) + "f"
-
-
-def _piecewise_c(name: str, t: sines.PiecewiseCubic) -> str:
-    var = "a" if t.variable == "c" else "(1.0f - a)"
-    lines = [f"static float {name}(float c) {{", "    float a = fminf(fabsf(c), 1.0f);",
-             f"    float t = {var};", "    float k3, k2, k1, k0, m;"]
-    for i, (ub, k, c0) in enumerate(zip(list(t.upper) + [None], t.coeffs, t.centres)):
-        cond = f"if (t <= {_f(ub)}) " if ub is not None else ""
-        head = ("    " if i == 0 else "    else ") + cond
-        lines.append(f"{head}{{ k3 = {_f(k[0])}; k2 = {_f(k[1])}; k1 = {_f(k[2])}; k0 = {_f(k[3])};"
-                     f" m = {_f(c0)}; }}")
-    lines += ["    float x = t - m;", "    return ((k3 * x + k2) * x + k1) * x + k0;", "}"]
-    return "\n".join(lines)
-
-
-def _seed_c(name: str, t: sines.RangedSeed) -> str:
-    lines = [f"static float {name}(float c) {{", "    float a = fminf(fabsf(c), 1.0f);",
-             "    float s = (1.0f - a) * (1.0f + a);", "    float p, q;"]
-    bounds = list(t.lower)
-    # Highest range first: the same compares as the numpy searchsorted.
-    for i in range(len(t.seeds) - 1, -1, -1):
-        a_, b_ = t.seeds[i]
-        if i == len(t.seeds) - 1:
-            head = f"    if (s >= {_f(bounds[i - 1])}) "
-        elif i == 0:
-            head = "    else "
-        else:
-            head = f"    else if (s >= {_f(bounds[i - 1])}) "
-        lines.append(f"{head}{{ p = {_f(a_)}; q = {_f(b_)}; }}")
-    lines.append("    float x = p + q * s;")
-    if t.iteration == "heron":
-        lines += ["    x = (x + s / x) * 0.5f;"] * t.steps + ["    return x;", "}"]
-    else:
-        lines += ["    float h = 0.5f * s;"] + ["    x = x * (1.5f - h * (x * x));"] * t.steps
-        lines += ["    return s * x;", "}"]
-    return "\n".join(lines)
-
-
 def generate_c(n: int, repeats: int) -> str:
-    """The benchmark program's C source."""
-    lut = sines.Lut()
-    table = ", ".join(_f(v) for v in lut.table())
-    funcs = {
-        "exact": "static float m_exact(float c) { float a = fminf(fabsf(c), 1.0f);"
-                 " return sqrtf((1.0f - a) * (1.0f + a)); }",
-        "lut": (f"static const float LUT[{lut.samples + 1}] = {{{table}}};\n"
-                "static float m_lut(float c) { float a = fminf(fabsf(c), 1.0f);"
-                f" float x = a * {_f(lut.samples - 1)}; int i = (int)x; float f = x - (float)i;"
-                " float t0 = LUT[i]; return t0 + f * (LUT[i + 1] - t0); }"),
-        "cubic": _piecewise_c("m_cubic", sines.PAPER_CUBIC_CENTRED),
-        "heron4": ("static float m_heron4(float c) { float a = fminf(fabsf(c), 1.0f);"
-                   " float s = (1.0f - a) * (1.0f + a); float x1 = 0.125f + 2.0f * s;"
-                   " float x1sq = x1 * x1; float r1 = x1sq + s; float r2 = x1sq * s;"
-                   " float r1sq = r1 * r1; float r3 = r1sq + 4.0f * r2;"
-                   " return (r3 * r3 * 0.125f + 2.0f * r2 * r1sq) / (x1 * r1 * r3); }"),
-        "heron2": _seed_c("m_heron2", sines.PAPER_HERON2),
-        "cubic_u": _piecewise_c("m_cubic_u", sines.REFIT_CUBIC),
-        "heron2_tuned": _seed_c("m_heron2_tuned", sines.TUNED_HERON2),
-        "rsqrt2": _seed_c("m_rsqrt2", sines.RSQRT2),
-    }
-    assert set(funcs) == set(sines.SINE_NAMES), "every core method needs a C kernel"
+    """The benchmark program's C source: each sine from ``core.codegen`` (the same emitter as
+    the OSL header), wrapped as ``m_<name>(c)`` with the core's conditioning min(|c|, 1)."""
+    funcs = [codegen.sine_function(m, codegen.C) + f"\nstatic float m_{m.name}(float c) "
+             f"{{ return pb_sine_{m.name}(fminf(fabsf(c), 1.0f)); }}" for m in sines.SINE_METHODS]
     body = [
         "#define _POSIX_C_SOURCE 199309L", "#include <math.h>", "#include <stdio.h>", "#include <stdlib.h>", "#include <time.h>",
         "static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t);"
         " return t.tv_sec + 1e-9 * t.tv_nsec; }",
         "volatile float sink;",
     ]
-    body += [funcs[name] for name in sines.SINE_NAMES]
+    body += funcs
     body.append(f"#define N {n}\n#define REPEATS {repeats}")
     body.append("typedef float (*fn)(float);")
     body.append("static const char *NAMES[] = {" + ", ".join(f'"{m}"' for m in sines.SINE_NAMES) + "};")

@@ -19,13 +19,13 @@ from . import sine_cost
 RADIANCE_EXPONENTS = (5, 50, 500, 1000)
 
 
-def build(with_cost: bool = True) -> dict:
-    """Every number of the report, as plain JSON-ready data."""
+def build(with_cost: bool = True, grid: int = accuracy.GRID) -> dict:
+    """Every number of the report, as plain JSON-ready data (``grid``: points per dense grid)."""
     methods = []
     for m in sines.SINE_METHODS:
         row = {"name": m.name, "source": m.source, "summary": m.summary,
                "ops": m.ops.as_dict(), "cost": m.ops.cost()}
-        row.update(accuracy.method_errors(m.name))
+        row.update(accuracy.method_errors(m.name, grid))
         row["worst_radiance_error"] = {str(n): accuracy.worst_radiance_error(m.name, n)
                                        for n in RADIANCE_EXPONENTS}
         methods.append(row)
@@ -40,13 +40,13 @@ def build(with_cost: bool = True) -> dict:
                                 and r["ops"]["total"] <= p["ops"]["total"]
                                 and r["max_abs_error_highlight"] < p["max_abs_error_highlight"]]
     report = {
-        "claims": accuracy.claim_results(),
-        "heron4_closed_form_vs_iterations_max_abs": accuracy.heron4_closed_form_vs_iterations(),
+        "claims": accuracy.claim_results(grid),
+        "heron4_closed_form_vs_iterations_max_abs": accuracy.heron4_closed_form_vs_iterations(grid),
         "methods": methods,
         "ours_dominate": dominates,
         "highlight_max_deg": sines.HIGHLIGHT_MAX_DEG,
         "cost_weights": sines.COST_WEIGHTS,
-        "grid_points": accuracy.GRID,
+        "grid_points": grid,
         "errors_are": "fractions (not percent); reference: float64 sqrt",
         "machine": {"python": platform.python_version(), "numpy": np.__version__,
                     "platform": platform.platform()},
@@ -168,10 +168,10 @@ def plot_radiance_error(path: Path) -> None:
     plt.close(fig)
 
 
-def write(out: Path, with_cost: bool = True) -> dict:
+def write(out: Path, with_cost: bool = True, grid: int = accuracy.GRID) -> dict:
     """Build the report and write its four files into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    r = build(with_cost)
+    r = build(with_cost, grid)
     atomic_write_text(out / "sine_report.json", json.dumps(r, indent=2))
     atomic_write_text(out / "sine_report.md", to_markdown(r))
     plot_sine_error(out / "sine_error.png")

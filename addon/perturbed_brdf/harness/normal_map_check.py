@@ -14,7 +14,8 @@ import bpy
 import numpy as np
 
 from ..core import bake
-from . import material, scene as sc
+from ..blender import material
+from . import scene as sc
 
 SIZE = (160, 160)  # render resolution
 MESHES = ("uv_sphere", "mirrored_uv")

@@ -1,7 +1,7 @@
 """The built-in comparison scenes, each defined here in one place (numpy only, no bpy).
 
 A scene is a mesh, a height field (baked to an offset map and a normal map by the core), one
-lamp, a camera and the exponents to compare. ``blender/scene_build.py`` turns a spec into a
+lamp, a camera and the exponents to compare. ``harness/scene_build.py`` turns a spec into a
 Blender scene through the add-on's own operators.
 """
 from __future__ import annotations
@@ -102,3 +102,25 @@ SCENES: dict[str, SceneSpec] = {s.name: s for s in (
               camera_location=(0.0, -3.4, 0.55), camera_rotation_deg=(82.0, 0.0, 0.0), lens_mm=40.0,
               uv_repeat=3.0, notes="the hard case for highlights: g near 90 degrees"),
 )}
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One rendered variant of a comparison scene at one exponent: the name the report shows,
+    the key of its results (``"50/isotropic/lut"``) and the file stem of its render (no ``/``)."""
+
+    exponent: float
+    name: str
+
+    @property
+    def key(self) -> str:
+        return f"{self.exponent:g}/{self.name}"
+
+    @property
+    def stem(self) -> str:
+        return self.key.replace("/", "__")
+
+    @classmethod
+    def all(cls, exponents, variants) -> list["Variant"]:
+        """Every (exponent, variant dict) pair, exponents outermost (the workers' order)."""
+        return [cls(e, v["name"]) for e in exponents for v in variants]

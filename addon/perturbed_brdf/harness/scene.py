@@ -12,7 +12,7 @@ from pathlib import Path
 import bpy
 import numpy as np
 
-from . import runtime
+from ..blender import runtime
 
 
 def reset() -> bpy.types.Scene:
@@ -108,9 +108,9 @@ def view_vector(camera: bpy.types.Object) -> np.ndarray:
 
 
 def measure(scene, warm_up: bool = True):
-    """One measurement of the scene as it is, by the timing protocol (``core.timing.measure``:
+    """One measurement of the scene as it is, by the timing protocol (``harness.timing.measure``:
     a 1-sample warm-up if asked, then timed renders at 1 sample and at the scene's samples)."""
-    from ..core import timing
+    from . import timing
 
     def set_samples(n):
         scene.cycles.samples = n

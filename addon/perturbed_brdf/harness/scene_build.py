@@ -11,15 +11,14 @@ from pathlib import Path
 
 import bpy
 
-from ..core import choice, imageio, scenes
-from . import scene as sc
-
+from ..core import choice, imageio
+from . import scene as sc, scenes
 
 
 def _ensure_registered() -> None:
     if not hasattr(bpy.types.Scene, "perturbed_brdf"):
-        from .. import register
-        register()
+        from ..blender import addon
+        addon.register()
 
 
 def _disk(radius: float = 1.0, segments: int = 160) -> bpy.types.Object:
@@ -89,12 +88,12 @@ def build(spec: scenes.SceneSpec, work: Path, *, resolution: tuple[int, int], sa
     # differently from normals). Packed is also the add-on's default.
     st.output_dir, st.format, st.pack_map = str(work), "exr", True
     maps = {}
-    for layout in ("cos", "cos_tilt", "cos_sin_tilt"):
+    for layout in sorted(set(choice.LAYOUT_FOR.values()) | {choice.STORED_SIN_LAYOUT, "cos_dxdy"}):
         st.layout = layout
         _run(bpy.ops.perturbed_brdf.bake_offset_map)
         maps[layout] = st.map_image
     if kind == "normal":  # the user's own normal map is the classic reference's
-        from . import baking
+        from ..blender import baking
         st.normal_image = baking.load_map(source, True)
     normal = st.normal_image
 
@@ -127,11 +126,13 @@ def _run(op, **kw) -> None:
         raise RuntimeError(f"{op.idname()} returned {r}")
 
 
-def add_variant(h: dict, name: str, method: str, sine_g: str, sine_dg: str, exponent: float) -> bpy.types.Material:
-    """A material for one variant, built by Create Material + Wire Lights."""
+def add_variant(h: dict, name: str, method: str, sine_g: str, sine_dg: str, exponent: float,
+                layout: str | None = None) -> bpy.types.Material:
+    """A material for one variant, built by Create Material + Wire Lights; ``layout`` the map's
+    (default: the least the variant needs, ``choice.layout_for``)."""
     scene, ob, spec = h["scene"], h["object"], h["spec"]
     st = scene.perturbed_brdf
-    layout = choice.layout_for(method, sine_dg)
+    layout = layout or choice.layout_for(method, sine_dg)
     st.map_image = h["maps"][layout] if layout else None
     st.normal_image = h["normal"]
     st.method, st.sine_g, st.sine_dg, st.exponent = method, sine_g, sine_dg, exponent
@@ -148,7 +149,7 @@ def add_native(h: dict, name: str, exponent: float) -> bpy.types.Material:
     """Blender's own setup for context: Principled BSDF + Normal Map node, the real lamp.
 
     Roughness from the Blinn-Phong exponent by the usual equivalence alpha = sqrt(2 / (n + 2))."""
-    from . import material
+    from ..blender import material
     spec = h["spec"]
     mat, tree = material.new_material(name)
     bsdf = tree.nodes.new("ShaderNodeBsdfPrincipled")

@@ -10,7 +10,8 @@ import bpy
 import numpy as np
 
 from ..core import bake
-from . import material, runtime, scene as sc
+from ..blender import material, runtime
+from . import scene as sc
 
 SIZE = 64
 

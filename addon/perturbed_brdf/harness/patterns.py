@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import bake, brdf
+from ..core import bake, brdf
 
 #: Offset angles (degrees) of the texel columns, denser near 0 where the highlight is.
 ANGLES_DEG = (0.0, 0.25, 0.5, 1, 2, 3, 5, 7.5, 10, 12.5, 15, 20, 25, 30, 35, 40, 45, 50, 55,
@@ -54,9 +54,9 @@ class Pattern:
     def shape(self) -> tuple[int, int]:
         return self.normal.shape[:2]
 
-    def offset_map(self) -> np.ndarray:
-        """The cos_sin_tilt map (H, W, 4) of the texels, float32."""
-        return bake.encode_layout(self.normal, "cos_sin_tilt")
+    def offset_map(self, layout: str = "cos_sin_tilt") -> np.ndarray:
+        """The offset map (H, W, k) of the texels in ``layout``, float32."""
+        return bake.encode_layout(self.normal, layout)
 
     def normal_map(self) -> np.ndarray:
         """The classic reference's map (H, W, 3): ``(n + 1) / 2``, float32."""
@@ -92,7 +92,7 @@ def build(angles=ANGLES_DEG, tilts: int = TILTS, lights=LIGHTS_DEG, exponents=EX
 
 def expected(p: Pattern, method: str, *, view, normal=(0, 0, 1), tangent=(1, 0, 0),
              bitangent_sign: float = 1.0, sine_g: str = "exact", sine_dg: str = "map",
-             texel_index=None, **material) -> np.ndarray:
+             layout: str = "cos_sin_tilt", texel_index=None, **material) -> np.ndarray:
     """The core's float32 radiance (H, W, 3) for the pattern seen from ``view``.
 
     ``texel_index`` (rows, cols) of the same shape picks, per rendered pixel, the pattern
@@ -109,7 +109,7 @@ def expected(p: Pattern, method: str, *, view, normal=(0, 0, 1), tangent=(1, 0, 
         rgb = take(p.normal_map())
         tex = brdf.Texels(np.float32(2) * (rgb - np.float32(0.5)), None, None, None)
     else:
-        tex = bake.decode_layout(take(p.offset_map()), "cos_sin_tilt", np.float32)
+        tex = bake.decode_layout(take(p.offset_map(layout)), layout, np.float32)
     shape = n_ts.shape[:-1]
     bc = lambda v: np.broadcast_to(np.asarray(v, np.float32), shape + (3,))  # noqa: E731
     shade_kw = {k: material[k] for k in ("perturb_diffuse", "iso_sign") if k in material}
@@ -121,7 +121,8 @@ def expected(p: Pattern, method: str, *, view, normal=(0, 0, 1), tangent=(1, 0, 
         m = expo == e
         s = brdf.shade(method, normal=bc(normal)[m], tangent=bc(tangent)[m], light=take(p.light)[m],
                        view=bc(view)[m], texels=brdf.Texels(*(None if x is None else x[m] for x in
-                                                              (tex.normal, tex.cos, tex.sin, tex.tilt))),
+                                                              (tex.normal, tex.cos, tex.sin, tex.tilt,
+                                                               tex.scaled))),
                        exponent=float(e), sine_g=sine_g, sine_dg=sine_dg,
                        bitangent_sign=bitangent_sign, **shade_kw)
         out[m] = brdf.radiance(s, **col_kw)

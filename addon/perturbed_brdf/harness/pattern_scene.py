@@ -12,8 +12,10 @@ from dataclasses import dataclass
 import bpy
 import numpy as np
 
-from ..core import patterns
-from . import material, scene as sc
+from ..core import bake
+from . import patterns
+from ..blender import material
+from . import scene as sc
 
 
 @dataclass
@@ -87,4 +89,7 @@ def build(pattern: patterns.Pattern, *, osl: bool = True, threads: int = 0) -> P
     images = {"offset": sc.float_image("pb_offset", pattern.offset_map()),
               "normal": sc.float_image("pb_normal", pattern.normal_map()),
               "light": sc.float_image("pb_light", light_exp)}
+    for layout in bake.LAYOUTS:  # "offset" is cos_sin_tilt; every layout by its name too
+        images[f"offset {layout}"] = (images["offset"] if layout == "cos_sin_tilt" else
+                                      sc.float_image(f"pb_offset_{layout}", pattern.offset_map(layout)))
     return PatternScene(scene, plane, pattern, images)
