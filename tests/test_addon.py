@@ -396,3 +396,25 @@ def test_bake_without_openimageio_goes_through_blenders_images_with_the_same_res
     assert "needs OpenImageIO" in res["blender"]["png16"] and "Traceback" not in res["blender"]["png16"]
     assert res["oiio"]["png16"] == ["FINISHED"]
     assert not [p for p in (tmp_path / "blender").iterdir() if ".png" in p.name]  # temporaries included
+
+
+@pytest.mark.parametrize("backend", ["osl", "nodes"])
+def test_create_material_again_keeps_the_lamps_wired(tmp_path, backend):
+    # issue 13, defect 3: a rebuild used to replace the wired material with an unwired one lit
+    # by the shader's built-in default light (mean brightness 0.75 -> 0.47)
+    r = call_in_blender("addon_cases.rebuild_keeps_the_lamps", str(tmp_path), backend)
+    assert r["r"] == [["FINISHED"], ["FINISHED"]]
+    assert r["lamps"] == ["Sun", "Point"] and r["lamp_nodes"] == 2
+    assert abs(r["after"] - r["before"]) < 1e-6 * max(1.0, r["before"]) and r["before"] > 0.05
+    assert r["lamps_after_delete"] == ["Sun"]  # the deleted lamp is not wired again
+
+
+def test_two_uv_maps_and_a_renamed_map_follow_the_map_blender_renders_with(tmp_path):
+    # issue 13, defects 4 and 5: the material read the *active* UV map by name while the node
+    # group's bitangent came from the render map (nodes-classic RMSE 0.124), and renaming the
+    # map broke it silently (mean 0.75 -> 1.00)
+    r = call_in_blender("addon_cases.two_uv_maps_and_a_rename", str(tmp_path))
+    assert r["uv_map"] == "UVMap" and r["mean"] > 0.05
+    assert r["nodes_vs_reference"] < 2e-3, r
+    assert r["osl_vs_reference"] < 2e-3, r
+    assert r["renamed_vs_nodes"] < 1e-6, r

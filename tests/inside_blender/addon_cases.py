@@ -95,3 +95,95 @@ def wire_lights_twice_then_one(out: str, backend: str) -> dict:
         spot = str(e)
     return {"r": [list(r1), list(r2), list(r3)], "first": first, "second": second, "third": third,
             "vals": vals, "spot": spot, "ambients": ambients, "kinds": kinds}
+
+
+def _render(scene, path: str):
+    import numpy as np
+    scene.render.filepath = path
+    bpy.ops.render.render(write_still=True)
+    img = bpy.data.images.load(path)
+    px = np.array(img.pixels[:], np.float64).reshape(img.size[1], img.size[0], 4)[..., :3]
+    bpy.data.images.remove(img)
+    return px
+
+
+def _use_engine(scene, backend: str) -> None:
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.shading_system = backend == "osl"
+
+
+def rebuild_keeps_the_lamps(out: str, backend: str) -> dict:
+    """Wire a sun and a point lamp, then Create Material again: the lamps stay wired (and a
+    deleted one is named)."""
+    scene, plane, s = bumps_scene(out)
+    exact_cycles(scene)
+    bpy.ops.perturbed_brdf.bake_offset_map()
+    s.backend = backend
+    bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+    _use_engine(scene, backend)
+    bpy.ops.object.light_add(type="SUN", rotation=(math.radians(20), 0, 0))
+    bpy.ops.object.light_add(type="POINT", location=(0.4, 0.2, 1.5))
+    bpy.context.active_object.data.energy = 30.0
+    bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name, lights="Sun,Point")
+    before = float(_render(scene, f"{out}/before.exr").mean())
+    r = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+    _use_engine(scene, backend)
+    after = float(_render(scene, f"{out}/after.exr").mean())
+    rec = json.loads(plane.active_material["perturbed_brdf"])
+    lamp_nodes = sum(n.get("perturbed_brdf_role") == "lamp" for n in plane.active_material.node_tree.nodes)
+    bpy.data.objects.remove(bpy.data.objects["Point"])
+    r2 = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+    rec2 = json.loads(plane.active_material["perturbed_brdf"])
+    return {"r": [list(r), list(r2)], "before": before, "after": after, "lamps": rec["lamps"],
+            "lamp_nodes": lamp_nodes, "lamps_after_delete": rec2["lamps"]}
+
+
+def two_uv_maps_and_a_rename(out: str) -> dict:
+    """A plane whose second UV map (the active one) is rotated, the first one rendering: classic
+    on OSL, on nodes and through Blender's own Normal Map node; then the render map renamed."""
+    import numpy as np
+    from perturbed_brdf.blender import material
+    scene, plane, s = bumps_scene(out)
+    exact_cycles(scene)
+    bpy.ops.perturbed_brdf.bake_offset_map()
+    me = plane.data
+    rot = me.uv_layers.new(name="Rotated")
+    for d in rot.data:
+        u, v = d.uv
+        d.uv = (1.0 - v, u)  # 90 degrees: its tangent is the first map's bitangent
+    me.uv_layers.active = rot  # what the UV editor shows ...
+    me.uv_layers["UVMap"].active_render = True  # ... and what Blender renders with
+    bpy.ops.object.light_add(type="SUN", rotation=(math.radians(35), math.radians(-20), 0))
+    sun = bpy.context.active_object
+    s.method = "classic"
+    got = {}
+    for backend in ("osl", "nodes"):
+        s.backend = backend
+        bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+        bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name, lights=sun.name)
+        _use_engine(scene, backend)
+        got[backend] = _render(scene, f"{out}/{backend}.exr")
+        if backend == "nodes":
+            me.uv_layers["UVMap"].name = "Main"  # renaming the render map changes nothing
+            got["renamed"] = _render(scene, f"{out}/renamed.exr")
+            me.uv_layers["Main"].name = "UVMap"
+    # the independent reference: Blender's Normal Map node (render UV map) -> the same lighting
+    v = json.loads(plane.active_material["perturbed_brdf"])
+    sockets = material.settings_to_sockets("classic", Exponent=float(s.exponent), Ambient=float(s.ambient),
+                                           DiffuseColor=tuple(s.diffuse_color),
+                                           SpecularColor=tuple(s.specular_color))
+    ref, node = material.shader_material("reference", backend="nodes", normal_image=s.normal_image,
+                                         sockets=sockets, normal_node=True)
+    node["perturbed_brdf_role"] = "lamp"
+    ref["perturbed_brdf"] = json.dumps(v)
+    material.wire_lights(ref, [sun])
+    plane.material_slots[0].material = ref
+    _use_engine(scene, "nodes")
+    got["reference"] = _render(scene, f"{out}/reference.exr")
+
+    def rmse(a, b):
+        return float(np.sqrt(np.mean((got[a] - got[b]) ** 2)))
+    return {"osl_vs_reference": rmse("osl", "reference"), "nodes_vs_reference": rmse("nodes", "reference"),
+            "renamed_vs_nodes": float(np.abs(got["renamed"] - got["nodes"]).max()),
+            "mean": float(got["reference"].mean()), "uv_map": v.get("uv_map")}

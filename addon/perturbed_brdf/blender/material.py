@@ -147,7 +147,10 @@ def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | 
     """The material (OSL or node group) on ``obj``'s active slot (appended when it has none)."""
     import json
     classic = settings.method == "classic"
-    uv_map = obj.data.uv_layers.active.name
+    # "": the UV map Blender renders with (the render-active one), for the image, the tangent
+    # and the node group's own Normal Map node alike; a name would break when it is renamed
+    uv_map = ""
+    record = dict(record, uv_map=next((u.name for u in obj.data.uv_layers if u.active_render), ""))
     sockets = settings_to_sockets(
         settings.method, sine_g, sine_dg, layout=layout if layout and not classic else "cos_sin_tilt",
         Exponent=float(settings.exponent), Ambient=float(settings.ambient),

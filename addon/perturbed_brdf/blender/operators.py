@@ -117,8 +117,16 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
         why.update(backend=backend, backend_reason=backend_why)
+        lamps, gone = self._wired_before(ob)
         mat, _ = material.build_for_object(ob, s, sine_g=sine_g, sine_dg=sine_dg, layout=layout, record=why,
                                            backend=backend)
+        if lamps:  # a rebuild keeps the lamps the material was wired to
+            rec = json.loads(mat[material.RECORD])
+            rec["lamps"] = material.wire_lights(mat, lamps)
+            mat[material.RECORD] = json.dumps(rec)
+            self.report({"INFO"}, f"re-wired {len(lamps)} lamp(s): {', '.join(rec['lamps'])}")
+        if gone:
+            self.report({"WARNING"}, f"lamps wired before are gone and not re-wired: {', '.join(gone)}")
         if engine_msg:
             self._switch(scene)
             self.report({"INFO"}, engine_msg)
@@ -127,6 +135,19 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
         self.report({"INFO"}, f"material {mat.name!r} on {ob.name!r}: {s.method}, sin g {sine_g}, "
                               f"sin dg {sine_dg} ({why.get('sine_g', '')})")
         return {"FINISHED"}
+
+    @staticmethod
+    def _wired_before(ob) -> tuple[list, list[str]]:
+        """The lamps (objects) the object's current Perturbed BRDF material is wired to, and the
+        names of those that no longer exist as sun or point lamps."""
+        old = ob.active_material
+        if old is None or material.RECORD not in old:
+            return [], []
+        names = json.loads(old[material.RECORD]).get("lamps") or []
+        found = [bpy.data.objects.get(n) for n in names]
+        ok = [o for o in found if o is not None and o.type == "LIGHT" and o.data.type in material.LAMP_TYPES
+              and o.users_scene]
+        return ok, [n for n, o in zip(names, found) if o not in ok]
 
     @staticmethod
     def _backend(scene, s) -> tuple[str, str]:

@@ -65,7 +65,9 @@ class PerturbedBRDFSettings(bpy.types.PropertyGroup):
     backend: EnumProperty(name="Backend", items=[
         (AUTO, "Auto", "Nodes for EEVEE and GPU rendering, OSL for Cycles on the CPU"),
         ("osl", "OSL", "The OSL script node (Cycles, CPU)"),
-        ("nodes", "Nodes", "The Perturbed BRDF node group (EEVEE, Cycles SVM, GPU)")], default=AUTO)
+        ("nodes", "Nodes", "A node tree built for this material's choice (EEVEE, Cycles SVM, GPU)"),
+        ("nodes_generic", "Nodes (switchable)",
+         "The generic Perturbed BRDF group: every method and sine selectable on the node")], default=AUTO)
     switch_engine: BoolProperty(name="Switch to Cycles OSL", default=True,
                                 description="Switch the scene to Cycles with Open Shading Language when needed")
 

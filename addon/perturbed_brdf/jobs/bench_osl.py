@@ -303,8 +303,7 @@ def eevee_compile_times(scene, mesh, mats: dict) -> dict:
     """EEVEE's cost of a material's first use, per material, in the given order: the time of
     its first two renders (EEVEE compiles while rendering) minus the same for a plain
     emission material rendered before them all (the engine's own shaders). Under software GL
-    this is CPU work. A tree whose generated code EEVEE compiled before comes from its cache:
-    the generic group's selector values are uniforms, so only its first material compiles."""
+    this is CPU work."""
     import bpy
     from ..blender import material, runtime
     keep = (scene.render.engine, scene.render.resolution_x, scene.render.resolution_y)
@@ -449,8 +448,8 @@ def to_markdown(r: dict) -> str:
         lines += ["", "## EEVEE shader compile (software GL: CPU work)", "",
                   "The first two 32x32 renders of each material (EEVEE compiles while it renders) "
                   f"minus the same for a plain emission material ({ee.get('plain_s', float('nan')):.2f} s), "
-                  "one process, in this order. The generic group's selectors are uniforms: EEVEE "
-                  "compiles its code once and serves the other selector values from its cache.", "",
+                  "one process, in this order, one measurement each (EEVEE may reuse code it "
+                  "compiled for an earlier material).", "",
                   "| material | compile s | first use s |", "|---|---|---|"]
         if "error" in ee:
             lines.append(f"| (EEVEE failed: {ee['error']}) | | |")
