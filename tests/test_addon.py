@@ -404,7 +404,8 @@ def test_create_material_again_keeps_the_lamps_wired(tmp_path, backend):
     # by the shader's built-in default light (mean brightness 0.75 -> 0.47)
     r = call_in_blender("addon_cases.rebuild_keeps_the_lamps", str(tmp_path), backend)
     assert r["r"] == [["FINISHED"], ["FINISHED"]]
-    assert r["lamps"] == ["Sun", "Point"] and r["lamp_nodes"] == 2
+    assert r["lamps"] == ["Point", "Sun"] and r["lamp_nodes"] == 2
+    assert r["types"] == [["Point", "point"], ["Sun", "sun"]]  # each lamp's node evaluates its own type
     assert abs(r["after"] - r["before"]) < 1e-6 * max(1.0, r["before"]) and r["before"] > 0.05
     assert r["lamps_after_delete"] == ["Sun"]  # the deleted lamp is not wired again
 

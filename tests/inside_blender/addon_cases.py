@@ -125,7 +125,10 @@ def rebuild_keeps_the_lamps(out: str, backend: str) -> dict:
     bpy.ops.object.light_add(type="SUN", rotation=(math.radians(20), 0, 0))
     bpy.ops.object.light_add(type="POINT", location=(0.4, 0.2, 1.5))
     bpy.context.active_object.data.energy = 30.0
-    bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name, lights="Sun,Point")
+    bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name, lights="Point,Sun")  # point first
+    types = sorted((n["perturbed_brdf_lamp"], node_group.spec_of(n.node_tree).light_type
+                    if n.bl_idname == "ShaderNodeGroup" else ["sun", "point"][n.inputs["LightType"].default_value])
+                   for n in plane.active_material.node_tree.nodes if n.get("perturbed_brdf_role") == "lamp")
     before = float(_render(scene, f"{out}/before.exr").mean())
     r = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
     _use_engine(scene, backend)
@@ -135,7 +138,7 @@ def rebuild_keeps_the_lamps(out: str, backend: str) -> dict:
     bpy.data.objects.remove(bpy.data.objects["Point"])
     r2 = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
     rec2 = json.loads(plane.active_material["perturbed_brdf"])
-    return {"r": [list(r), list(r2)], "before": before, "after": after, "lamps": rec["lamps"],
+    return {"r": [list(r), list(r2)], "before": before, "after": after, "lamps": rec["lamps"], "types": types,
             "lamp_nodes": lamp_nodes, "lamps_after_delete": rec2["lamps"]}
 
 

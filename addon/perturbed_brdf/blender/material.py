@@ -95,6 +95,11 @@ def shader_material(name: str, *, backend: str = "osl", offset_image=None, norma
     tangent.uv_map = uv_map
     tangent.location = (-300, -400)
     has = {s.name for s in node.inputs}  # a specialized group has only the inputs it reads
+    if backend == "nodes":  # ... but a name that is no shader input at all is still an error
+        from . import node_group
+        unknown = (set(sockets or {}) | set(links or {})) - {n for n, *_ in node_group.INPUTS}
+        if unknown:
+            raise KeyError(f"no shader input named {', '.join(sorted(unknown))}")
     if "UV" in has:
         tree.links.new(coords.outputs["UV"], node.inputs["UV"])
     if "Tangent" in has:
@@ -117,10 +122,10 @@ def shader_material(name: str, *, backend: str = "osl", offset_image=None, norma
         if alpha and alpha in has:
             tree.links.new(t.outputs["Alpha"], node.inputs[alpha])
     for k, v in (sockets or {}).items():
-        if k in has:
+        if k in has or backend != "nodes":
             set_input(node, k, v)
     for k, src in (links or {}).items():
-        if k in has:
+        if k in has or backend != "nodes":
             tree.links.new(src(tree) if callable(src) else src, node.inputs[k])
     return mat, node
 
@@ -226,10 +231,7 @@ def wire_lights(mat: bpy.types.Material, lamps: list) -> list[str]:
         tree.nodes.remove(n)
     out = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
     emissions = []
-    spec = None
-    if base.bl_idname == "ShaderNodeGroup":
-        from . import node_group
-        spec = node_group.spec_of(base.node_tree)
+    from . import node_group
     for i, lamp in enumerate(lamps):
         point = lamp.data.type == "POINT"
         light_type = "point" if point else "sun"
@@ -246,6 +248,7 @@ def wire_lights(mat: bpy.types.Material, lamps: list) -> list[str]:
             _copy_inputs(base, node)
             node.inputs["Ambient"].default_value = 0.0  # the ambient term is added once
             node.location = (base.location[0], base.location[1] - 520 * i)
+        spec = node_group.spec_of(node.node_tree) if node.bl_idname == "ShaderNodeGroup" else None
         if spec is not None and spec.light_type != light_type:
             # a specialized group is built for one lamp type: this lamp's twin, wiring kept
             twin = tree.nodes.new("ShaderNodeGroup")
