@@ -181,8 +181,11 @@ def test_messages_say_what_is_wrong(tmp_path):
 def test_an_interrupt_is_its_own_line_and_leaves_nothing(tmp_path):
     imageio.write_image(tmp_path / "big.exr", np.random.default_rng(0).random((2600, 2600, 1)).astype(np.float32), "exr")
     (tmp_path / "out.exr").write_bytes(b"")
+    # Ctrl-C as a terminal sends it: with SIGINT's default action, even when the suite itself
+    # runs as a background job (where the shell starts it ignored, and children inherit that)
     p = subprocess.Popen([sys.executable, "-m", "perturbed_brdf.cli", "bake", str(tmp_path / "big.exr"),
-                          "-o", str(tmp_path / "x.exr")], stderr=subprocess.PIPE, text=True)
+                          "-o", str(tmp_path / "x.exr")], stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     got = []
     t = threading.Thread(target=lambda: got.extend(iter(lambda: p.stderr.read(1), "")), daemon=True)
     t.start()

@@ -99,7 +99,11 @@ def test_pareto_auto_and_cheapest_identical_are_consistent(report):
     _, r = report
     for s in r["scenes"]:
         for x in s["exponents"]:
-            cand = [v for v in x["variants"] if v["role"] == "variant"]
+            every = [v for v in x["variants"] if v["role"] == "variant"]
+            # a per-sample cost that noise made undefined (quick renders) has no ratio; such a
+            # variant is on no front and no cheapest list, and stays the exception
+            cand = [v for v in every if "ratio_interval" in v]
+            assert len(cand) >= 0.8 * len(every) and not any(v.get("pareto") for v in every if v not in cand)
             # faster only when the intervals say so: b beats a if b's interval lies below a's
             def beats(b, a):
                 return b["ratio_interval"][1] < a["ratio_interval"][0]
@@ -109,7 +113,7 @@ def test_pareto_auto_and_cheapest_identical_are_consistent(report):
             assert any(front)
             assert set(x["auto"]) == {"isotropic", "signed", "exact"} and x["auto"]["exact"] == "exact/map"
             for m, n in x["auto"].items():
-                assert next(v for v in cand if v["name"] == n)["auto"]
+                assert next(v for v in every if v["name"] == n)["auto"]
             ident = [v for v in cand if v["share_8bit_differs"] == 0]
             if ident:
                 cheapest = min(ident, key=lambda v: v["ratio_to_reference"])
