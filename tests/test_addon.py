@@ -419,3 +419,14 @@ def test_two_uv_maps_and_a_renamed_map_follow_the_map_blender_renders_with(tmp_p
     assert r["nodes_vs_reference"] < 2e-3, r
     assert r["osl_vs_reference"] < 2e-3, r
     assert r["renamed_vs_nodes"] < 1e-6, r
+
+
+def test_an_srgb_image_datablock_bakes_as_its_file_data(tmp_path):
+    # issue 13, defect 8: a 16-bit height PNG as a datablock in sRGB (Blender's default) baked
+    # to another map than the same file (max delta cos 0.216): its float buffer is linearized
+    height = tmp_path / "height16.png"
+    y, x = (np.mgrid[0:64, 0:80] + 0.5) / 64
+    imageio.write_image(height, (0.5 + 0.4 * np.sin(7 * x) * np.cos(5 * y))[..., None].astype(np.float32), "png16")
+    r = call_in_blender("addon_cases.srgb_datablock_bakes_as_its_file", str(tmp_path), str(height))
+    assert r["colorspace"] == "sRGB" and r["is_float"]  # the case that linearizes (and is left as it was)
+    assert r["image_vs_file"] == 0.0 and r["packed_vs_file"] == 0.0, r

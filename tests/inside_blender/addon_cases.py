@@ -190,3 +190,28 @@ def two_uv_maps_and_a_rename(out: str) -> dict:
     return {"osl_vs_reference": rmse("osl", "reference"), "nodes_vs_reference": rmse("nodes", "reference"),
             "renamed_vs_nodes": float(np.abs(got["renamed"] - got["nodes"]).max()),
             "mean": float(got["reference"].mean()), "uv_map": v.get("uv_map")}
+
+
+def srgb_datablock_bakes_as_its_file(out: str, height_png: str) -> dict:
+    """A 16-bit PNG height map loaded as an image datablock in sRGB (Blender's default for PNG,
+    which linearizes a float buffer), baked from the datablock, packed, and from the file."""
+    from perturbed_brdf.core import imageio
+    scene, plane, s = bumps_scene(out)
+    img = bpy.data.images.load(height_png)
+    img.colorspace_settings.name = "sRGB"
+    maps = {}
+    for kind in ("file", "image", "packed"):
+        s.output_dir = f"{out}/{kind}"
+        if kind == "file":
+            s.source_kind, s.filepath = "FILE", height_png
+        else:
+            s.source_kind, s.image = "IMAGE", img
+            if kind == "packed":
+                img.pack()
+        r = bpy.ops.perturbed_brdf.bake_offset_map()
+        assert r == {"FINISHED"}, (kind, r)
+        path = bpy.path.abspath(s.map_image.filepath) if s.map_image.filepath else ""
+        maps[kind] = imageio.read_image(path)[0] if path else None
+    return {"colorspace": img.colorspace_settings.name, "is_float": img.is_float,
+            "image_vs_file": float(abs(maps["image"] - maps["file"]).max()),
+            "packed_vs_file": float(abs(maps["packed"] - maps["file"]).max())}

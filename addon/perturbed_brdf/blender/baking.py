@@ -29,6 +29,24 @@ def image_pixels(image: bpy.types.Image) -> np.ndarray:
     return image_io.pixels(image)
 
 
+def file_of(image: bpy.types.Image, tmp: Path) -> Path | None:
+    """The file an unedited image datablock holds (on disk, or its packed bytes written into
+    ``tmp``), so that it bakes exactly as that file: map data, whatever colour space the
+    datablock is set to (Blender converts a float buffer from sRGB to linear on load, which
+    changed a 16-bit height map's cos by up to 0.22). None for generated or edited images."""
+    if image.source != "FILE" or image.is_dirty:
+        return None
+    if image.packed_file is not None:
+        name = Path(bpy.path.abspath(image.filepath) or image.name).name
+        if not Path(name).suffix:  # the image library needs the format's extension
+            return None
+        out = tmp / f"packed_{name}"
+        out.write_bytes(image.packed_file.data)
+        return out
+    path = Path(bpy.path.abspath(image.filepath)) if image.filepath else None
+    return path if path is not None and path.is_file() else None
+
+
 def output_folder(setting: str) -> Path:
     """The output folder, resolved against the .blend; created if missing; must be writable."""
     if setting.startswith("//") and not bpy.data.filepath:
@@ -61,11 +79,13 @@ def bake_from_settings(settings, progress: Callable[[float], None] | None = None
             if settings.image is None:
                 raise BakeInputError("choose a source image")
             stem = bpy.path.clean_name(Path(settings.image.name).stem)
-            src = Path(tmp) / f"{stem}.exr"
-            px = image_pixels(settings.image)
-            if settings.source == "height":  # colour channels only: alpha is not height
-                px = px[..., :3] if px.shape[-1] >= 3 else px[..., :1]
-            imageio.write_image(src, px)
+            src = file_of(settings.image, Path(tmp))
+            if src is None:  # generated, edited or otherwise without its file: its pixels
+                src = Path(tmp) / f"{stem}.exr"
+                px = image_pixels(settings.image)
+                if settings.source == "height":  # colour channels only: alpha is not height
+                    px = px[..., :3] if px.shape[-1] >= 3 else px[..., :1]
+                imageio.write_image(src, px)
         else:
             if not settings.filepath:
                 raise BakeInputError("choose a source file")
