@@ -6,7 +6,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 py="$root/.venv/bin/python"
-probe=${1:-$(mktemp -d /tmp/pb_probe_XXXX)}
+probe=${1:-$(mktemp -d -t pb_probe_XXXX)}
 mkdir -p "$probe" && cd "$root"
 tar --exclude='./.venv*' --exclude='./out' --exclude='./dist' --exclude='./.git' -cf - . | tar -xf - -C "$probe"
 cd "$probe" && git init -q && git add -A && git -c user.email=p@p -c user.name=p commit -qm base
