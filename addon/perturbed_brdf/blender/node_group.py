@@ -496,9 +496,8 @@ class _Builder:
             cq = cq0
         else:
             cq = e.select(diffuse, perturbed(cq0, L), cq0)
-        s_exact = 1.0 if isinstance(scaled, float) and scaled else None
         tilt = e.vadd(e.scale(T, dx), e.scale(B, dy))
-        if s_exact is None:
+        if not (isinstance(sin_exact, float) and sin_exact == 1.0):  # a scaled tilt is sin dg d already
             tilt = e.scale(tilt, sin_exact)
         normal = e.normalize(e.vadd(e.scale(Nn, cos_dg), tilt))
         return cg, cq, normal

@@ -6,7 +6,7 @@ whose worst radiance error at this exponent is within the budget.
 """
 from __future__ import annotations
 
-from . import accuracy, bake, brdf, sines
+from . import accuracy, bake, brdf, contract, sines
 
 AUTO = "AUTO"
 MAP = brdf.SINE_DG_FROM_MAP
@@ -17,14 +17,9 @@ LAYOUT_FOR = {"isotropic": "cos", "signed": "cos_tilt", "exact": "cos_tilt"}
 STORED_SIN_LAYOUT = "cos_sin_tilt"
 
 
-def stores_scaled_tilt(layout: str) -> bool:
-    """Whether the layout stores sin dg times the tilt (so sin dg is in the map)."""
-    return "sdx" in bake.LAYOUTS[layout]
-
-
 def has_tilt(layout: str) -> bool:
     """Whether the layout stores the tilt direction (unit or scaled by sin dg)."""
-    return any(c in bake.LAYOUTS[layout] for c in ("dx", "sdx"))
+    return contract.layout_decode(layout).tilt is not None
 
 
 def layout_for(method: str, sine_dg: str) -> str | None:
@@ -49,7 +44,6 @@ def choose_sines(method: str, layout: str | None, exponent: float, budget: float
         return "exact", "exact", why
     if layout not in bake.LAYOUTS:
         raise ChoiceError(f"the offset map has no known layout ({layout!r}); bake it with this add-on")
-    channels = bake.LAYOUTS[layout]
     if method in NEEDS_TILT and not has_tilt(layout):
         with_tilt = ", ".join(n for n in bake.LAYOUTS if has_tilt(n))
         raise ChoiceError(f"the {method} method needs the tilt direction; the map's layout {layout!r} has "
@@ -57,7 +51,8 @@ def choose_sines(method: str, layout: str | None, exponent: float, budget: float
     for name, value in (("sine", sine_g), ("offset sine", sine_dg)):
         if value != AUTO and value not in sines.SINE_NAMES and not (name == "offset sine" and value == MAP):
             raise ChoiceError(f"unknown {name} {value!r}")
-    stores_sin = "sin" in channels or stores_scaled_tilt(layout)
+    lay = contract.layout_decode(layout)
+    stores_sin = lay.sin is not None or lay.scaled  # a scaled tilt's length is sin dg
     if sine_dg == MAP and not stores_sin:
         raise ChoiceError(f"sin dg from the map needs a layout with sin; {layout!r} has none")
     auto = None

@@ -31,7 +31,6 @@ class Dialect:
 
 OSL = Dialect("osl", "", "", "sqrt", "floor", "float")
 C = Dialect("c", "f", "static ", "sqrtf", "floorf", "static const float")
-DIALECTS = {"osl": OSL, "c": C}
 
 
 def _cubic(d: Dialect, t: sines.PiecewiseCubic) -> list[str]:

@@ -264,7 +264,9 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
         print(file=sys.stderr)
         for v in vs:
             v.measurements = ms[v.name]
-        counts = {v.name: _node_count(mats[v.name]) for v in vs if v.kind == "method" and v.backend != "osl"}
+        from ..blender import node_group
+        counts = {v.name: node_group.node_count(mats[v.name].node_tree) for v in vs
+                  if v.kind == "method" and v.backend != "osl"}
         report = summarize(vs, formats, evals_per_pass=size * size * samples, node_counts=counts)
         report["node_counts"] = counts
         if eevee_compile:
@@ -288,11 +290,6 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
     return report
 
 
-
-
-def _node_count(mat) -> int:
-    from ..blender import node_group
-    return node_group.node_count(mat.node_tree)
 
 
 #: The materials --eevee-compile times (specialized and generic), by variant name stem.

@@ -88,7 +88,7 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
     """Render and compare; write ``out/<stem>.json`` and ``.md``; return the report."""
     from ..blender import runtime  # noqa: F401 - sets up bpy's paths before OpenImageIO loads
     import bpy
-    from ..blender import material
+    from ..blender import material, node_group
     from ..harness import pattern_scene
     from ..core import io_atomic
     from ..harness import patterns
@@ -186,7 +186,7 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
     report = {
         "backend": backend,
         "reference": "the numpy core (float32)" if backend == "osl" else "the OSL shader's render",
-        "node_counts": {"/".join(k): node_group_count(m[1]) for k, m in specialized.items()},
+        "node_counts": {"/".join(k): node_group.node_count(m[1].node_tree) for k, m in specialized.items()},
         "cases": cases,
         "max_abs_error": max((c["max_abs_error"] for c in cases), default=0.0),
         "nan_count": sum(c["nan_count"] for c in cases),
@@ -213,11 +213,6 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
     io_atomic.atomic_write_text(out / f"{stem}.json", json.dumps(report, indent=1))
     io_atomic.atomic_write_text(out / f"{stem}.md", to_markdown(report, stem))
     return report
-
-
-def node_group_count(node) -> int:
-    from ..blender import node_group
-    return node_group.node_count(node.node_tree)
 
 
 def _use_offset_image(mat, ps, layout: str) -> None:
