@@ -475,3 +475,14 @@ def test_unpacked_maps_on_osl_are_warned_in_the_report_and_the_panel(tmp_path):
     osl_part = out.split("CASE osl")[1].split("CASE nodes")[0]
     nodes_part = out.split("CASE nodes")[1].split("{")[0]  # its reports, before the JSON
     assert "Warning: unpacked map(s)" in osl_part and "unpacked map" not in nodes_part
+
+
+def test_create_material_keeps_the_material_it_replaces_in_the_file(tmp_path):
+    # issue 20, step 0: Create Material left the artist's material with no user, so saving the
+    # file deleted it for good (saved, reopened: gone)
+    r = call_in_blender("addon_cases.create_material_keeps_the_replaced_material", str(tmp_path))
+    assert r["r"] == [["FINISHED"], ["FINISHED"]] and r["users_before"] == 1
+    assert r["found"], "the artist's material was dropped when the file was saved"
+    assert r["roughness"] == pytest.approx(0.321) and r["base_linked"]  # untouched
+    assert r["original"] == "Artist" and r["slot"] != "Artist"  # ours stands in and names it
+    assert len(r["ours"]) == 1  # the rebuild replaced our earlier build, not piled up beside it

@@ -216,3 +216,38 @@ def srgb_datablock_bakes_as_its_file(out: str, height_png: str) -> dict:
     return {"colorspace": img.colorspace_settings.name, "is_float": img.is_float,
             "image_vs_file": float(abs(maps["image"] - maps["file"]).max()),
             "packed_vs_file": float(abs(maps["packed"] - maps["file"]).max())}
+
+
+def create_material_keeps_the_replaced_material(out: str) -> dict:
+    """An artist's textured material on the plane; Create Material twice (a rebuild); save,
+    reopen: the artist's material is in the file, untouched, and named by ours."""
+    scene, plane, s = bumps_scene(out)
+    artist = bpy.data.materials.new("Artist")
+    if artist.node_tree is None:
+        artist.use_nodes = True
+    bsdf = next(n for n in artist.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    bsdf.inputs["Roughness"].default_value = 0.321
+    tex = artist.node_tree.nodes.new("ShaderNodeTexChecker")
+    artist.node_tree.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    plane.data.materials.append(artist)
+    before = artist.users
+    bpy.ops.perturbed_brdf.bake_offset_map()
+    r1 = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+    first = plane.active_material.name
+    r2 = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)  # a rebuild
+    ours = [m.name for m in bpy.data.materials if "perturbed_brdf" in m]
+    path = f"{out}/kept.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    found = bpy.data.materials.get("Artist")
+    plane = bpy.data.objects["Plane"]
+    tree = found.node_tree if found is not None else None
+    bsdf = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"), None) if tree else None
+    original = plane.active_material.get("perturbed_brdf_original")
+    return {"r": [list(r1), list(r2)], "users_before": before, "first": first, "ours": ours,
+            "found": found is not None,
+            "roughness": bsdf.inputs["Roughness"].default_value if bsdf else None,
+            "base_linked": bool(bsdf and bsdf.inputs["Base Color"].is_linked
+                                and bsdf.inputs["Base Color"].links[0].from_node.bl_idname == "ShaderNodeTexChecker"),
+            "original": original.name if original is not None else None,
+            "slot": plane.active_material.name}

@@ -153,8 +153,9 @@ LAMP_KIND = {v: k for k, v in lamps.BLENDER_TYPES.items()}
 
 def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | None,
                      record: dict, name: str | None = None,
-                     backend: str = "osl") -> tuple[bpy.types.Material, bpy.types.Node]:
-    """The material (OSL or node group) on ``obj``'s active slot (appended when it has none)."""
+                     backend: str = "osl") -> tuple[bpy.types.Material, bpy.types.Node, str]:
+    """The material (OSL or node group) on ``obj``'s active slot (appended when it has none);
+    the material it replaces is kept (``keep_replaced``, whose line is returned third)."""
     classic = settings.method == "classic"
     # "": the UV map Blender renders with (the render-active one), for the image, the tangent
     # and the node group's own Normal Map node alike; a name would break when it is renamed
@@ -175,10 +176,45 @@ def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | 
     node[ROLE] = "lamp"
     mat[RECORD] = json.dumps(record)
     if obj.material_slots:
-        obj.material_slots[obj.active_material_index].material = mat
-    else:
-        obj.data.materials.append(mat)
-    return mat, node
+        slot = obj.material_slots[obj.active_material_index]
+        old = slot.material
+        slot.material = mat
+        return mat, node, keep_replaced(old, mat)
+    obj.data.materials.append(mat)
+    return mat, node, ""
+
+
+#: ID property on a Perturbed BRDF material: the artist's material it stands in for (an ID
+#: reference, so it follows renames and holds a user of its own).
+ORIGINAL = "perturbed_brdf_original"
+
+
+def original_of(mat):
+    """The artist's material ``mat`` replaced (None when it replaced none)."""
+    found = mat.get(ORIGINAL) if mat is not None else None
+    return found if isinstance(found, bpy.types.Material) else None
+
+
+def keep_replaced(old, new) -> str:
+    """Keep the material ``new`` took the place of, so that saving never drops it: the artist's
+    material gets a fake user and ``new`` refers to it (``ORIGINAL``); an earlier Perturbed BRDF
+    material passes its original on and is removed when nothing else uses it (``new`` is its
+    rebuild). Returns one line saying what was kept ('' when nothing was replaced)."""
+    if old is None or old == new:
+        return ""
+    if RECORD in old:  # our own earlier build: its original (if any) is the one to keep
+        original = original_of(old)
+        if original is not None:
+            new[ORIGINAL] = original
+        if old.users == 0 and not old.use_fake_user:
+            name = old.name
+            bpy.data.materials.remove(old)
+            return f"replaced the earlier Perturbed BRDF material {name!r}" + \
+                (f"; the original {original.name!r} is kept" if original is not None else "")
+        return f"the earlier Perturbed BRDF material {old.name!r} is still used elsewhere and kept"
+    old.use_fake_user = True
+    new[ORIGINAL] = old
+    return f"kept the replaced material {old.name!r} in the file (fake user)"
 
 
 def unpacked_warning(backend: str, images) -> str:

@@ -126,8 +126,10 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
             return {"CANCELLED"}
         why.update(backend=backend, backend_reason=backend_why)
         lamps, gone = self._wired_before(ob)
-        mat, _ = material.build_for_object(ob, s, sine_g=sine_g, sine_dg=sine_dg, layout=layout, record=why,
-                                           backend=backend)
+        mat, _, kept = material.build_for_object(ob, s, sine_g=sine_g, sine_dg=sine_dg, layout=layout,
+                                                 record=why, backend=backend)
+        if kept:
+            self.report({"INFO"}, kept)
         if lamps:  # a rebuild keeps the lamps the material was wired to
             wired = material.wire_lights(mat, lamps, scene=scene, world_ambient=s.world_ambient)
             self.report({"INFO"}, f"re-wired {len(lamps)} lamp(s): {', '.join(wired)}")
