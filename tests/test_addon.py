@@ -486,3 +486,27 @@ def test_create_material_keeps_the_material_it_replaces_in_the_file(tmp_path):
     assert r["roughness"] == pytest.approx(0.321) and r["base_linked"]  # untouched
     assert r["original"] == "Artist" and r["slot"] != "Artist"  # ours stands in and names it
     assert len(r["ours"]) == 1  # the rebuild replaced our earlier build, not piled up beside it
+
+
+def test_a_bake_from_a_normal_map_sets_it_as_the_classic_image_and_names_it(tmp_path):
+    # issue 20: after baking from a normal map, Method = classic said "no normal map: bake one
+    # first"; and the bake's warning named a temporary file (".../pb_bake_.../Image_4.exr: 25
+    # texels are not normals") instead of the image the user chose
+    out = run_bpy(f"""
+        import json
+        from inside_blender import addon_cases
+        print("CALL-RESULT " + json.dumps(addon_cases.bake_from_a_normal_map({str(tmp_path)!r})), flush=True)
+    """)
+    r = json.loads(next(x for x in out.splitlines() if x.startswith("CALL-RESULT "))[len("CALL-RESULT "):])
+    for case in ("data", "srgb", "directx"):
+        assert r[case]["r"] == [["FINISHED"], ["FINISHED"]], (case, out[-3000:])
+    assert r["data"]["normal_image"] == r["data"]["source"]  # an OpenGL data map serves as it is
+    for case in ("srgb", "directx"):  # ... one Blender reads as colour, or DirectX, is converted
+        assert r[case]["normal_image"] not in (None, r[case]["source"]), r[case]
+    cases = out.split("CASE ")[1:]
+    assert len(cases) == 3
+    for text in cases:
+        name = text.split()[0]
+        warned = [x for x in text.splitlines() if "not normals" in x]
+        assert len(warned) == 1 and f"image 'normals_{name}'" in warned[0], text[:2000]
+        assert "pb_bake_" not in text

@@ -251,3 +251,32 @@ def create_material_keeps_the_replaced_material(out: str) -> dict:
                                 and bsdf.inputs["Base Color"].links[0].from_node.bl_idname == "ShaderNodeTexChecker"),
             "original": original.name if original is not None else None,
             "slot": plane.active_material.name}
+
+
+def bake_from_a_normal_map(out: str) -> dict:
+    """Bake from a normal-map datablock (Non-Color, with 5 zero texels), then classic; the same
+    from an sRGB datablock and with the DirectX convention (both need a normal map written)."""
+    import numpy as np
+    from perturbed_brdf.harness import scene as sc
+    scene, plane, s = bumps_scene(out)
+    n = np.zeros((32, 48, 3), np.float32)
+    y, x = (np.mgrid[0:32, 0:48] + 0.5) / 32
+    n[..., 0], n[..., 1] = 0.3 * np.sin(6 * x), 0.2 * np.cos(5 * y)
+    n[..., 2] = np.sqrt(1 - n[..., 0] ** 2 - n[..., 1] ** 2)
+    rgb = (n + 1) / 2
+    rgb[0, :5] = 0.5  # five texels that are no normal
+    got = {}
+    for case, colour, convention in (("data", "Non-Color", "opengl"), ("srgb", "sRGB", "opengl"),
+                                     ("directx", "Non-Color", "directx")):
+        img = sc.float_image(f"normals_{case}", rgb)
+        img.colorspace_settings.name = colour
+        s.source_kind, s.image, s.source, s.convention = "IMAGE", img, "normal", convention
+        s.normal_image = None
+        s.output_dir = f"{out}/{case}"
+        print(f"CASE {case}", flush=True)  # the operators' reports follow on stdout
+        r = bpy.ops.perturbed_brdf.bake_offset_map()
+        s.method = "classic"
+        r2 = bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+        got[case] = {"r": [list(r), list(r2)], "normal_image": s.normal_image.name if s.normal_image else None,
+                     "source": img.name}
+    return got

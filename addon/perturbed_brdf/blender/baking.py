@@ -40,7 +40,7 @@ def file_of(image: bpy.types.Image, tmp: Path) -> Path | None:
         name = Path(bpy.path.abspath(image.filepath) or image.name).name
         if not Path(name).suffix:  # the image library needs the format's extension
             return None
-        out = tmp / f"packed_{name}"
+        out = tmp / name  # its own name: the map's metadata records it as the source file
         out.write_bytes(image.packed_file.data)
         return out
     path = Path(bpy.path.abspath(image.filepath)) if image.filepath else None
@@ -74,10 +74,12 @@ def bake_from_settings(settings, progress: Callable[[float], None] | None = None
                             layout=settings.layout, format=settings.format)
     ext = imageio.FORMATS[settings.format][0]
     folder = output_folder(settings.output_dir)
+    label = None  # what messages call the source in place of a temporary file's path
     with tempfile.TemporaryDirectory(prefix="pb_bake_") as tmp:
         if settings.source_kind == "IMAGE":
             if settings.image is None:
                 raise BakeInputError("choose a source image")
+            label = f"image {settings.image.name!r}"
             stem = bpy.path.clean_name(Path(settings.image.name).stem)
             src = file_of(settings.image, Path(tmp))
             if src is None:  # generated, edited or otherwise without its file: its pixels
@@ -94,8 +96,43 @@ def bake_from_settings(settings, progress: Callable[[float], None] | None = None
                 raise BakeInputError(f"source file {src} not found")
             stem = src.stem
         dst = folder / f"{stem}_offset_{settings.layout}{ext}"
-        nout = folder / f"{stem}_normal{ext}" if settings.source == "height" else None
-        return bake.bake_file(src, dst, opts, normal_out=nout, progress=progress)
+        nout = folder / f"{stem}_normal{ext}" if needs_normal_output(settings) else None
+        if label is None or not str(src).startswith(tmp):  # a file the user has: its own path
+            return bake.bake_file(src, dst, opts, normal_out=nout, progress=progress)
+        try:
+            result = bake.bake_file(src, dst, opts, normal_out=nout, progress=progress)
+        except imageio.ImageError as e:
+            raise imageio.ImageError(str(e).replace(str(src), label)) from None
+        result.warnings = [w.replace(str(src), label) for w in result.warnings]
+        return result
+
+
+def needs_normal_output(settings) -> bool:
+    """Whether the bake writes a normal map for the classic method beside the offset map: from
+    a height map always; from a normal map only when the source cannot serve as it is (not
+    OpenGL, flipped, or an image datablock that Blender reads as colour, not data)."""
+    if settings.source == "height":
+        return True
+    if settings.convention != "opengl" or settings.flip_x:
+        return True
+    return settings.source_kind == "IMAGE" and settings.image is not None and not is_data(settings.image)
+
+
+def is_data(image: bpy.types.Image) -> bool:
+    """Whether Blender reads the image's pixels as data (no colour transform)."""
+    return image.colorspace_settings.is_data or image.colorspace_settings.name in ("Non-Color", "Raw")
+
+
+def classic_source(settings) -> bpy.types.Image | None:
+    """After a bake from a normal map that needed no normal output: the source itself, as the
+    classic method's normal image (a file is loaded as Non-Color data)."""
+    if settings.source != "normal" or needs_normal_output(settings):
+        return None
+    if settings.source_kind == "IMAGE":
+        return settings.image
+    img = bpy.data.images.load(bpy.path.abspath(settings.filepath), check_existing=True)
+    img.colorspace_settings.name = "Non-Color"
+    return img
 
 
 def load_map(path: str | os.PathLike, pack: bool, layout: str | None = None) -> bpy.types.Image:

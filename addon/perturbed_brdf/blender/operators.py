@@ -82,6 +82,8 @@ class PERTURBED_BRDF_OT_bake_offset_map(_SceneOperator, bpy.types.Operator):
         s.map_image = baking.load_map(result.output, s.pack_map, s.layout)
         if result.normal_output:
             s.normal_image = baking.load_map(result.normal_output, s.pack_map)
+        else:  # baked from a normal map: that map is the classic method's image
+            s.normal_image = baking.classic_source(s) or s.normal_image
         for w in result.warnings:
             self.report({"WARNING"}, w)
         self.report({"INFO"}, f"baked {result.width}x{result.height} {s.layout} map to {result.output}")
