@@ -510,3 +510,16 @@ def test_a_bake_from_a_normal_map_sets_it_as_the_classic_image_and_names_it(tmp_
         warned = [x for x in text.splitlines() if "not normals" in x]
         assert len(warned) == 1 and f"image 'normals_{name}'" in warned[0], text[:2000]
         assert "pb_bake_" not in text
+
+
+def test_the_lamp_handler_reads_drivers_only_when_a_wiring_can_have_changed(tmp_path):
+    # issue 20: with 10 000 objects and 30 wired materials every depsgraph update (each step of
+    # a drag) cost 61-87 ms in the handler, which read every material's drivers and asked every
+    # lamp for users_scene; scripts/bench_lamp_handler.py measures it (README)
+    r = call_in_blender("addon_cases.handler_reads_only_what_changed", str(tmp_path))
+    for step in ("drag a mesh", "drag a lamp", "lamp power", "material edit"):
+        assert r[step]["reads"] == 0, (step, r)
+        assert r[step]["lamps"] == ["Sun", "Point"] and r[step]["types"] == ["SUN", "POINT"]
+    assert r["lamp type"]["reads"] >= 3 and r["lamp type"]["types"] == ["SUN", "SPOT"]
+    assert r["rename"]["lamps"] == ["Sun", "Renamed"]
+    assert r["delete"]["lamps"] == ["Renamed"]

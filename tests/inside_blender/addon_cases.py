@@ -280,3 +280,39 @@ def bake_from_a_normal_map(out: str) -> dict:
         got[case] = {"r": [list(r), list(r2)], "normal_image": s.normal_image.name if s.normal_image else None,
                      "source": img.name}
     return got
+
+
+def handler_reads_only_what_changed(out: str) -> dict:
+    """A 300-object scene with three wired materials: how often each step makes the lamp handler
+    read drivers (the slow check), and what the records say after the steps that re-wire."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+    import bench_lamp_handler
+    from perturbed_brdf.blender import material
+    objs, sun, point = bench_lamp_handler.build(300, 3, out)
+    reads = {"n": 0}
+    original = material.wired_lamps
+
+    def counted(mat):
+        reads["n"] += 1
+        return original(mat)
+    material.wired_lamps = counted
+    vl = bpy.context.view_layer
+    mat = objs[0].active_material
+    got = {}
+    for name, step in (("settle", lambda: None),
+                       ("drag a mesh", lambda: setattr(objs[100], "location", (4.0, 5.0, 0.5))),
+                       ("drag a lamp", lambda: setattr(sun, "rotation_euler", (0.6, 0.1, 0.0))),
+                       ("lamp power", lambda: setattr(point.data, "energy", 55.0)),
+                       ("material edit", lambda: setattr(mat, "diffuse_color", (0.2, 0.3, 0.4, 1.0))),
+                       ("lamp type", lambda: setattr(point.data, "type", "SPOT")),
+                       ("rename", lambda: setattr(point, "name", "Renamed")),
+                       ("delete", lambda: bpy.data.objects.remove(sun))):
+        reads["n"] = 0
+        step()
+        vl.update()
+        got[name] = {"reads": reads["n"], "lamps": json.loads(mat["perturbed_brdf"])["lamps"],
+                     "types": [s[1] for s in json.loads(mat["perturbed_brdf"])["lighting"]["state"]]}
+    material.wired_lamps = original
+    return got

@@ -29,7 +29,7 @@ def stale(mat, scene, casters: bool | None = None) -> tuple[list, list[str]] | N
         return None
     found = material.wired_lamps(mat)
     if casters is None:
-        casters = bool(material.shadow_casters(scene))
+        casters = material.has_shadow_casters(scene)
     light = rec["lighting"]
     world_same = material.world_state(scene, light.get("world_ambient", True)) == light.get("world", "")
     if [material.lamp_state(o, casters) for o in found] == state and world_same:
@@ -37,6 +37,36 @@ def stale(mat, scene, casters: bool | None = None) -> tuple[list, list[str]] | N
     alive = [o for o in found if material.lamp_state(o, casters) != [None]]
     gone = [n for n, o in zip(rec.get("lamps", []), found) if o not in alive]
     return alive, gone
+
+
+#: material name -> (its record as last checked, the lamp objects its drivers read, the state,
+#: world and world-ambient choice it records): what lets an update check a wiring without
+#: reading drivers or parsing JSON
+_seen: dict[str, tuple[str, list, list, str, bool]] = {}
+
+
+def _unchanged(mat, scene, casters: bool) -> bool:
+    """The fast check: the wiring still fits its lamps, judged from the lamps read off the
+    drivers last time (a freed lamp's Python object raises ReferenceError)."""
+    seen = _seen.get(mat.name)
+    if seen is None or seen[0] != mat[material.RECORD]:
+        return False
+    _, found, state, world, world_ambient = seen
+    try:
+        now = [material.lamp_state(o, casters) for o in found]
+    except ReferenceError:  # a lamp was freed (or an undo replaced every ID)
+        return False
+    return now == state and material.world_state(scene, world_ambient) == world
+
+
+def _remember(mat) -> None:
+    rec = mat[material.RECORD]
+    light = json.loads(rec).get("lighting", {})
+    if light.get("state") is None or mat.node_tree is None:
+        _seen.pop(mat.name, None)
+        return
+    _seen[mat.name] = (rec, material.wired_lamps(mat), light["state"], light.get("world", ""),
+                       light.get("world_ambient", True))
 
 
 def sync(scene=None) -> list[str]:
@@ -52,15 +82,17 @@ def sync(scene=None) -> list[str]:
     _busy = True
     lines = []
     try:
-        casters = bool(material.shadow_casters(scene))
+        casters = material.has_shadow_casters(scene)
         for mat in wired:
-            change = stale(mat, scene, casters)
-            if change is None:
+            if _unchanged(mat, scene, casters):
                 continue
-            alive, gone = change
-            material.unwire_or_wire(mat, alive, scene=scene)
-            lines.append(f"{mat.name}: re-wired {', '.join(o.name for o in alive) or 'no lamp'}"
-                         + (f"; gone: {', '.join(gone)}" if gone else ""))
+            change = stale(mat, scene, casters)
+            if change is not None:
+                alive, gone = change
+                material.unwire_or_wire(mat, alive, scene=scene)
+                lines.append(f"{mat.name}: re-wired {', '.join(o.name for o in alive) or 'no lamp'}"
+                             + (f"; gone: {', '.join(gone)}" if gone else ""))
+            _remember(mat)
     finally:
         _busy = False
     for line in lines:
@@ -68,24 +100,43 @@ def sync(scene=None) -> list[str]:
     return lines
 
 
+#: The datablock types whose change can make a wiring stale; an update that touched none of
+#: them (a material or node edit, an image) is not looked at.
+_WATCHED = ("OBJECT", "LIGHT", "WORLD", "SCENE", "COLLECTION")
+
+
 @persistent
 def _on_update(scene, depsgraph=None):
-    sync(scene)
+    if depsgraph is None or any(depsgraph.id_type_updated(t) for t in _WATCHED):
+        sync(scene)
 
 
 @persistent
 def _on_load(*_args):
+    _seen.clear()
     if bpy.context.scene is not None:
         sync(bpy.context.scene)
 
 
+@persistent
+def _forget(*_args):
+    _seen.clear()  # an undo or redo may have replaced the IDs the fast check holds
+
+
+_HANDLERS = (("depsgraph_update_post", _on_update), ("load_post", _on_load), ("undo_post", _forget),
+             ("redo_post", _forget))
+
+
 def register() -> None:
-    for lst, fn in ((bpy.app.handlers.depsgraph_update_post, _on_update), (bpy.app.handlers.load_post, _on_load)):
+    for name, fn in _HANDLERS:
+        lst = getattr(bpy.app.handlers, name)
         if fn not in lst:
             lst.append(fn)
 
 
 def unregister() -> None:
-    for lst, fn in ((bpy.app.handlers.depsgraph_update_post, _on_update), (bpy.app.handlers.load_post, _on_load)):
+    for name, fn in _HANDLERS:
+        lst = getattr(bpy.app.handlers, name)
         while fn in lst:
             lst.remove(fn)
+    _seen.clear()

@@ -295,14 +295,29 @@ def _copy_inputs(src, dst) -> None:
 GEOMETRY = {"MESH", "CURVE", "SURFACE", "META", "FONT", "CURVES", "POINTCLOUD", "VOLUME"}
 
 
+def _casts(o) -> bool:
+    return o.type in GEOMETRY and not o.hide_render and getattr(o, "visible_shadow", True)
+
+
 def shadow_casters(scene) -> list[str]:
     """Objects that can cast a shadow in ``scene``: renderable geometry visible to shadow rays,
     less a lone flat object (a plane cannot shadow itself)."""
-    found = [o for o in scene.objects if o.type in GEOMETRY and not o.hide_render
-             and getattr(o, "visible_shadow", True)]
+    found = [o for o in scene.objects if _casts(o)]
     if len(found) == 1 and min(found[0].dimensions) == 0.0:
         return []
     return [o.name for o in found]
+
+
+def has_shadow_casters(scene) -> bool:
+    """``bool(shadow_casters(scene))``, stopping at the first object that settles it (the
+    handler asks on every relevant update; a scene may hold 10 000 objects)."""
+    first = None
+    for o in scene.objects:
+        if _casts(o):
+            if first is not None or min(o.dimensions) > 0.0:
+                return True
+            first = o
+    return False
 
 
 def world_colour(world):
@@ -414,9 +429,16 @@ def world_state(scene, world_ambient: bool) -> str:
     return scene.world.name
 
 
+def in_use(ob) -> bool:
+    """Whether ``ob`` is linked into the file's scenes rather than left over (deleted, or kept
+    by a fake user only): its users are collection links. Unlike ``users_scene`` (about 1 ms
+    an object in a 10 000-object scene) it costs nothing."""
+    return ob.users > int(ob.use_fake_user)
+
+
 def lamp_state(lamp, casters: bool) -> list:
     """What a lamp's wiring is built for, beyond what its drivers follow: a change re-wires."""
-    alive = lamp is not None and lamp.type == "LIGHT" and bool(lamp.users_scene)
+    alive = lamp is not None and lamp.type == "LIGHT" and in_use(lamp)
     if not alive:
         return [None]
     temp = bool(runtime.light_has("use_temperature") and lamp.data.use_temperature)

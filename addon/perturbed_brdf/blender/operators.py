@@ -162,7 +162,7 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
             return [], []
         names = json.loads(old[material.RECORD]).get("lamps") or []
         found = [bpy.data.objects.get(n) for n in names]
-        ok = [o for o in found if o is not None and o.type == "LIGHT" and o.users_scene]
+        ok = [o for o in found if o is not None and o.type == "LIGHT" and material.in_use(o)]
         return ok, [n for n, o in zip(names, found) if o not in ok]
 
     @staticmethod
