@@ -6,6 +6,8 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from perturbed_brdf.core import bake, imageio
 from conftest import NTP_DATA
@@ -327,3 +329,22 @@ def test_outputs_get_ordinary_file_permissions(tmp_path):
     os.umask(mask)
     for f in ("h.exr", "m.exr", "n.png"):
         assert (tmp_path / f).stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+@given(st.floats(0.0, 8.0), st.floats(-0.9, 0.9), st.floats(-0.9, 0.9))
+def test_normal_strength_scales_the_tilt_as_blenders_normal_map_node(s, x, y):
+    # Blender: N_s = normalize(N + s (N' - N)); in tangent space N = (0, 0, 1)
+    z = np.sqrt(max(1e-6, 1.0 - x * x - y * y))
+    n = np.array([[x, y, z]], np.float32) / np.float32(np.linalg.norm([x, y, z]))
+    got = bake.apply_strength(n, s)[0].astype(np.float64)
+    N = np.array([0.0, 0.0, 1.0])
+    want = N + s * (n[0].astype(np.float64) - N)
+    length = np.linalg.norm(want)
+    if length < 1e-6:
+        return  # an exact cancellation (s (1 - z) = 1 with no tilt): any unit answer will do
+    assert np.allclose(got, want / length, atol=2e-6)
+    assert abs(np.linalg.norm(got) - 1.0) < 1e-5
+    if s == 0.0:
+        assert np.allclose(got, N)
+    if s == 1.0:
+        assert np.array_equal(bake.apply_strength(n, s), n)

@@ -66,38 +66,58 @@ def output_folder(setting: str) -> Path:
     return folder
 
 
+def options_from_settings(settings, **changes) -> bake.BakeOptions:
+    """The bake's options as the scene settings give them (``changes`` override)."""
+    opts = dict(source=settings.source, strength=settings.strength, filter=settings.filter,
+                edges=settings.edges, convention=settings.convention,
+                flip_x=settings.flip_x and settings.source == "normal",
+                layout=settings.layout, format=settings.format)
+    opts.update(changes)
+    return bake.BakeOptions(**opts)
+
+
 def bake_from_settings(settings, progress: Callable[[float], None] | None = None) -> bake.BakeResult:
     """Bake per the scene settings; returns the result (output paths, warnings)."""
-    opts = bake.BakeOptions(source=settings.source, strength=settings.strength, filter=settings.filter,
-                            edges=settings.edges, convention=settings.convention,
-                            flip_x=settings.flip_x and settings.source == "normal",
-                            layout=settings.layout, format=settings.format)
-    ext = imageio.FORMATS[settings.format][0]
+    opts = options_from_settings(settings)
     folder = output_folder(settings.output_dir)
-    label = None  # what messages call the source in place of a temporary file's path
+    normal = needs_normal_output(settings)
+    if settings.source_kind == "IMAGE":
+        if settings.image is None:
+            raise BakeInputError("choose a source image")
+        return bake_image(settings.image, opts, folder, normal, progress)
+    if not settings.filepath:
+        raise BakeInputError("choose a source file")
+    src = Path(bpy.path.abspath(settings.filepath))
+    if not src.is_file():
+        raise BakeInputError(f"source file {src} not found")
+    dst, nout = output_paths(src.stem, opts, folder, normal)
+    return bake.bake_file(src, dst, opts, normal_out=nout, progress=progress)
+
+
+def output_paths(stem: str, opts: bake.BakeOptions, folder: Path, normal: bool) -> tuple[Path, Path | None]:
+    """Where a bake of ``stem`` writes: the offset map, and the normal map when ``normal``."""
+    ext = imageio.FORMATS[opts.format][0]
+    return (folder / f"{stem}_offset_{opts.layout}{ext}",
+            folder / f"{stem}_normal{ext}" if normal else None)
+
+
+def bake_image(image: bpy.types.Image, opts: bake.BakeOptions, folder: Path, normal_output: bool,
+               progress: Callable[[float], None] | None = None, stem: str | None = None) -> bake.BakeResult:
+    """Bake an image datablock into ``folder`` (names from ``stem``, default the image's): from
+    its file's bytes when it is an unedited file or packed image, else from its pixels. The
+    messages name the image, not the temporary file it went through."""
+    stem = stem or bpy.path.clean_name(Path(image.name).stem)
+    dst, nout = output_paths(stem, opts, folder, normal_output)
+    label = f"image {image.name!r}"
     with tempfile.TemporaryDirectory(prefix="pb_bake_") as tmp:
-        if settings.source_kind == "IMAGE":
-            if settings.image is None:
-                raise BakeInputError("choose a source image")
-            label = f"image {settings.image.name!r}"
-            stem = bpy.path.clean_name(Path(settings.image.name).stem)
-            src = file_of(settings.image, Path(tmp))
-            if src is None:  # generated, edited or otherwise without its file: its pixels
-                src = Path(tmp) / f"{stem}.exr"
-                px = image_pixels(settings.image)
-                if settings.source == "height":  # colour channels only: alpha is not height
-                    px = px[..., :3] if px.shape[-1] >= 3 else px[..., :1]
-                imageio.write_image(src, px)
-        else:
-            if not settings.filepath:
-                raise BakeInputError("choose a source file")
-            src = Path(bpy.path.abspath(settings.filepath))
-            if not src.is_file():
-                raise BakeInputError(f"source file {src} not found")
-            stem = src.stem
-        dst = folder / f"{stem}_offset_{settings.layout}{ext}"
-        nout = folder / f"{stem}_normal{ext}" if needs_normal_output(settings) else None
-        if label is None or not str(src).startswith(tmp):  # a file the user has: its own path
+        src = file_of(image, Path(tmp))
+        if src is None:  # generated, edited or otherwise without its file: its pixels
+            src = Path(tmp) / f"{stem}.exr"
+            px = image_pixels(image)
+            if opts.source == "height":  # colour channels only: alpha is not height
+                px = px[..., :3] if px.shape[-1] >= 3 else px[..., :1]
+            imageio.write_image(src, px)
+        if not str(src).startswith(tmp):  # a file the user has: its own path
             return bake.bake_file(src, dst, opts, normal_out=nout, progress=progress)
         try:
             result = bake.bake_file(src, dst, opts, normal_out=nout, progress=progress)

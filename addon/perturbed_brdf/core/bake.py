@@ -86,6 +86,8 @@ class BakeOptions:
     channel: int | None = None  # height channel; None: mean of the colour channels
     layout: str = "cos_sin_tilt"
     format: str | None = None  # None: from the output extension
+    #: a normal map's strength as Blender's Normal Map node applies it (``apply_strength``)
+    normal_strength: float = 1.0
 
     def validate(self) -> None:
         def pick(name, value, allowed):
@@ -101,6 +103,8 @@ class BakeOptions:
             raise ImageError(f"strength must be a positive number, not {self.strength}")
         if self.source == "height" and (self.flip_x or self.flip_y):
             raise ImageError("--flip-x and --flip-y are for normal-map inputs (--from normal)")
+        if not (math.isfinite(self.normal_strength) and self.normal_strength >= 0):
+            raise ImageError(f"normal strength must be a number >= 0, not {self.normal_strength}")
         if self.strength > MAX_STRENGTH:
             raise ImageError(f"strength {self.strength:g} is too large: the slopes would overflow float32 "
                              f"(usable: up to {MAX_STRENGTH:g})")
@@ -169,6 +173,19 @@ def _normals_from_height(h, strength, filter, edges, halo):
     n[..., 0] *= inv
     n[..., 1] *= inv
     return n
+
+
+def apply_strength(n: np.ndarray, strength: float) -> np.ndarray:
+    """Unit normals at a Normal Map node's ``strength``, as Blender applies it: the mapped
+    normal's offset from the surface normal scaled, ``normalize(N + s (N' - N))``; in tangent
+    space ``normalize(s x, s y, 1 + s (z - 1))``. 1 changes nothing, 0 is flat."""
+    if strength == 1.0:
+        return n
+    s = np.float32(strength)
+    m = np.stack([s * n[..., 0], s * n[..., 1], 1.0 + s * (n[..., 2] - 1.0)], axis=-1)
+    length = np.linalg.norm(m, axis=-1, keepdims=True)
+    flat = np.array([0.0, 0.0, 1.0], np.float32)
+    return np.where(length > 1e-12, m / np.where(length > 1e-12, length, 1.0), flat).astype(np.float32)
 
 
 def decode_normals(rgb: np.ndarray, convention: str = "opengl",
@@ -418,6 +435,7 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
                     n, bad = decode_normals(rgb, _convention(opts), opts.normal_encoding, opts.flip_x, lengths)
                     result.invalid_texels += int(bad.sum())
                     stats.normals(rgb, lengths[0], bad)
+                    n = apply_strength(n, opts.normal_strength)
                 enc = encode_layout(n, opts.layout)
                 stats.encoded(n, enc)
                 w.write_rows(enc)
@@ -446,7 +464,7 @@ def _convention(opts: BakeOptions) -> str:
 
 #: The options that apply to each source (the metadata stores no others).
 _APPLIES = {"height": ("strength", "filter", "edges", "channel"),
-            "normal": ("convention", "flip_x", "flip_y", "normal_encoding")}
+            "normal": ("convention", "flip_x", "flip_y", "normal_encoding", "normal_strength")}
 
 
 def _metadata(opts: BakeOptions, src: Path, fmt: str, info) -> dict:
