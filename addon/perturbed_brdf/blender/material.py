@@ -63,7 +63,8 @@ def osl_material(name: str, **kw) -> tuple[bpy.types.Material, bpy.types.Node]:
 
 def shader_material(name: str, *, backend: str = "osl", offset_image=None, normal_image=None,
                     closest: bool = False, sockets: dict | None = None, links: dict | None = None,
-                    uv_map: str = "", normal_node: bool = False) -> tuple[bpy.types.Material, bpy.types.Node]:
+                    uv_map: str = "", normal_node: bool = False,
+                    into: bpy.types.Material | None = None) -> tuple[bpy.types.Material, bpy.types.Node]:
     """Image Texture(s) -> the shader node -> Emission output. ``backend``: ``osl`` (a script
     node, internal, the shader embedded), ``nodes`` (a node group built for the selector
     values in ``sockets``: only the nodes they evaluate) or ``nodes_generic`` (the
@@ -72,11 +73,12 @@ def shader_material(name: str, *, backend: str = "osl", offset_image=None, norma
     ``sockets``: constant input values by socket name; ``links``: input name -> a callable
     ``tree -> output socket`` that makes the source node in the material's tree (or a socket).
     ``normal_node`` (``nodes``, classic): the normal map goes through Blender's own Normal Map
-    node into the lighting nodes, as a hand-built node material would.
+    node into the lighting nodes, as a hand-built node material would. ``into``: build into
+    this material's tree (which has no Material Output left) instead of a new material.
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
-    mat, tree = new_material(name)
+    mat, tree = (into, into.node_tree) if into is not None else new_material(name)
     if backend == "osl":
         node = runtime.script_node(tree, osl_source.shader_source(), TEXT_NAME)
     else:
@@ -229,6 +231,20 @@ def unpacked_warning(backend: str, images) -> str:
 
 def managed(tree, role: str) -> list:
     return [n for n in tree.nodes if n.get(ROLE) == role]
+
+
+#: On the first node of what follows the lamps' sum (a converted material's emission and
+#: alpha): which of its inputs takes the sum.
+SURFACE_INPUT = "perturbed_brdf_input"
+
+
+def surface_input(tree, out):
+    """Where the lamps' sum goes: the material output's Surface, or the input of the node
+    (role ``surface``) that adds emission or mixes in transparency before it."""
+    first = managed(tree, "surface")
+    if first:
+        return first[0].inputs[int(first[0].get(SURFACE_INPUT, 0))]
+    return out.inputs["Surface"]
 
 
 def _drive(sock, index, target_id, id_type: str, path: str, expression: str | None = None,
@@ -521,7 +537,7 @@ def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, worl
         tree.links.new(acc, add.inputs[0])
         tree.links.new(e, add.inputs[1])
         acc = add.outputs[0]
-    tree.links.new(acc, out.inputs["Surface"])
+    tree.links.new(acc, surface_input(tree, out))
     kinds = sorted({b["type"] for b in built})
     record["lamps"] = [lamp.name for lamp in lamp_objects]
     record["lighting"] = {
@@ -548,7 +564,7 @@ def unwire_or_wire(mat: bpy.types.Material, lamp_objects: list, *, scene=None) -
     base["perturbed_brdf_lamp"] = ""
     base.label = "Perturbed BRDF: no lamp"
     out = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
-    tree.links.new(base.outputs["Emission"], out.inputs["Surface"])
+    tree.links.new(base.outputs["Emission"], surface_input(tree, out))
     record["lamps"] = []
     record.setdefault("lighting", {})["state"] = []
     record["lighting"]["lamps"] = []

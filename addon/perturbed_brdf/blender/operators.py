@@ -1,4 +1,5 @@
-"""Operators: Bake Offset Map, Create Material, Wire Lights.
+"""Operators: Bake Offset Map, Create Material, Wire Lights, Convert Materials, Use Original /
+Use Perturbed.
 
 Each one validates its input first and reports a clear error without changing anything;
 every one runs headless (``bpy.ops.perturbed_brdf.*()`` from a script, no editor needed).
@@ -7,10 +8,10 @@ every one runs headless (``bpy.ops.perturbed_brdf.*()`` from a script, no editor
 import json
 
 import bpy
-from bpy.props import StringProperty
+from bpy.props import EnumProperty, StringProperty
 
 from ..core import choice, contract, imageio
-from . import baking, material
+from . import baking, convert, material
 
 
 
@@ -220,7 +221,7 @@ class PERTURBED_BRDF_OT_wire_lights(_SceneOperator, bpy.types.Operator):
         _report_lighting(self, mat)
         return {"FINISHED"}
 
-    def _lamps(self, context) -> list:
+    def _lamps(self, context, required: bool = True) -> list:
         scene = context.scene
         if self.lights:
             out = []
@@ -232,9 +233,122 @@ class PERTURBED_BRDF_OT_wire_lights(_SceneOperator, bpy.types.Operator):
         else:
             sel = [o for o in getattr(context, "selected_objects", []) or [] if o.type == "LIGHT"]
             out = sel or [o for o in scene.objects if o.type == "LIGHT"]
-        if not out:
+        if not out and required:
             raise choice.ChoiceError("no lamp in the scene: add one first")
         return out
+
+
+def _named_objects(context, names: str, kind: str = "MESH") -> list:
+    """The objects named (comma-separated) or, with none named, the selected ones of ``kind``
+    (the active one when nothing is selected)."""
+    if names:
+        out = []
+        for name in (n.strip() for n in names.split(",") if n.strip()):
+            ob = bpy.data.objects.get(name)
+            if ob is None:
+                raise choice.ChoiceError(f"no object named {name!r}")
+            out.append(ob)
+        return out
+    sel = [o for o in getattr(context, "selected_objects", []) or [] if o.type == kind]
+    if not sel:
+        active = getattr(context, "active_object", None) or context.view_layer.objects.active
+        sel = [active] if active is not None and active.type == kind else []
+    return sel
+
+
+class PERTURBED_BRDF_OT_convert_materials(_SceneOperator, bpy.types.Operator):
+    """Convert every material slot of the selected objects to Perturbed BRDF, keeping the artist's textures;
+    the originals stay in the file (Use Original switches back)"""
+
+    bl_idname = "perturbed_brdf.convert_materials"
+    bl_label = "Convert Materials"
+
+    object_names: StringProperty(name="Objects", description="Comma-separated object names (default: the "
+                                                             "selected meshes)")
+    lights: StringProperty(name="Lamps", description="Comma-separated lamp names (default: the selected "
+                                                     "lamps, else every lamp in the scene)")
+
+    @reported
+    def execute(self, context):
+        s = _settings(context)
+        scene = context.scene
+        try:
+            objects = _named_objects(context, self.object_names)
+            if not objects:
+                raise choice.ChoiceError("no mesh selected: select the objects to convert (or give object_names)")
+            for name in ("exponent", "ambient"):
+                bad = contract.out_of_range(name, getattr(s, name))
+                if bad:
+                    raise choice.ChoiceError(bad)
+            backend, _ = PERTURBED_BRDF_OT_create_material._backend(scene, s)
+            engine_msg = PERTURBED_BRDF_OT_create_material._engine_check(scene, s) if backend == "osl" else ""
+            folder = baking.output_folder(s.output_dir)
+            lamps = PERTURBED_BRDF_OT_wire_lights._lamps(self, context, required=False)
+        except (choice.ChoiceError, baking.BakeInputError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        done, left, slots = {}, {}, 0
+        wm = context.window_manager
+        mats = []
+        for ob in objects:
+            if ob.type != "MESH" or not ob.data.uv_layers:
+                why = "not a mesh" if ob.type != "MESH" else "no UV map (the map and its tangents need one)"
+                self.report({"WARNING"}, f"object {ob.name!r}: left as it is: {why}")
+                continue
+            mats += [sl.material for sl in ob.material_slots if sl.material is not None and sl.material not in mats]
+        wm.progress_begin(0, max(1, len(mats)))
+        try:
+            for i, mat in enumerate(mats):
+                twin = convert.twin_of(mat)
+                if twin is None and material.RECORD not in mat:
+                    try:
+                        twin, lines = convert.convert(mat, s, folder, backend=backend, lamps=lamps, scene=scene)
+                    except (convert.Unconvertible, choice.ChoiceError, baking.BakeInputError,
+                            imageio.ImageError) as e:
+                        left[mat.name] = str(e)
+                        continue
+                    for line in lines:
+                        self.report({"WARNING"} if "texel" in line else {"INFO"}, f"{mat.name!r}: {line}")
+                if twin is not None:
+                    done[mat.name] = twin
+                wm.progress_update(i + 1)
+        finally:
+            wm.progress_end()
+        for ob in objects:
+            for sl in getattr(ob, "material_slots", ()):
+                if sl.material is not None and sl.material.name in done:
+                    sl.material = done[sl.material.name]
+                    slots += 1
+        for name, twin in done.items():
+            self.report({"INFO"}, f"converted {name!r} -> {twin.name!r}")
+        for name, why in left.items():
+            self.report({"WARNING"}, f"left {name!r} as it is: {why}")
+        if engine_msg and done:
+            PERTURBED_BRDF_OT_create_material._switch(scene)
+            self.report({"INFO"}, engine_msg)
+        if not lamps and done:
+            self.report({"WARNING"}, "no lamp in the scene: add lamps and run Wire Lights on the converted objects")
+        self.report({"INFO"}, f"Convert Materials: {len(done)} converted ({slots} slot(s)), {len(left)} left as they "
+                              f"are; Use Original switches back")
+        return {"FINISHED"} if done or not left else {"CANCELLED"}
+
+
+class PERTURBED_BRDF_OT_use_material(_SceneOperator, bpy.types.Operator):
+    """Switch every converted slot of the selected objects (all objects when none is selected) between the
+    artist's original material and its Perturbed BRDF twin"""
+
+    bl_idname = "perturbed_brdf.use_material"
+    bl_label = "Use Original / Perturbed"
+
+    which: EnumProperty(name="Use", items=[("original", "Original", "The artist's material"),
+                                           ("perturbed", "Perturbed", "The converted Perturbed BRDF twin")])
+
+    @reported
+    def execute(self, context):
+        objects = [o for o in getattr(context, "selected_objects", []) or []] or list(context.scene.objects)
+        n = convert.use(objects, self.which)
+        self.report({"INFO"}, f"{n} slot(s) now use the {self.which} material")
+        return {"FINISHED"}
 
 
 def _report_lighting(op, mat) -> None:
@@ -253,4 +367,4 @@ def _report_lighting(op, mat) -> None:
 
 
 CLASSES = (PERTURBED_BRDF_OT_bake_offset_map, PERTURBED_BRDF_OT_create_material,
-           PERTURBED_BRDF_OT_wire_lights)
+           PERTURBED_BRDF_OT_wire_lights, PERTURBED_BRDF_OT_convert_materials, PERTURBED_BRDF_OT_use_material)

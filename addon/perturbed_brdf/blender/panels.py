@@ -57,6 +57,12 @@ def draw_material(layout, s) -> None:
     col.prop(s, "switch_engine")
     layout.operator("perturbed_brdf.create_material", icon="MATERIAL")
     layout.operator("perturbed_brdf.wire_lights", icon="LIGHT_SUN")
+    layout.separator()
+    layout.label(text="Textured materials (Principled + Normal Map):")
+    layout.operator("perturbed_brdf.convert_materials", icon="NODE_MATERIAL")
+    row = layout.row(align=True)
+    row.operator("perturbed_brdf.use_material", text="Use Original").which = "original"
+    row.operator("perturbed_brdf.use_material", text="Use Perturbed").which = "perturbed"
 
 
 class _Base:
