@@ -331,20 +331,19 @@ def test_outputs_get_ordinary_file_permissions(tmp_path):
         assert (tmp_path / f).stat().st_mode & 0o777 == 0o666 & ~mask
 
 
-@given(st.floats(0.0, 8.0), st.floats(-0.9, 0.9), st.floats(-0.9, 0.9))
-def test_normal_strength_scales_the_tilt_as_blenders_normal_map_node(s, x, y):
-    # Blender: N_s = normalize(N + s (N' - N)); in tangent space N = (0, 0, 1)
-    z = np.sqrt(max(1e-6, 1.0 - x * x - y * y))
-    n = np.array([[x, y, z]], np.float32) / np.float32(np.linalg.norm([x, y, z]))
-    got = bake.apply_strength(n, s)[0].astype(np.float64)
-    N = np.array([0.0, 0.0, 1.0])
-    want = N + s * (n[0].astype(np.float64) - N)
-    length = np.linalg.norm(want)
-    if length < 1e-6:
-        return  # an exact cancellation (s (1 - z) = 1 with no tilt): any unit answer will do
-    assert np.allclose(got, want / length, atol=2e-6)
-    assert abs(np.linalg.norm(got) - 1.0) < 1e-5
-    if s == 0.0:
-        assert np.allclose(got, N)
+@given(st.floats(0.0, 8.0), st.floats(0.02, 0.98), st.floats(0.02, 0.98), st.floats(0.55, 1.0))
+def test_normal_strength_is_applied_as_blenders_normal_map_node_applies_it(s, r, g, b):
+    # Cycles' svm_node_normal_map, tangent space, written here in float64: c = 2 (rgb - 0.5);
+    # c.xy *= strength; c.z = mix(1, c.z, saturate(strength)); N = normalize(c)
+    c = 2.0 * (np.array([r, g, b]) - 0.5)
+    c[:2] *= s
+    c[2] = 1.0 + min(max(s, 0.0), 1.0) * (c[2] - 1.0)
+    if np.linalg.norm(c) < 1e-3:
+        return
+    got, bad = bake.decode_normals(np.array([[r, g, b]], np.float32), strength=s)
+    assert np.allclose(got[0], c / np.linalg.norm(c), atol=3e-5)
+    plain, _ = bake.decode_normals(np.array([[r, g, b]], np.float32))
     if s == 1.0:
-        assert np.array_equal(bake.apply_strength(n, s), n)
+        assert np.array_equal(got, plain)
+    if s == 0.0:
+        assert np.allclose(got[0], [0.0, 0.0, 1.0])

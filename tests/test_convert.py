@@ -103,3 +103,14 @@ def test_the_pbr_mapping_at_its_limits():
     assert np.allclose(pbr.diffuse_colour(base, 1.0), 0.0) and np.allclose(pbr.diffuse_colour(base, 0.0), base)
     # normalization: the specular colour grows as (n + 8) / 8
     assert np.allclose(pbr.specular_colour(base, 0.0, 1.5, 0.5, np.ones(3), 992.0), 0.04 * 125)
+
+
+@pytest.mark.parametrize("strength,backend", [(0.5, "osl"), (2.0, "nodes")])
+def test_the_normal_map_nodes_strength_is_honoured(tmp_path, strength, backend):
+    # the offset map (and the classic image, rewritten) carry the node's strength as Blender
+    # applies it; before, the converted material had strength 1 whatever the node said
+    r = call_in_blender("convert_cases.khronos_diffuse", MODELS[0], backend, str(tmp_path), (1.0, 1.0, 1.0),
+                        False, strength)
+    c = r["cmp"]
+    assert r["record"]["normal_strength"] == strength
+    assert c["lit"] > 3000 and c["p99_rel"] < 0.01 and c["over_1pct"] <= 0.005 * c["lit"], c

@@ -116,10 +116,13 @@ def diffuse_only(twin: bpy.types.Material) -> None:
         sock.default_value = (0.0, 0.0, 0.0, 1.0)
 
 
-def khronos_diffuse(model: str, backend: str, out: str, scale=(1.0, 1.0, 1.0), shadows: bool = False) -> dict:
-    """Convert (classic, ``backend``), then ours diffuse-only against ``native_diffuse``."""
+def khronos_diffuse(model: str, backend: str, out: str, scale=(1.0, 1.0, 1.0), shadows: bool = False,
+                    strength: float = 1.0) -> dict:
+    """Convert (classic, ``backend``), then ours diffuse-only against ``native_diffuse``; the
+    model's Normal Map node set to ``strength`` first."""
     scene, ob, s = khronos(model, out, scale, shadows)
     original = ob.material_slots[0].material
+    next(n for n in original.node_tree.nodes if n.bl_idname == "ShaderNodeNormalMap").inputs["Strength"].default_value = strength
     ref = native_diffuse(original)
     s.backend = backend
     bpy.context.view_layer.objects.active = ob

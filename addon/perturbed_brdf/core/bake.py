@@ -175,27 +175,16 @@ def _normals_from_height(h, strength, filter, edges, halo):
     return n
 
 
-def apply_strength(n: np.ndarray, strength: float) -> np.ndarray:
-    """Unit normals at a Normal Map node's ``strength``, as Blender applies it: the mapped
-    normal's offset from the surface normal scaled, ``normalize(N + s (N' - N))``; in tangent
-    space ``normalize(s x, s y, 1 + s (z - 1))``. 1 changes nothing, 0 is flat."""
-    if strength == 1.0:
-        return n
-    s = np.float32(strength)
-    m = np.stack([s * n[..., 0], s * n[..., 1], 1.0 + s * (n[..., 2] - 1.0)], axis=-1)
-    length = np.linalg.norm(m, axis=-1, keepdims=True)
-    flat = np.array([0.0, 0.0, 1.0], np.float32)
-    return np.where(length > 1e-12, m / np.where(length > 1e-12, length, 1.0), flat).astype(np.float32)
-
-
 def decode_normals(rgb: np.ndarray, convention: str = "opengl",
                    encoding: str = "rgb", flip_x: bool = False,
-                   lengths: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   lengths: list | None = None, strength: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals and a mask of texels that cannot be normals (made flat) from map values.
 
     ``rgb``: ``x, y = 2 v - 1``; ``zzero``: blue holds z in [0, 1]; ``xy``: z is derived.
     ``flip_x`` negates x; ``convention="directx"`` negates y. ``lengths``, when given, gets
     the texels' lengths before normalization appended (for the plausibility warnings).
+    ``strength``: a Normal Map node's, as Blender's applies it to the decoded vector before
+    normalizing: ``x, y`` times s, ``z`` mixed towards 1 by ``1 - clamp(s, 0, 1)``.
     """
     v = np.asarray(rgb, dtype=np.float32)
     x = 2.0 * v[..., 0] - 1.0
@@ -216,6 +205,11 @@ def decode_normals(rgb: np.ndarray, convention: str = "opengl",
         if lengths is not None:
             lengths.append(length)
         bad = ~np.isfinite(length) | (length < 1e-6) | ~(z > 0)  # xy outside the disc: z = 0
+        if strength != 1.0:
+            s = np.float32(strength)
+            n = np.stack([s * x, s * y, 1.0 + np.float32(min(max(strength, 0.0), 1.0)) * (z - 1.0)], axis=-1)
+            length = np.linalg.norm(n, axis=-1)
+            bad |= ~(length >= 1e-6)
         n = np.where(bad[..., None], np.array([0.0, 0.0, 1.0], np.float32),
                      n / np.where(bad, 1.0, length)[..., None])
     return n.astype(np.float32), bad
@@ -432,10 +426,10 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
                     if rgb.shape[-1] == 2:
                         rgb = np.concatenate([rgb, np.zeros_like(rgb[..., :1])], -1)
                     lengths: list = []
-                    n, bad = decode_normals(rgb, _convention(opts), opts.normal_encoding, opts.flip_x, lengths)
+                    n, bad = decode_normals(rgb, _convention(opts), opts.normal_encoding, opts.flip_x, lengths,
+                                            opts.normal_strength)
                     result.invalid_texels += int(bad.sum())
                     stats.normals(rgb, lengths[0], bad)
-                    n = apply_strength(n, opts.normal_strength)
                 enc = encode_layout(n, opts.layout)
                 stats.encoded(n, enc)
                 w.write_rows(enc)
