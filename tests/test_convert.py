@@ -114,3 +114,48 @@ def test_the_normal_map_nodes_strength_is_honoured(tmp_path, strength, backend):
     c = r["cmp"]
     assert r["record"]["normal_strength"] == strength
     assert c["lit"] > 3000 and c["p99_rel"] < 0.01 and c["over_1pct"] <= 0.005 * c["lit"], c
+
+
+def _cli(*args, cwd=None):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "convert", *map(str, args)],
+                          capture_output=True, text=True, timeout=600, cwd=cwd)
+
+
+def test_the_convert_command_plans_converts_and_never_replaces_what_is_not_ours(tmp_path):
+    from conftest import ROOT
+    glb = ROOT / "tests" / "data" / "gltf" / "NormalTangentMirrorTest.glb"
+    out = tmp_path / "mirror.blend"
+    p = _cli(glb, "-o", out, "--backend", "nodes")
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
+    said = [x for x in p.stdout.splitlines() if x.startswith(("converted ", "left "))]
+    assert said == ["converted 'Material' -> 'Material (Perturbed BRDF)'"], p.stdout[-2000:]
+    assert "[1/1] NormalTangentTest_low" in p.stdout  # the progress line
+    maps = sorted(x.name for x in tmp_path.iterdir())
+    assert maps == ["Image_1_offset_cos_sin_tilt.exr", "mirror.blend"], maps  # no temporary left
+    before = out.read_bytes()
+    # again: refused (an earlier output), and with --force replaced
+    p = _cli(glb, "-o", out)
+    assert p.returncode == 2 and "use --force" in p.stderr and out.read_bytes() == before
+    assert _cli(glb, "-o", out, "--force").returncode == 0
+    # the output is never the input, and a file that is not ours is never replaced
+    p = _cli(out, "-o", out)
+    assert p.returncode == 2 and "is the input" in p.stderr
+    other = tmp_path / "other.blend"
+    other.write_bytes(b"not ours")
+    p = _cli(out, "-o", other)
+    assert p.returncode == 2 and "not written by perturbed-brdf" in p.stderr and other.read_bytes() == b"not ours"
+    folder = tmp_path / "two"
+    folder.mkdir()
+    (folder / "Image_1_offset_cos_sin_tilt.exr").write_bytes(b"a user's file")
+    p = _cli(glb, "-o", folder / "x.blend")
+    assert p.returncode == 2 and "not a map baked by perturbed_brdf" in p.stderr
+    assert not (folder / "x.blend").exists()
+    # the converted file holds both materials, the twin in the slot
+    r = run_bpy(f"""
+        bpy.ops.wm.open_mainfile(filepath={str(out)!r})
+        ob = bpy.data.objects["NormalTangentTest_low"]
+        print("RESULT", sorted(bpy.data.materials.keys()), ob.material_slots[0].material.name)
+    """)
+    assert "RESULT ['Material', 'Material (Perturbed BRDF)'] Material (Perturbed BRDF)" in r

@@ -64,7 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=bake_job.run)
 
     from .jobs import bench_osl, build_extension, compare, verify_nodes, verify_osl
+    from .jobs import convert as convert_job
     for name, job, help_ in (
+            ("convert", convert_job, "convert a scene file's textured materials to Perturbed BRDF (.blend, .glb, .gltf)"),
             ("verify-osl", verify_osl, "render test patterns with Cycles OSL; compare with the core per pixel"),
             ("verify-nodes", verify_nodes, "render the node-group material (SVM) and compare with the OSL shader"),
             ("bench-osl", bench_osl, "time every method x sine inside Cycles OSL, as ratios to classic"),

@@ -1,0 +1,174 @@
+"""``perturbed-brdf convert``: Convert Materials on a scene file, headless (.blend, .glb, .gltf).
+
+Opens the file (a glTF through Blender's bundled importer), runs the add-on's own Convert
+Materials operator on every mesh object or the ones named, and saves the result to OUT (.blend)
+with the maps baked beside it and packed. The run is planned first: OUT never replaces the
+input, and a map or OUT that exists is replaced only when it is an earlier output of ours and
+``--force`` is given; anything else refuses the run (exit 2) before any work. One line per
+material converted or left as it is (with the reason); a progress line per object.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from ..core.imageio import FORMATS, ImageError
+
+EPILOG = """examples:
+  perturbed-brdf convert scene.blend -o scene_pb.blend
+  perturbed-brdf convert asset.glb -o asset_pb.blend --objects Helmet --backend nodes
+  perturbed-brdf convert scene.blend -o scene_pb.blend --force      (replace our earlier output)
+The original materials stay in OUT (Use Original in the add-on's panel switches back)."""
+
+SCENE_SUFFIXES = (".blend", ".glb", ".gltf")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", metavar="IN", help="the scene file: .blend, .glb or .gltf")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="the converted .blend (maps beside it)")
+    p.add_argument("--objects", nargs="+", metavar="NAME", help="only these objects (default: every mesh)")
+    p.add_argument("--lights", nargs="+", metavar="NAME", help="wire these lamps (default: every lamp)")
+    p.add_argument("--method", default="exact", help="the material's method (default exact)")
+    p.add_argument("--backend", choices=("auto", "osl", "nodes"), default="auto",
+                   help="auto: nodes for EEVEE and GPU scenes, OSL for Cycles on the CPU (default)")
+    p.add_argument("--layout", default="cos_sin_tilt", help="the offset map's layout (default cos_sin_tilt)")
+    p.add_argument("--format", choices=tuple(FORMATS), default="exr", help="the maps' storage (default exr)")
+    p.add_argument("--force", action="store_true", help="replace our own earlier outputs (never the input)")
+
+
+def _refuse(msg: str) -> int:
+    print(f"perturbed-brdf convert: {msg}", file=sys.stderr)
+    return 2
+
+
+def _open(path: Path) -> None:
+    import bpy
+    if path.suffix.lower() == ".blend":
+        bpy.ops.wm.open_mainfile(filepath=str(path))
+        return
+    import addon_utils
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    addon_utils.enable("io_scene_gltf2", default_set=True)
+    if bpy.ops.import_scene.gltf(filepath=str(path)) != {"FINISHED"}:
+        raise ImageError(f"{path}: the glTF importer could not read it")
+
+
+def _ours_blend(path: Path) -> bool:
+    """Whether ``path`` is a .blend this command wrote (it holds a converted material)."""
+    import bpy
+    try:
+        with bpy.data.libraries.load(str(path)) as (src, _):
+            names = list(src.materials)
+    except OSError:  # not a .blend at all
+        return False
+    return any(n.endswith(convert_suffix()) for n in names)
+
+
+def convert_suffix() -> str:
+    from ..blender.convert import SUFFIX
+    return SUFFIX
+
+
+def run(args: argparse.Namespace) -> int:
+    """Plan, convert and save (see the module's docstring); 0 when every convertible material
+    was converted, 1 when one failed, 2 when the run was refused."""
+    src, out = Path(args.input), Path(args.output)
+    if src.suffix.lower() not in SCENE_SUFFIXES:
+        return _refuse(f"{src}: not a scene file ({', '.join(SCENE_SUFFIXES)})")
+    if not src.is_file():
+        return _refuse(f"{src}: not found")
+    if out.suffix.lower() != ".blend":
+        return _refuse(f"{out}: the output must be a .blend")
+    if out.exists() and os.path.realpath(out) == os.path.realpath(src):
+        return _refuse(f"{out}: is the input; refusing to overwrite it")
+    if not out.parent.is_dir():
+        return _refuse(f"{out.parent}: no such folder")
+    from ..blender import runtime  # noqa: F401 - bpy's paths first
+    import bpy
+
+    import perturbed_brdf
+    from ..blender import baking, convert
+    from ..core import bake
+    if out.exists():
+        if not _ours_blend(out):
+            return _refuse(f"{out}: exists and was not written by perturbed-brdf convert; refusing to replace it")
+        if not args.force:
+            return _refuse(f"{out}: exists (an earlier conversion); use --force to replace it")
+    t0 = time.monotonic()
+    try:
+        _open(src)
+    except RuntimeError as e:
+        return _refuse(f"{src}: cannot open it: {str(e).strip().splitlines()[-1]}")
+    perturbed_brdf.register()
+    scene = bpy.context.scene
+    obs = [o for o in scene.objects if o.type == "MESH"]
+    if args.objects:
+        missing = [n for n in args.objects if n not in scene.objects]
+        if missing:
+            return _refuse(f"no object named {', '.join(repr(n) for n in missing)} in {src.name}")
+        obs = [scene.objects[n] for n in args.objects]
+    s = scene.perturbed_brdf
+    try:
+        s.method, s.layout, s.format = args.method, args.layout, args.format
+        s.backend = "AUTO" if args.backend == "auto" else args.backend
+    except TypeError as e:
+        return _refuse(str(e))
+    s.output_dir, s.pack_map = str(out.parent), True
+
+    # the plan: every map this run writes, checked before any work
+    mats = []
+    for o in obs:
+        mats += [sl.material for sl in o.material_slots if sl.material is not None and sl.material not in mats]
+    plans, left = {}, {}
+    for m in mats:
+        try:
+            plans[m.name] = convert.analyse(m)
+        except convert.Unconvertible as e:
+            left[m.name] = str(e)
+    opts = baking.options_from_settings(s, source="normal")
+    seen: dict[str, str] = {}
+    for name, plan in plans.items():
+        stem = bpy.path.clean_name(Path(plan.image.name).stem)
+        for target in (p for p in baking.output_paths(stem, opts, out.parent, True) if p is not None):
+            if str(target) in seen and seen[str(target)] != plan.image.name:
+                return _refuse(f"{target}: two normal images would be baked to it; refusing the run")
+            seen[str(target)] = plan.image.name
+            if target.exists():
+                if target.resolve() == src.resolve():
+                    return _refuse(f"{target}: is the input; refusing to overwrite it")
+                if not _is_our_map(target, bake):
+                    return _refuse(f"{target}: exists and is not a map baked by perturbed_brdf; refusing to replace it")
+                if not args.force:
+                    return _refuse(f"{target}: exists (an earlier bake); use --force to replace it")
+
+    lights = ",".join(args.lights) if args.lights else ""
+    for i, o in enumerate(obs, 1):
+        print(f"[{i}/{len(obs)}] {o.name} ({time.monotonic() - t0:.0f} s)", flush=True)
+        with bpy.context.temp_override(selected_objects=[o], active_object=o):
+            bpy.ops.perturbed_brdf.convert_materials(object_names=o.name, lights=lights)
+    done = 0
+    for m in mats:
+        twin = convert.twin_of(m)
+        if twin is not None:
+            done += 1
+            print(f"converted {m.name!r} -> {twin.name!r}")
+        else:
+            print(f"left {m.name!r} as it is: {left.get(m.name, 'its conversion failed (see the lines above)')}")
+    from ..core.io_atomic import atomic_path
+    bpy.context.preferences.filepaths.save_version = 0  # no .blend1 of the temporary file
+    with atomic_path(out) as tmp:
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=True)
+    print(f"{done} material(s) converted, {len(mats) - done} left; saved {out} ({time.monotonic() - t0:.0f} s)")
+    return 0 if done or not plans else 1
+
+
+def _is_our_map(path: Path, bake) -> bool:
+    from ..core.imageio import Reader, native_stderr_silenced
+    try:
+        with native_stderr_silenced(), Reader(path) as r:
+            return r.info.meta.get("perturbed_brdf") is not None
+    except ImageError:
+        return False
