@@ -325,7 +325,7 @@ print(json.dumps({{"install": list(r), "enabled": name in bpy.context.preference
     r = json.loads(p.stdout.strip().splitlines()[-1])
     assert r["install"] == ["FINISHED"] and r["enabled"] and r["ok"]
     assert r["file"].startswith(str(user)) and r["osl"].startswith(str(user))
-    assert r["sockets"] == 27  # the shader compiled from the installed copy (its 27 inputs)
+    assert r["sockets"] == 30  # the shader compiled from the installed copy (its 30 inputs)
     assert r["imported"] == sum(n.endswith(".py") for n in names) > 15
 
 

@@ -221,3 +221,39 @@ def test_unknown_method():
     with pytest.raises(ValueError, match="unknown method"):
         brdf.shade("bump", normal=[0, 0, 1], tangent=[1, 0, 0], light=[0, 0, 1], view=[0, 0, 1],
                    texels=brdf.texels_from_normal([0, 0, 1]), exponent=1)
+
+
+@given(st.lists(st.floats(-1.0, 1.0), min_size=9, max_size=9), st.floats(0.0, 6.283), st.floats(0.0, 1.2),
+       st.sampled_from([1.0, -1.0]), st.floats(-0.7, 0.7), st.floats(-0.7, 0.7))
+def test_object_frame_gives_blenders_normal_map_node_on_an_unevenly_scaled_object(m, a, b, sign, x, y):
+    # Cycles' tangent-space Normal Map node, written here in float64: the map applied in object
+    # space, N' = normalize(M^-T (x To + y Bo + z No)); what the shader sees in the world is
+    # N = normalize(M^-T No) and the Tangent node's T = M^-T To made orthogonal to N
+    M = np.eye(3) * 1.5 + 0.5 * np.array(m).reshape(3, 3)
+    if np.linalg.det(M) < 0.2 or np.linalg.cond(M) > 30:
+        return
+    No = np.array([np.sin(b) * np.cos(a), np.sin(b) * np.sin(a), np.cos(b)])
+    To = np.cross(No, [0.3, 0.9, 0.1])
+    To /= np.linalg.norm(To)
+    Bo = sign * np.cross(No, To)
+    Mit = np.linalg.inv(M).T
+    z = np.sqrt(1.0 - x * x - y * y)
+    want = Mit @ (x * To + y * Bo + z * No)
+    want /= np.linalg.norm(want)
+    N = Mit @ No
+    N /= np.linalg.norm(N)
+    T = Mit @ To
+    T -= (T @ N) * N
+    T /= np.linalg.norm(T)
+    Tp, Bp = brdf.object_frame(N, T, sign, M, np.float64)
+    got = x * Tp + y * Bp + z * N
+    assert np.allclose(got / np.linalg.norm(got), want, atol=1e-9)
+    # and the shader's classic and exact methods agree with it through shade(matrix=...)
+    texels = brdf.texels_from_normal(np.array([[x, y, z]]), np.float64)
+    L = np.array([[0.3, -0.2, 0.93]]) / np.linalg.norm([0.3, -0.2, 0.93])
+    args = dict(normal=N[None], tangent=T[None], light=L, view=N[None], texels=texels, exponent=20.0,
+                bitangent_sign=sign, matrix=M, dtype=np.float64)
+    classic = brdf.shade("classic", **args)
+    exact = brdf.shade("exact", sine_dg="map", **args)
+    assert np.allclose(classic.cos_q, want @ L[0], atol=1e-9)
+    assert np.allclose(exact.cos_q, classic.cos_q, atol=1e-9) and np.allclose(exact.cos_g, classic.cos_g, atol=1e-9)

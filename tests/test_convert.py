@@ -159,3 +159,26 @@ def test_the_convert_command_plans_converts_and_never_replaces_what_is_not_ours(
         print("RESULT", sorted(bpy.data.materials.keys()), ob.material_slots[0].material.name)
     """)
     assert "RESULT ['Material', 'Material (Perturbed BRDF)'] Material (Perturbed BRDF)" in r
+
+
+@pytest.mark.parametrize("backend", ["osl", "nodes"])
+@pytest.mark.parametrize("model,scale", [(MODELS[0], (2.0, 1.0, 1.0)), (MODELS[1], (1.0, 2.5, 0.6))])
+def test_an_unevenly_scaled_object_matches_blenders_normal_map_node(tmp_path, model, scale, backend):
+    # issue 20: Blender's Normal Map node applies the map in object space; the material worked
+    # in a world frame, p99 50 % off on the model scaled (2, 1, 1); now the frame is measured
+    # with Blender's own node (ObjectScale), for the classic and the exact method (whose offset
+    # map is interpolated unlike the normal map it came from: 1.1 % p99 at (1, 2.5, 0.6))
+    for method, bar in (("classic", 0.01), ("exact", 0.02)):
+        r = call_in_blender("convert_cases.khronos_diffuse", model, backend, str(tmp_path / method), scale,
+                            False, 1.0, method)
+        c = r["cmp"]
+        assert r["object_scale"] is True
+        assert c["lit"] > 1500 and c["p99_rel"] < bar and c["over_1pct"] <= bar * c["lit"], (method, c)
+
+
+def test_shadows_on_a_low_poly_model_match_cycles_on_osl(tmp_path):
+    # the node backend's "terminator" error on real meshes was its missing shadows (the test
+    # above shows it); the OSL backend traces them and matches Cycles' own
+    r = call_in_blender("convert_cases.khronos_diffuse", MODELS[0], "osl", str(tmp_path), (1.0, 1.0, 1.0), True)
+    c = r["cmp"]
+    assert c["p99_rel"] < 0.01 and c["over_1pct"] <= 0.005 * c["lit"], c

@@ -39,20 +39,7 @@ def fresh(out: str):
     """An empty scene with the bumps height map baked (packed), Cycles CPU, 1 exact sample."""
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
-    scene.render.engine = "CYCLES"
-    c = scene.cycles
-    c.device, c.samples, c.use_denoising, c.use_adaptive_sampling = "CPU", 1, False, False
-    c.pixel_filter_type, c.filter_width, c.max_bounces = "BOX", 0.01, 0
-    scene.render.resolution_x = scene.render.resolution_y = N
-    scene.render.resolution_percentage = 100
-    scene.view_settings.view_transform = "Standard"
-    scene.render.image_settings.file_format = "OPEN_EXR"
-    scene.render.image_settings.color_depth = "32"
-    world = bpy.data.worlds.new("Black")
-    if world.node_tree is None and hasattr(world, "use_nodes"):
-        world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0, 0, 0, 1)
-    scene.world = world
+    exact_cycles(scene, N)
     y, x = (np.mgrid[0:N, 0:N] + 0.5) / N
     h = 0.5 + 0.35 * np.sin(2 * np.pi * 3 * x) * np.sin(2 * np.pi * 2 * y)
     img = bpy.data.images.new("bumps", N, N, float_buffer=True)
@@ -67,6 +54,25 @@ def fresh(out: str):
     s.method, s.diffuse_color, s.specular_color, s.ambient = "classic", KD, (0.0, 0.0, 0.0), 0.0
     s.world_ambient = False
     return scene, s
+
+
+def exact_cycles(scene, size: int) -> None:
+    """Cycles on the CPU, one exact sample at the pixel centre, no bounces, ``size`` px square,
+    linear float output, a black world."""
+    scene.render.engine = "CYCLES"
+    c = scene.cycles
+    c.device, c.samples, c.use_denoising, c.use_adaptive_sampling = "CPU", 1, False, False
+    c.pixel_filter_type, c.filter_width, c.max_bounces = "BOX", 0.01, 0
+    scene.render.resolution_x = scene.render.resolution_y = size
+    scene.render.resolution_percentage = 100
+    scene.view_settings.view_transform = "Standard"
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    world = bpy.data.worlds.new("Black")
+    if world.node_tree is None and hasattr(world, "use_nodes"):
+        world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0, 0, 0, 1)
+    scene.world = world
 
 
 def camera(scene, location, rotation_deg, scale: float) -> None:

@@ -19,27 +19,10 @@ import numpy as np
 import perturbed_brdf
 from perturbed_brdf.blender import convert, material
 
-from .artist_scene import compare, lamp, native_sum, render
+from .artist_scene import compare, exact_cycles, lamp, native_sum, render
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "gltf"
 N = 128
-
-
-def _cycles(scene) -> None:
-    scene.render.engine = "CYCLES"
-    c = scene.cycles
-    c.device, c.samples, c.use_denoising, c.use_adaptive_sampling = "CPU", 1, False, False
-    c.pixel_filter_type, c.filter_width, c.max_bounces = "BOX", 0.01, 0
-    scene.render.resolution_x = scene.render.resolution_y = N
-    scene.render.resolution_percentage = 100
-    scene.view_settings.view_transform = "Standard"
-    scene.render.image_settings.file_format = "OPEN_EXR"
-    scene.render.image_settings.color_depth = "32"
-    world = bpy.data.worlds.new("Black")
-    if world.node_tree is None and hasattr(world, "use_nodes"):
-        world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0, 0, 0, 1)
-    scene.world = world
 
 
 def _toward(ob, direction) -> None:
@@ -56,7 +39,7 @@ def khronos(model: str, out: str, scale=(1.0, 1.0, 1.0), shadows: bool = False):
     addon_utils.enable("io_scene_gltf2", default_set=True)
     bpy.ops.import_scene.gltf(filepath=str(DATA / f"{model}.glb"))
     scene = bpy.context.scene
-    _cycles(scene)
+    exact_cycles(scene, N)
     ob = next(o for o in scene.objects if o.type == "MESH")
     ob.scale = scale
     cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
@@ -117,10 +100,11 @@ def diffuse_only(twin: bpy.types.Material) -> None:
 
 
 def khronos_diffuse(model: str, backend: str, out: str, scale=(1.0, 1.0, 1.0), shadows: bool = False,
-                    strength: float = 1.0) -> dict:
-    """Convert (classic, ``backend``), then ours diffuse-only against ``native_diffuse``; the
-    model's Normal Map node set to ``strength`` first."""
+                    strength: float = 1.0, method: str = "classic") -> dict:
+    """Convert (``method``, ``backend``), then ours diffuse-only against ``native_diffuse``;
+    the model's Normal Map node set to ``strength`` first."""
     scene, ob, s = khronos(model, out, scale, shadows)
+    s.method = method
     original = ob.material_slots[0].material
     next(n for n in original.node_tree.nodes if n.bl_idname == "ShaderNodeNormalMap").inputs["Strength"].default_value = strength
     ref = native_diffuse(original)
@@ -138,7 +122,7 @@ def khronos_diffuse(model: str, backend: str, out: str, scale=(1.0, 1.0, 1.0), s
     where = want.max(-1) > 0.0
     rec = json.loads(twin[material.RECORD])
     return {"r": list(r), "twin": twin.name, "original": original.name, "cmp": compare(got, want, where),
-            "record": rec[convert.CONVERTED], "lamps": rec.get("lamps")}
+            "record": rec[convert.CONVERTED], "lamps": rec.get("lamps"), "object_scale": rec.get("object_scale")}
 
 
 # ------------------------------------------------------------------ textures that vary
@@ -162,7 +146,7 @@ def checker_plane(out: str, which: str, mode: str) -> dict:
     perturbed_brdf.register()
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
-    _cycles(scene)
+    exact_cycles(scene, N)
     bpy.ops.mesh.primitive_plane_add(size=2.0)
     ob = bpy.context.active_object
     cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))

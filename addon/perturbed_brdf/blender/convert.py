@@ -137,6 +137,11 @@ def _value(src: node_nav.Source):
 
 # ------------------------------------------------------------------ conversion
 
+def users_of(mat: bpy.types.Material) -> list:
+    """The objects whose slots hold ``mat``."""
+    return [o for o in bpy.data.objects if any(sl.material == mat for sl in getattr(o, "material_slots", ()))]
+
+
 def twin_of(mat: bpy.types.Material):
     """The Perturbed BRDF twin converted from ``mat`` earlier (None when there is none)."""
     return next((m for m in bpy.data.materials if material.original_of(m) == mat and CONVERTED
@@ -144,7 +149,7 @@ def twin_of(mat: bpy.types.Material):
 
 
 def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, lamps: list, scene,
-            progress=None) -> tuple[bpy.types.Material, list[str]]:
+            progress=None, object_scale: bool | None = None) -> tuple[bpy.types.Material, list[str]]:
     """The twin of ``mat`` (see the module's docstring) and lines on what it did; raises
     ``Unconvertible`` (nothing changed) or ``baking.BakeInputError`` / ``ImageError``."""
     plan = analyse(mat)
@@ -198,7 +203,8 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     sockets = material.settings_to_sockets(
         settings.method, sine_g, sine_dg, layout=layout or "cos_sin_tilt",
         radiometry=getattr(settings, "radiometry", contract.DEFAULTS["Radiometry"]),
-        Ambient=float(settings.ambient), LightVector=(0.3, -0.4, 0.866), **consts)
+        Ambient=float(settings.ambient), LightVector=(0.3, -0.4, 0.866),
+        ObjectScale=int(material.uneven_scale(users_of(mat)) if object_scale is None else object_scale), **consts)
     kw = {"normal_image": normal} if classic else {"offset_image": offset}
     _, node = material.shader_material(twin.name, backend=backend, uv_map=plan.uv_map, sockets=sockets,
                                        links=links, into=twin, **kw)
@@ -213,6 +219,7 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     extras = _surface_chain(tree, node, out, v)
 
     record = dict(why, backend=backend, uv_map=plan.uv_map, ambient=float(settings.ambient),
+                  object_scale=bool(sockets["ObjectScale"]),
                   radiometry=getattr(settings, "radiometry", contract.DEFAULTS["Radiometry"]),
                   bump_correction=runtime.bump_correction())
     record[CONVERTED] = {"from": mat.name, "normal_image": plan.image.name, "normal_strength": plan.strength,

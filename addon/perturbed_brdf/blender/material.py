@@ -33,6 +33,19 @@ def settings_to_sockets(method: str = "exact", sine_g: str = "exact", sine_dg: s
     return out
 
 
+def uneven_scale(objects) -> bool:
+    """Whether any of ``objects`` is scaled unevenly (its world matrix is no rotation times one
+    scale): then Blender's Normal Map node's object-space frame differs from a world one, and
+    the material needs the shader's ObjectScale."""
+    for ob in objects:
+        m = ob.matrix_world.to_3x3()
+        g = m.transposed() @ m  # s^2 I for a rotation times a uniform scale
+        tr = (g[0][0] + g[1][1] + g[2][2]) / 3.0
+        if any(abs(g[i][j] - (tr if i == j else 0.0)) > 1e-5 * tr for i in range(3) for j in range(3)):
+            return True
+    return False
+
+
 def image_node(tree, image: bpy.types.Image, label: str, closest: bool = False):
     n = tree.nodes.new("ShaderNodeTexImage")
     n.image = image
@@ -110,6 +123,18 @@ def shader_material(name: str, *, backend: str = "osl", offset_image=None, norma
         tree.links.new(coords.outputs["UV"], node.inputs["UV"])
     if "Tangent" in has:
         tree.links.new(tangent.outputs["Tangent"], node.inputs["Tangent"])
+    if backend == "osl" and (sockets or {}).get("ObjectScale"):
+        # an unevenly scaled object: the frame Blender's Normal Map node applies the map in
+        from .node_expr import E
+        from .node_group import object_scale_frame
+        e = E(tree)
+        t_frame, b_frame, n_frame = object_scale_frame(e, uv_map)
+        for n in tree.nodes:
+            if n.bl_idname in ("ShaderNodeNormalMap", "ShaderNodeVectorMath", "ShaderNodeMath"):
+                n.location = (n.location[0] - 1400, n.location[1] - 700)
+        tree.links.new(t_frame, node.inputs["Tangent"])
+        tree.links.new(b_frame, node.inputs["Bitangent"])
+        tree.links.new(n_frame, node.inputs["FrameNormal"])
     for img, sock, alpha, y in ((offset_image, "OffsetMap", "OffsetMapAlpha", 200),
                                 (normal_image, "NormalMap", None, -100)):
         if img is None or sock not in has | ({"NormalMap"} if "Normal" in has else set()):
@@ -171,7 +196,8 @@ def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | 
         radiometry=radiometry,
         Exponent=float(settings.exponent), Ambient=float(settings.ambient),
         DiffuseColor=tuple(settings.diffuse_color), SpecularColor=tuple(settings.specular_color),
-        LightVector=(0.3, -0.4, 0.866))
+        LightVector=(0.3, -0.4, 0.866), ObjectScale=int(uneven_scale([obj])))
+    record["object_scale"] = bool(sockets["ObjectScale"])
     kw = {"normal_image": settings.normal_image} if classic else {"offset_image": settings.map_image}
     mat, node = shader_material(name or f"Perturbed BRDF {obj.name}", backend=backend, uv_map=uv_map,
                                 sockets=sockets, **kw)

@@ -56,7 +56,8 @@ INPUTS = (
     ("Radiometry", "NodeSocketInt", _default("Radiometry")),
     ("BumpCorrection", "NodeSocketInt", _default("BumpCorrection")), ("LightAxis", "NodeSocketVector", (0.0, 0.0, -1.0)),
     ("SpotSize", "NodeSocketFloat", 0.785398), ("SpotBlend", "NodeSocketFloat", 0.15),
-    ("Shadows", "NodeSocketInt", 0),
+    ("Shadows", "NodeSocketInt", 0), ("ObjectScale", "NodeSocketInt", 0),
+    ("Bitangent", "NodeSocketVector", (0.0, 0.0, 0.0)), ("FrameNormal", "NodeSocketVector", (0.0, 0.0, 1.0)),
     ("LightColor", "NodeSocketColor", (1.0, 1.0, 1.0, 1.0)), ("Strength", "NodeSocketFloat", 1.0),
     ("DiffuseColor", "NodeSocketColor", (0.8, 0.8, 0.8, 1.0)), ("SpecularColor", "NodeSocketColor", (1.0, 1.0, 1.0, 1.0)),
     ("Exponent", "NodeSocketFloat", 50.0), ("Ambient", "NodeSocketFloat", 0.0),
@@ -66,7 +67,7 @@ OUTPUTS = (("Emission", "NodeSocketShader"), ("Radiance", "NodeSocketColor"), ("
            ("ShadingNormal", "NodeSocketVector"))
 #: Inputs that choose; a specialized group has none of them (its choice is built in).
 SELECTOR_INPUTS = ("Method", "SineG", "SineDg", "Layout", "PerturbDiffuse", "LightType", "Radiometry",
-                   "BumpCorrection")
+                   "BumpCorrection", "ObjectScale")
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,8 @@ class Spec:
     normal_node: bool = False
     radiometry: str = contract.DEFAULTS["Radiometry"]
     bump_correction: str = contract.DEFAULTS["BumpCorrection"]
+    #: the object is scaled unevenly: the tangent frame as Blender's Normal Map node builds it
+    object_scale: bool = False
 
     def __post_init__(self):
         for sock, v in (("Method", self.method), ("SineG", self.sine_g), ("SineDg", self.sine_dg),
@@ -102,14 +105,15 @@ class Spec:
                    name["LightType"](values.get("LightType", _default("LightType"))),
                    bool(values.get("PerturbDiffuse", 1)),
                    radiometry=name["Radiometry"](values.get("Radiometry", _default("Radiometry"))),
-                   bump_correction=name["BumpCorrection"](values.get("BumpCorrection", _default("BumpCorrection"))))
+                   bump_correction=name["BumpCorrection"](values.get("BumpCorrection", _default("BumpCorrection"))),
+                   object_scale=bool(values.get("ObjectScale", 0)))
 
     def canonical(self) -> "Spec":
         """The same tree under one name: choices the method does not use are reset."""
         s = self
         if s.method == "classic":
             s = Spec("classic", "exact", "exact", contract.DEFAULTS["Layout"], s.light_type, True,
-                     s.normal_node, s.radiometry, s.bump_correction)
+                     s.normal_node, s.radiometry, s.bump_correction, s.object_scale and not s.normal_node)
         if s.radiometry == "paper":  # the paper's lamp has no bump correction
             s = replace(s, bump_correction=contract.DEFAULTS["BumpCorrection"])
         if s.method == "classic":
@@ -124,7 +128,8 @@ class Spec:
     def uses(self, name: str) -> bool:
         """Whether the tree reads the input ``name``."""
         classic = self.method == "classic"
-        if name in SELECTOR_INPUTS or name in ("UV", "Shadows"):  # nodes cannot trace shadow rays
+        # nodes cannot trace shadow rays; they measure the ObjectScale frame themselves
+        if name in SELECTOR_INPUTS or name in ("UV", "Shadows", "Bitangent", "FrameNormal"):
             return False
         if name in ("LightAxis", "SpotSize", "SpotBlend"):
             blender = self.radiometry == "blender"
@@ -151,7 +156,8 @@ class Spec:
         lamp = s.light_type + ("" if s.radiometry == contract.DEFAULTS["Radiometry"] else f" ({s.radiometry})")
         if s.bump_correction != contract.DEFAULTS["BumpCorrection"] and s.radiometry != "paper":
             lamp += f", {s.bump_correction} bump correction"
-        return f"{GROUP_NAME} [{what}, {lamp}{'' if s.perturb_diffuse else ', flat diffuse'}]"
+        return (f"{GROUP_NAME} [{what}, {lamp}{'' if s.perturb_diffuse else ', flat diffuse'}"
+                f"{', object scale' if s.object_scale else ''}]")
 
 
 def _new_group(name: str, inputs, outputs) -> tuple[bpy.types.NodeTree, dict, dict]:
@@ -387,6 +393,7 @@ class _Builder:
         geo = e.node("ShaderNodeNewGeometry")
         e.place(geo)
         Nn = e.normalize(geo.outputs["Normal"])
+        self.frame_normal = Nn  # the frame's normal: Blender's own under ObjectScale
         if spec is not None and spec.normal_node and classic_only:
             T = B = None
         else:
@@ -405,7 +412,7 @@ class _Builder:
             e.stage("Classic normal mapping (the reference)")
             c = e.scale(e.vsub(gi["NormalMap"], (0.5, 0.5, 0.5)), 2.0)
             cx, cy, cz = e.xyz(c)
-            Np = e.normalize(e.vadd(e.vadd(e.scale(T, cx), e.scale(B, cy)), e.scale(Nn, cz)))
+            Np = e.normalize(e.vadd(e.vadd(e.scale(T, cx), e.scale(B, cy)), e.scale(self.frame_normal, cz)))
             cg_classic, cq_classic = e.dot(Np, H), e.dot(Np, L)
         self._lit(Nn, T, B, L, H, lit, method, classic_only, cg_classic, cq_classic, Np)
 
@@ -475,7 +482,16 @@ class _Builder:
         # on a back face T and B turn, as the shader's (Blender's Normal Map node negates the
         # front side's normal there)
         turn = e.sub(1.0, e.mul(2.0, geo.outputs["Backfacing"]))
-        return e.scale(T, turn), e.scale(B, turn)
+        T, B = e.scale(T, turn), e.scale(B, turn)
+        scale = self.choice("ObjectScale", "object_scale")
+        if scale is not False:  # Blender's own frame: turned on back faces already
+            Ts, Bs, Ns = object_scale_frame(e)
+            if scale is True:
+                T, B, self.frame_normal = Ts, Bs, Ns
+            else:
+                T, B = e.vselect(scale, Ts, T), e.vselect(scale, Bs, B)
+                self.frame_normal = e.vselect(scale, Ns, Nn)
+        return T, B
 
     def _lit(self, Nn, T, B, L, H, lit, method, classic_only, cg_classic, cq_classic, Np):
         e, gi, go, spec = self.e, self.gi, self.go, self.spec
@@ -583,21 +599,58 @@ class _Builder:
                 return e.group(self.perturb, "g" if A is H else "q", Method=method, CosA=cos_a, A=A,
                                **args).outputs["Cos"]
             return _perturb(e, method, cos_a, A, T, B, cos_dg, sin_used, dx, dy, sine_g, iso, self.sine)
-        cg = perturbed(e.dot(Nn, H), H)
-        cq0 = e.dot(Nn, L)
-        diffuse = self.choice("PerturbDiffuse", "perturb_diffuse")
-        if diffuse is True:
-            cq, cos_np = perturbed(cq0, L), cos_dg
-        elif diffuse is False:
-            cq, cos_np = cq0, 1.0
-        else:
-            cq, cos_np = e.select(diffuse, perturbed(cq0, L), cq0), e.select(diffuse, cos_dg, 1.0)
-        self.cos_np = cos_np  # N . N' for the diffuse lobe's bump correction
         tilt = e.vadd(e.scale(T, dx), e.scale(B, dy))
         if not (isinstance(sin_exact, float) and sin_exact == 1.0):  # a scaled tilt is sin dg d already
             tilt = e.scale(tilt, sin_exact)
-        normal = e.normalize(e.vadd(e.scale(Nn, cos_dg), tilt))
+        Nf = self.frame_normal
+        n_raw = e.vadd(e.scale(Nf, cos_dg), tilt)
+        normal = e.normalize(n_raw)
+        # an unevenly scaled frame is not orthonormal: N' is no longer of unit length
+        scale = self.choice("ObjectScale", "object_scale")
+        if scale is False:
+            inv = None
+        else:
+            inv = e.div(1.0, e.length(n_raw))
+            if scale is not True:
+                inv = e.select(scale, inv, 1.0)
+
+        def unit(c):
+            return c if inv is None else e.mul(c, inv)
+        cg = unit(perturbed(e.dot(Nf, H), H))
+        cq0 = e.dot(Nf, L)
+        diffuse = self.choice("PerturbDiffuse", "perturb_diffuse")
+        if diffuse is True:
+            cq, cos_np = unit(perturbed(cq0, L)), unit(cos_dg)
+        elif diffuse is False:
+            cq, cos_np = cq0, 1.0
+        else:
+            cq, cos_np = e.select(diffuse, unit(perturbed(cq0, L)), cq0), e.select(diffuse, unit(cos_dg), 1.0)
+        self.cos_np = cos_np  # N . N' for the diffuse lobe's bump correction
         return cg, cq, normal
+
+
+def object_scale_frame(e: E, uv_map: str = "") -> tuple:
+    """(T', B', N'): the frame Blender's Normal Map node applies a tangent-space normal in, so that
+    ``normalize(x T' + y B' + z N)`` is its normal on an unevenly scaled object too (in Cycles it
+    works in object space, ``N' ~ M^-T (x To + y Bo + z No)``: ``core.brdf.object_frame``),
+    measured with the node itself: its normal for (1, 0, 0), (0, 1, 0) and (0, 0, 1) gives each
+    axis's direction, and for (1, 0, 1) and (0, 1, 1) the axis's length against N's (``d`` in
+    the plane of the unit axis ``u`` and ``n``: ``|t| / |n| = (d.u - c d.n) / (d.n - c d.u)``,
+    ``c = u.n``). Exact whatever the engine does (EEVEE's node is a world frame: then T', B'
+    are its unit T and B); the OSL backend gets them through its Tangent and Bitangent."""
+    def probe(x, y, z):
+        nm = e.node("ShaderNodeNormalMap", f"Normal Map ({x:g}, {y:g}, {z:g})", space="TANGENT", uv_map=uv_map)
+        e.set(nm.inputs["Color"], (0.5 + 0.5 * x, 0.5 + 0.5 * y, 0.5 + 0.5 * z, 1.0))
+        e.place(nm)
+        return nm.outputs["Normal"]
+    n = probe(0, 0, 1)
+    out = []
+    for axis, both in (((1, 0, 0), (1, 0, 1)), ((0, 1, 0), (0, 1, 1))):
+        u, d = probe(*axis), probe(*both)
+        c, du, dn = e.dot(u, n), e.dot(d, u), e.dot(d, n)
+        ratio = e.div(e.sub(du, e.mul(c, dn)), e.sub(dn, e.mul(c, du)))
+        out.append(e.scale(u, ratio))
+    return out[0], out[1], n
 
 
 def _sub_groups():

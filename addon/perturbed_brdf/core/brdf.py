@@ -90,14 +90,38 @@ class Shading:
     diffuse: np.ndarray  # clamp(cos q', 0, 1), likewise
 
 
+def object_frame(normal, tangent, bitangent_sign, matrix, dtype=np.float32):
+    """The world frame (T', B') in which an unevenly scaled object's tangent-space normal
+    ``(x, y, z)`` gives Blender's: its Normal Map node applies the map in object space and
+    carries the result to the world as a normal, ``N' ~ M^-T (x To + y Bo + z No)``; that is
+    ``x T' + y B' + z N`` with ``T' = k M^-T To``, ``B' = k M^-T Bo`` and ``k = |M^T N|`` (N of
+    unit length). ``To``: the world tangent carried back as a normal and made orthogonal to
+    ``No`` (the Tangent node's world tangent is ``M^-T To`` made orthogonal to N). ``matrix``:
+    the object's 3 x 3 linear part (world from object). The shader's ``ObjectScale``."""
+    t = np.dtype(dtype).type
+    M = np.asarray(matrix, dtype)
+    Mit = np.linalg.inv(M).T
+    N = _normalize(np.asarray(normal, dtype), t)
+    T = _normalize(np.asarray(tangent, dtype), t)
+    No = N @ M  # rows: M^T N
+    k = np.sqrt(_dot(No, No))[..., None]
+    No = No / k
+    Tw = T @ M
+    To = _normalize(Tw - _dot(Tw, No)[..., None] * No, t)
+    Bo = t(bitangent_sign) * np.cross(No, To)
+    return k * (To @ Mit.T), k * (Bo @ Mit.T)
+
+
 def shade(method: str, *, normal, tangent, light, view, texels: Texels, exponent: float,
           sine_g: str = "exact", sine_dg: str = "exact", perturb_diffuse: bool = True,
-          iso_sign: float = 1.0, bitangent_sign: float = 1.0, dtype=np.float32) -> Shading:
+          iso_sign: float = 1.0, bitangent_sign: float = 1.0, matrix=None, dtype=np.float32) -> Shading:
     """Evaluate one light for arrays of pixels, in ``dtype`` (float32 is what OSL shades in).
 
     ``sine_g`` names the approximation of sin g (and sin q) from cos g; ``sine_dg`` that of
     sin dg from cos dg, or ``"map"`` for the map's stored sin dg. No input that is finite
     gives NaN or Inf, including L = -V, grazing or backfacing light, exponents up to 1e4.
+    ``matrix``: an unevenly scaled object's 3 x 3 matrix (``object_frame``; the shader's
+    ObjectScale): its frame is not orthonormal, so the perturbed normal is normalized too.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
@@ -108,6 +132,8 @@ def shade(method: str, *, normal, tangent, light, view, texels: Texels, exponent
         L = _normalize(np.asarray(light, dtype), t)
         V = _normalize(np.asarray(view, dtype), t)
         B = t(bitangent_sign) * np.cross(N, T)
+        if matrix is not None:
+            T, B = object_frame(N, T, bitangent_sign, matrix, dtype)
         H = _normalize(L + V, t)
         lit = _dot(N, L) > 0
 
@@ -128,6 +154,13 @@ def shade(method: str, *, normal, tangent, light, view, texels: Texels, exponent
             cq = _dot(N, L)
             if perturb_diffuse:
                 cq = _perturb(method, cq, L, T, B, cos_dg, sin_dg, tilt, sine_g, iso_sign, t)
+            if matrix is not None:  # |N'| = |cos dg N + sin dg (dx T' + dy B')| is not 1
+                n_raw = cos_dg[..., None] * N + np.asarray(sin_dg, dtype)[..., None] * (
+                    tilt[..., 0:1] * T + tilt[..., 1:2] * B)
+                inv = t(1.0) / np.sqrt(_dot(n_raw, n_raw))
+                cg = cg * inv
+                if perturb_diffuse:
+                    cq = cq * inv
 
         zero, one = t(0.0), t(1.0)
         spec = np.where(lit, np.power(np.clip(cg, zero, one), t(exponent)), zero)

@@ -145,6 +145,7 @@ def add_variant(h: dict, name: str, method: str, sine_g: str, sine_dg: str, expo
     _run(bpy.ops.perturbed_brdf.wire_lights, object_name=ob.name, lights=h["lamp"].name)
     mat = ob.active_material
     mat.name = name
+    mat.use_fake_user = True  # the next variant's Create Material replaces it in the slot: kept
     return mat
 
 
