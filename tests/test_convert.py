@@ -182,3 +182,16 @@ def test_shadows_on_a_low_poly_model_match_cycles_on_osl(tmp_path):
     r = call_in_blender("convert_cases.khronos_diffuse", MODELS[0], "osl", str(tmp_path), (1.0, 1.0, 1.0), True)
     c = r["cmp"]
     assert c["p99_rel"] < 0.01 and c["over_1pct"] <= 0.005 * c["lit"], c
+
+
+def test_the_object_menu_offers_convert_and_the_switch():
+    # F3 search finds menu entries: the Object menu holds Convert and the two switches
+    out = run_bpy("""
+        import perturbed_brdf
+        from perturbed_brdf.blender import panels
+        perturbed_brdf.register()
+        print("RESULT", panels.draw_object_menu in bpy.types.VIEW3D_MT_object._dyn_ui_initialize())
+        perturbed_brdf.unregister()
+        print("AFTER", panels.draw_object_menu in bpy.types.VIEW3D_MT_object._dyn_ui_initialize())
+    """)
+    assert "RESULT True" in out and "AFTER False" in out

@@ -23,6 +23,7 @@ def register() -> None:
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     props.register()
+    panels.register_menus()
     lamp_sync.register()
     _registered = True
     if runtime.is_pip_module():
@@ -36,6 +37,7 @@ def unregister() -> None:
         return
     _registered = False
     lamp_sync.unregister()
+    panels.unregister_menus()
     props.unregister()
     for cls in reversed(CLASSES):
         if getattr(cls, "is_registered", True):

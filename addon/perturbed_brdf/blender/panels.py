@@ -101,3 +101,20 @@ class PERTURBED_BRDF_PT_image_bake(_Base, bpy.types.Panel):
 
 
 CLASSES = (PERTURBED_BRDF_PT_shader_bake, PERTURBED_BRDF_PT_shader_material, PERTURBED_BRDF_PT_image_bake)
+
+
+def draw_object_menu(self, context) -> None:
+    """Object menu entries (so F3 search finds them too)."""
+    self.layout.separator()
+    self.layout.operator("perturbed_brdf.convert_materials", text="Convert Materials to Perturbed BRDF",
+                         icon="NODE_MATERIAL")
+    self.layout.operator("perturbed_brdf.use_material", text="Use Original Materials").which = "original"
+    self.layout.operator("perturbed_brdf.use_material", text="Use Perturbed BRDF Materials").which = "perturbed"
+
+
+def register_menus() -> None:
+    bpy.types.VIEW3D_MT_object.append(draw_object_menu)
+
+
+def unregister_menus() -> None:
+    bpy.types.VIEW3D_MT_object.remove(draw_object_menu)
