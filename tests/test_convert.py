@@ -195,3 +195,10 @@ def test_the_object_menu_offers_convert_and_the_switch():
         print("AFTER", panels.draw_object_menu in bpy.types.VIEW3D_MT_object._dyn_ui_initialize())
     """)
     assert "RESULT True" in out and "AFTER False" in out
+
+
+@pytest.mark.parametrize("backend", ["osl", "nodes"])
+def test_emission_is_added_and_alpha_kept(tmp_path, backend):
+    r = call_in_blender("convert_cases.emission_and_alpha", str(tmp_path), backend)
+    assert r["r"] == ["FINISHED"] and r["added"] == ["emission", "alpha"]
+    assert np.allclose(r["mean"], [0.2, 0.4, 0.6], atol=1e-4) and r["spread"] < 1e-5, r

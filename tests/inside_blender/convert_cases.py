@@ -340,3 +340,43 @@ def unsupported(out: str) -> dict:
     return {"r": list(r), "same": {k: snapshot(bpy.data.materials[k]) == before[k] for k in UNSUPPORTED},
             "slots": {k: bpy.data.objects[k].material_slots[0].material.name for k in UNSUPPORTED},
             "new_materials": len(bpy.data.materials) - n_mats, "new_images": len(bpy.data.images) - n_imgs}
+
+
+def emission_and_alpha(out: str, backend: str) -> dict:
+    """A plane whose Principled BSDF emits (0.2, 0.4, 0.6) at strength 2 with alpha 0.5, over a
+    black world, under a sun of strength 0: converted, the render is the emission half let
+    through: 0.5 x 2 x (0.2, 0.4, 0.6)."""
+    perturbed_brdf.register()
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    exact_cycles(scene, 16)
+    bpy.ops.mesh.primitive_plane_add(size=4.0)
+    ob = bpy.context.active_object
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    cam.data.type, cam.data.ortho_scale, cam.location = "ORTHO", 2.0, (0.0, 0.0, 5.0)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    sun = lamp("SUN", energy=0.0, name="Sun")
+    mat = _principled_with("no normal map")  # then given a normal map below
+    t = mat.node_tree
+    p = next(n for n in t.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+    p.inputs["Emission Color"].default_value = (0.2, 0.4, 0.6, 1.0)
+    p.inputs["Emission Strength"].default_value = 2.0
+    p.inputs["Alpha"].default_value = 0.5
+    nm = t.nodes.new("ShaderNodeNormalMap")
+    tex = t.nodes.new("ShaderNodeTexImage")
+    tex.image = _image("flat", np.full((8, 8), 0.5))
+    tex.image.pixels.foreach_set(np.tile([0.5, 0.5, 1.0, 1.0], 64).astype(np.float32))
+    t.links.new(tex.outputs["Color"], nm.inputs["Color"])
+    t.links.new(nm.outputs["Normal"], p.inputs["Normal"])
+    ob.data.materials.append(mat)
+    s = scene.perturbed_brdf
+    s.output_dir, s.backend, s.ambient, s.world_ambient = out, backend, 0.0, False
+    r = bpy.ops.perturbed_brdf.convert_materials(object_names=ob.name, lights=sun.name)
+    scene.cycles.shading_system = backend == "osl"
+    scene.cycles.max_bounces = 8
+    scene.cycles.transparent_max_bounces = 8
+    px = render(scene, f"{out}/emission_{backend}.exr")
+    rec = json.loads(ob.active_material[material.RECORD])
+    return {"r": list(r), "mean": px.reshape(-1, 3).mean(0).tolist(), "spread": float(px.std(axis=(0, 1)).max()),
+            "added": rec[convert.CONVERTED]["added"]}

@@ -149,11 +149,19 @@ def twin_of(mat: bpy.types.Material):
 
 
 def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, lamps: list, scene,
-            progress=None, object_scale: bool | None = None) -> tuple[bpy.types.Material, list[str]]:
-    """The twin of ``mat`` (see the module's docstring) and lines on what it did; raises
-    ``Unconvertible`` (nothing changed) or ``baking.BakeInputError`` / ``ImageError``."""
+            progress=None, object_scale: bool | None = None) -> tuple[bpy.types.Material, list[tuple[str, str]]]:
+    """The twin of ``mat`` (see the module's docstring) and (level, line) pairs on what it did
+    (level INFO or WARNING, as an operator reports them); raises ``Unconvertible`` (nothing
+    changed) or ``baking.BakeInputError`` / ``ImageError``."""
     plan = analyse(mat)
-    lines = list(plan.notes)
+    lines = [("INFO", n) for n in plan.notes]
+    classic = settings.method == "classic"
+    layout = None if classic else settings.layout
+    # the sines for the largest exponent the roughness can give; chosen before anything is made
+    rough = node_nav.source(mat.node_tree.nodes[plan.principled].inputs["Roughness"])
+    worst_n = pbr.N_MAX if rough.linked else float(pbr.exponent(rough.value))
+    sine_g, sine_dg, why = choice.choose_sines(settings.method, layout, worst_n, settings.budget,
+                                               settings.sine_g, settings.sine_dg)
     opts = baking.options_from_settings(settings, source="normal", convention="opengl", flip_x=False,
                                         normal_strength=plan.strength)
     # the classic image: the artist's own, unless Blender reads it as colour or the strength
@@ -161,11 +169,9 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     normal_out = plan.strength != 1.0 or not baking.is_data(plan.image)
     stem = bpy.path.clean_name(f"{Path(plan.image.name).stem}")
     result = baking.bake_image(plan.image, opts, folder, normal_out, progress, stem=stem)
-    lines += result.warnings
+    lines += [("WARNING", w) for w in result.warnings]
     offset = baking.load_map(result.output, settings.pack_map, opts.layout)
     normal = baking.load_map(result.normal_output, settings.pack_map) if result.normal_output else plan.image
-    classic = settings.method == "classic"
-    layout = None if classic else opts.layout
 
     twin = mat.copy()
     twin.name = mat.name + SUFFIX
@@ -193,9 +199,6 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     for node in tree.nodes:
         if node.parent == e.frame:
             node.location = (node.location[0] - 2400, node.location[1] - 600)
-    worst_n = float(n) if _num(n) else pbr.N_MAX  # a per-texel exponent: the sines for the largest
-    sine_g, sine_dg, why = choice.choose_sines(settings.method, layout, worst_n, settings.budget,
-                                               settings.sine_g, settings.sine_dg)
     consts = {k: x for k, x in (("DiffuseColor", kd), ("SpecularColor", ks), ("Exponent", n))
               if not isinstance(x, bpy.types.NodeSocket)}
     links = {k: x for k, x in (("DiffuseColor", kd), ("SpecularColor", ks), ("Exponent", n))

@@ -307,8 +307,8 @@ class PERTURBED_BRDF_OT_convert_materials(_SceneOperator, bpy.types.Operator):
                             imageio.ImageError) as e:
                         left[mat.name] = str(e)
                         continue
-                    for line in lines:
-                        self.report({"WARNING"} if "texel" in line else {"INFO"}, f"{mat.name!r}: {line}")
+                    for level, line in lines:
+                        self.report({level}, f"{mat.name!r}: {line}")
                 if twin is not None:
                     done[mat.name] = twin
                 wm.progress_update(i + 1)
