@@ -619,12 +619,14 @@ class _Builder:
         cg = unit(perturbed(e.dot(Nf, H), H))
         cq0 = e.dot(Nf, L)
         diffuse = self.choice("PerturbDiffuse", "perturb_diffuse")
+        # N . N' for the diffuse lobe's bump correction: cos dg, but for a scaled (skew) frame
+        cos_np = cos_dg if inv is None else e.mul(e.dot(Nn, n_raw), inv)
         if diffuse is True:
-            cq, cos_np = unit(perturbed(cq0, L)), unit(cos_dg)
+            cq = unit(perturbed(cq0, L))
         elif diffuse is False:
             cq, cos_np = cq0, 1.0
         else:
-            cq, cos_np = e.select(diffuse, unit(perturbed(cq0, L)), cq0), e.select(diffuse, unit(cos_dg), 1.0)
+            cq, cos_np = e.select(diffuse, unit(perturbed(cq0, L)), cq0), e.select(diffuse, cos_np, 1.0)
         self.cos_np = cos_np  # N . N' for the diffuse lobe's bump correction
         return cg, cq, normal
 
