@@ -50,6 +50,14 @@ def _target_object(context, name: str):
     return ob
 
 
+def _check_material_settings(s) -> None:
+    """The material's numbers within their limits (``contract.LIMITS``), else ChoiceError."""
+    for name in ("exponent", "ambient"):
+        bad = contract.out_of_range(name, getattr(s, name))
+        if bad:
+            raise choice.ChoiceError(bad)
+
+
 class _SceneOperator:
     bl_options = {"REGISTER", "UNDO"}
 
@@ -110,10 +118,7 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
             if not ob.data.uv_layers:
                 raise choice.ChoiceError(f"{ob.name!r} has no UV map: the map and its tangents need one "
                                          "(unwrap it first)")
-            for name in ("exponent", "ambient"):
-                bad = contract.out_of_range(name, getattr(s, name))
-                if bad:
-                    raise choice.ChoiceError(bad)
+            _check_material_settings(s)
             classic = s.method == "classic"
             img = s.normal_image if classic else s.map_image
             if img is None:
@@ -276,10 +281,7 @@ class PERTURBED_BRDF_OT_convert_materials(_SceneOperator, bpy.types.Operator):
             objects = _named_objects(context, self.object_names)
             if not objects:
                 raise choice.ChoiceError("no mesh selected: select the objects to convert (or give object_names)")
-            for name in ("exponent", "ambient"):
-                bad = contract.out_of_range(name, getattr(s, name))
-                if bad:
-                    raise choice.ChoiceError(bad)
+            _check_material_settings(s)
             backend, _ = PERTURBED_BRDF_OT_create_material._backend(scene, s)
             engine_msg = PERTURBED_BRDF_OT_create_material._engine_check(scene, s) if backend == "osl" else ""
             folder = baking.output_folder(s.output_dir)
