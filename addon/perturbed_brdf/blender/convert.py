@@ -149,7 +149,7 @@ def twin_of(mat: bpy.types.Material):
 
 
 def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, lamps: list, scene,
-            progress=None, object_scale: bool | None = None) -> tuple[bpy.types.Material, list[tuple[str, str]]]:
+            progress=None) -> tuple[bpy.types.Material, list[tuple[str, str]]]:
     """The twin of ``mat`` (see the module's docstring) and (level, line) pairs on what it did
     (level INFO or WARNING, as an operator reports them); raises ``Unconvertible`` (nothing
     changed) or ``baking.BakeInputError`` / ``ImageError``."""
@@ -207,7 +207,7 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
         settings.method, sine_g, sine_dg, layout=layout or "cos_sin_tilt",
         radiometry=getattr(settings, "radiometry", contract.DEFAULTS["Radiometry"]),
         Ambient=float(settings.ambient), LightVector=(0.3, -0.4, 0.866),
-        ObjectScale=int(material.uneven_scale(users_of(mat)) if object_scale is None else object_scale), **consts)
+        ObjectScale=int(material.uneven_scale(users_of(mat))), **consts)
     kw = {"normal_image": normal} if classic else {"offset_image": offset}
     _, node = material.shader_material(twin.name, backend=backend, uv_map=plan.uv_map, sockets=sockets,
                                        links=links, into=twin, **kw)

@@ -128,10 +128,9 @@ def shader_material(name: str, *, backend: str = "osl", offset_image=None, norma
         from .node_expr import E
         from .node_group import object_scale_frame
         e = E(tree)
+        e.stage("The frame of an unevenly scaled object (Blender's Normal Map node)")
         t_frame, b_frame, n_frame = object_scale_frame(e, uv_map)
-        for n in tree.nodes:
-            if n.bl_idname in ("ShaderNodeNormalMap", "ShaderNodeVectorMath", "ShaderNodeMath"):
-                n.location = (n.location[0] - 1400, n.location[1] - 700)
+        e.frame.location = (-1400, -700)  # beside the shader; the artist's nodes stay where they are
         tree.links.new(t_frame, node.inputs["Tangent"])
         tree.links.new(b_frame, node.inputs["Bitangent"])
         tree.links.new(n_frame, node.inputs["FrameNormal"])

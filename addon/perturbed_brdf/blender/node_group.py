@@ -465,6 +465,10 @@ class _Builder:
 
     def _tangent_frame(self, geo, Nn):
         e, gi = self.e, self.gi
+        scale = self.choice("ObjectScale", "object_scale")
+        if scale is True:  # Blender's own frame (turned on back faces already): nothing else
+            T, B, self.frame_normal = object_scale_frame(e)
+            return T, B
         if self.spec is not None:  # Create Material always links the UV map's Tangent node
             T = e.normalize(gi["Tangent"])
         else:
@@ -483,14 +487,10 @@ class _Builder:
         # front side's normal there)
         turn = e.sub(1.0, e.mul(2.0, geo.outputs["Backfacing"]))
         T, B = e.scale(T, turn), e.scale(B, turn)
-        scale = self.choice("ObjectScale", "object_scale")
-        if scale is not False:  # Blender's own frame: turned on back faces already
+        if scale is not False:  # the generic group: either frame, by its ObjectScale input
             Ts, Bs, Ns = object_scale_frame(e)
-            if scale is True:
-                T, B, self.frame_normal = Ts, Bs, Ns
-            else:
-                T, B = e.vselect(scale, Ts, T), e.vselect(scale, Bs, B)
-                self.frame_normal = e.vselect(scale, Ns, Nn)
+            T, B = e.vselect(scale, Ts, T), e.vselect(scale, Bs, B)
+            self.frame_normal = e.vselect(scale, Ns, Nn)
         return T, B
 
     def _lit(self, Nn, T, B, L, H, lit, method, classic_only, cg_classic, cq_classic, Np):
@@ -638,8 +638,9 @@ def object_scale_frame(e: E, uv_map: str = "") -> tuple:
     measured with the node itself: its normal for (1, 0, 0), (0, 1, 0) and (0, 0, 1) gives each
     axis's direction, and for (1, 0, 1) and (0, 1, 1) the axis's length against N's (``d`` in
     the plane of the unit axis ``u`` and ``n``: ``|t| / |n| = (d.u - c d.n) / (d.n - c d.u)``,
-    ``c = u.n``). Exact whatever the engine does (EEVEE's node is a world frame: then T', B'
-    are its unit T and B); the OSL backend gets them through its Tangent and Bitangent."""
+    ``c = u.n``); N' is the node's own normal for (0, 0, 1). It follows the node whatever the
+    engine does (EEVEE's node is a world frame: then T', B' are its unit T and B); the OSL
+    backend gets the three through its Tangent, Bitangent and FrameNormal inputs."""
     def probe(x, y, z):
         nm = e.node("ShaderNodeNormalMap", f"Normal Map ({x:g}, {y:g}, {z:g})", space="TANGENT", uv_map=uv_map)
         e.set(nm.inputs["Color"], (0.5 + 0.5 * x, 0.5 + 0.5 * y, 0.5 + 0.5 * z, 1.0))

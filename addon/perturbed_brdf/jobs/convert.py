@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
 
     import perturbed_brdf
     from ..blender import baking, convert
-    from ..core import bake
+    from .bake import _ours
     if out.exists():
         if not _ours_blend(out):
             return _refuse(f"{out}: exists and was not written by perturbed-brdf convert; refusing to replace it")
@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
             if target.exists():
                 if target.resolve() == src.resolve():
                     return _refuse(f"{target}: is the input; refusing to overwrite it")
-                if not _is_our_map(target, bake):
+                if _ours(target) is None:
                     return _refuse(f"{target}: exists and is not a map baked by perturbed_brdf; refusing to replace it")
                 if not args.force:
                     return _refuse(f"{target}: exists (an earlier bake); use --force to replace it")
@@ -164,11 +164,3 @@ def run(args: argparse.Namespace) -> int:
     print(f"{done} material(s) converted, {len(mats) - done} left; saved {out} ({time.monotonic() - t0:.0f} s)")
     return 0 if done or not plans else 1
 
-
-def _is_our_map(path: Path, bake) -> bool:
-    from ..core.imageio import Reader, native_stderr_silenced
-    try:
-        with native_stderr_silenced(), Reader(path) as r:
-            return r.info.meta.get("perturbed_brdf") is not None
-    except ImageError:
-        return False
