@@ -67,3 +67,51 @@ def test_an_upward_import_is_caught():
     assert found == [(2, "perturbed_brdf.blender")] and rank(found[0][1]) > RANK["core"]
     found = package_imports("from .. import register\n", ["perturbed_brdf", "blender"])
     assert found == [(1, "perturbed_brdf.register")] and rank(found[0][1]) > RANK["blender"]
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the package's modules it imports (a ``from x import y`` of a module y counts as y)."""
+    names = {".".join(p.relative_to(PACKAGE.parent).with_suffix("").parts) for p in modules()}
+    graph = {}
+    for path in modules():
+        me = ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+        here = list(path.relative_to(PACKAGE.parent).parts[:-1])
+        graph[me] = {t for _, t in package_imports(path.read_text(encoding="utf-8"), here) if t in names and t != me}
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Every strongly connected set of more than one module (Tarjan)."""
+    index, low, stack, on, out, n = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = n[0]
+        n[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_two_modules_import_each_other():
+    # e.g. verify_osl and verify_nodes did, through a lazy import of the other's report code
+    assert cycles(import_graph()) == []
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]  # the check has power

@@ -8,7 +8,6 @@ GPU devices Cycles sees (a GPU check runs only where there is one).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -70,23 +69,3 @@ def extra(with_eevee: bool) -> dict:
                   "note": "no Cycles GPU device in this process" if not gpus else
                   "GPU devices found; run the GPU check script on that machine"}
     return out
-
-
-def markdown_extra(r: dict) -> list[str]:
-    lines = []
-    ee = r.get("eevee")
-    if ee and "closest" in ee:
-        lines += ["## EEVEE against Cycles SVM", "",
-                  f"{ee['scene']}, {ee['size']}x{ee['size']} px. Tolerance (Closest): max abs "
-                  f"{ee['tolerance_max_abs_closest']:g}.", "",
-                  "| texture interpolation | max abs | p99 abs | mean abs |", "|---|---|---|---|"]
-        for k in ("closest", "linear"):
-            x = ee[k]
-            lines.append(f"| {k} | {x['max_abs']:.3g} | {x['p99_abs']:.3g} | {x['mean_abs']:.3g} |")
-        lines.append("")
-    elif ee:
-        lines += ["## EEVEE", "", f"Failed: {ee.get('error')}", ""]
-    g = r.get("gpu")
-    if g is not None:
-        lines += ["## GPU", "", f"Devices: {json.dumps(g['devices'])}. {g['note']}.", ""]
-    return lines

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..reports import verify_report
+
 EPILOG = """\
 Writes DIR/verify_osl.json and DIR/verify_osl.md. Exit status 0 when every case is within
 tolerance with no NaN, 1 when one is not, 2 on bad arguments or a failed render.
@@ -215,7 +217,7 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
         report.update(extra())
     out.mkdir(parents=True, exist_ok=True)
     io_atomic.atomic_write_text(out / f"{stem}.json", json.dumps(report, indent=1))
-    io_atomic.atomic_write_text(out / f"{stem}.md", to_markdown(report, stem))
+    io_atomic.atomic_write_text(out / f"{stem}.md", verify_report.to_markdown(report, stem))
     return report
 
 
@@ -237,33 +239,3 @@ def _light_node(tree, ps):
     uv = next(x for x in tree.nodes if x.bl_idname == "ShaderNodeUVMap")
     tree.links.new(uv.outputs["UV"], n.inputs["Vector"])
     return n
-
-
-def to_markdown(r: dict, stem: str) -> str:
-    lines = [f"# {stem}: {r['backend']} render against {r['reference']}",
-             "",
-             f"Blender {r['blender']}, {r['renders']} renders, views {', '.join(r['views'])}, "
-             f"pattern {r['pattern']['width']}x{r['pattern']['height']} px, {r['seconds']} s. "
-             f"Tolerance {r['tolerance']['abs']:g} + n * {r['tolerance']['per_exponent']:g}.",
-             "",
-             "| method | sine (g) | sine (dg) | layout | n | max abs error | tolerance | NaN | pass |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for c in r["cases"]:
-        lines.append(f"| {c['method']} | {c['sine']} | {c['sine_dg']} | {c['layout']} | {c['exponent']:g} | "
-                     f"{c['max_abs_error']:.3g} | {c['tolerance']:.3g} | {c['nan_count']} | "
-                     f"{'yes' if c['pass'] else '**no**'} |")
-    lines += ["", f"Overall max abs error {r['max_abs_error']:.3g}; all pass: {r['all_pass']}.", ""]
-    if r.get("normal_map_node"):
-        lines += ["## Classic mode against Blender's Normal Map node", "",
-                  "Shading normals rendered as colours from the same Image Texture node; angle "
-                  "between them per pixel (degrees). TangentSign 0 derives the bitangent sign from "
-                  "the UV; 1 fixes it (what a script node gets without the derivation).", "",
-                  "| mesh | TangentSign | pixels | median | p99 | max |", "|---|---|---|---|---|---|"]
-        for nm in r["normal_map_node"]:
-            lines.append(f"| {nm['mesh']} | {nm['tangent_sign']:g} | {nm['pixels']} | {nm['p50_deg']:.3g} | "
-                         f"{nm['p99_deg']:.3g} | {nm['max_deg']:.3g} |")
-        lines.append("")
-    if "eevee" in r or "gpu" in r:
-        from .verify_nodes import markdown_extra
-        lines += markdown_extra(r)
-    return "\n".join(lines)
