@@ -173,9 +173,74 @@ def worst_radiance_error(method: str, exponent: float, dg_max_deg: float = 30.0)
     return _worst_errors((method,), float(exponent), float(dg_max_deg))[0]
 
 
+def _max_cos(d0, d1, phi):
+    """max of cos(d - phi) over d in [d0, d1], elementwise (distances below pi)."""
+    return np.cos(np.where(phi < d0, d0 - phi, np.where(phi > d1, phi - d1, 0.0)))
+
+
+#: Columns of the (g, dg) grid bounded together when pruning the worst-error search.
+PRUNE_BLOCK = 64
+
+
 @functools.lru_cache(maxsize=256)
 def _worst_errors(methods: tuple[str, ...], exponent: float, dg_max_deg: float) -> tuple[float, ...]:
-    curves = _error_curves(methods, exponent, _visible_grid(exponent, dg_max_deg), dg_max_deg)
+    """max over the visible (g, dg) grid of ``_error_curves``, without evaluating the grid cells
+    that provably cannot hold it (``Create Material`` calls this on a click).
+
+    A block of dg columns of one row g is skipped when an upper bound of its error is below the
+    worst error found so far. The bound: for a, b in [0, 1] and n >= 1, |a^n - b^n| <=
+    n max(a, b)^(n-1) |a - b|; here |a - b| <= |sin_apx g - sin g| sin dg, and max(a, b) is bounded
+    by the largest of c cos d + t sin d = R cos(d - phi) over the block. The cells that are
+    evaluated are evaluated exactly as on the whole grid, so the result is the same number (the
+    test holds it equal, bit for bit, over the exponents the panel allows).
+    """
+    n = exponent
+    if n < 1:  # the bound needs n >= 1
+        curves = _error_curves(methods, n, _visible_grid(n, dg_max_deg), dg_max_deg)
+        return tuple(float(c.max()) for c in curves)
+    dg = np.radians(_angle_grid_deg(dg_max_deg))
+    cdg, sdg = np.cos(dg), np.sin(dg)
+    cg = np.cos(np.radians(_visible_grid(n, dg_max_deg)))
+    nb = -(-dg.size // PRUNE_BLOCK)
+    j0 = np.arange(nb) * PRUNE_BLOCK
+    j1 = np.minimum(j0 + PRUNE_BLOCK, dg.size) - 1
+    d0, d1 = dg[j0][None, :], dg[j1][None, :]
+    c = cg[:, None]
+    with np.errstate(all="ignore"):
+        s_ref = sines.sin_from_cos(cg, "exact", np.float64)
+    out = []
+    for method in methods:
+        with np.errstate(all="ignore"):
+            s_apx = sines.sin_from_cos(cg, method, np.float64).astype(np.float64)
+        ds = np.abs(s_apx - s_ref)[:, None]  # rows where it is 0 compute identical values: error 0
+        worst = 0.0
+        for sign in (1.0, -1.0):
+            t = np.maximum(sign * s_apx, sign * s_ref)[:, None]  # c cos d + sign s sin d <= c cos d + t sin d
+            with np.errstate(all="ignore"):
+                m = np.clip(np.hypot(c, t) * _max_cos(d0, d1, np.arctan2(t, c)) * (1 + 1e-12) + 1e-15, 0, 1)
+                ub = np.where(ds > 0, n * m ** (n - 1) * ds * np.sin(d1) * (1 + 1e-9) + n * 1e-14, 0.0)
+            ub[~np.isfinite(ub)] = np.inf
+            flat = ub.ravel()
+            likeliest = np.argpartition(-flat, 8)[:8] if flat.size > 8 else np.arange(flat.size)
+            for first in (True, False):  # the likeliest cells, then every cell that could beat them
+                cells = likeliest[flat[likeliest] > worst] if first else np.flatnonzero(flat > worst)
+                if cells.size == 0:
+                    continue
+                r, b = np.divmod(cells, nb)
+                lens = j1[b] - j0[b] + 1
+                ri = np.repeat(r, lens)
+                ci = np.repeat(j0[b], lens) + np.arange(lens.sum()) - np.repeat(np.cumsum(lens) - lens, lens)
+                with np.errstate(all="ignore"):
+                    ref = np.clip(brdf.angle_sum(cg[ri], s_ref[ri], cdg[ci], sdg[ci], sign), 0, 1) ** n
+                    apx = np.clip(brdf.angle_sum(cg[ri], s_apx[ri], cdg[ci], sdg[ci], sign), 0, 1) ** n
+                    worst = max(worst, float(np.abs(apx - ref).max()))
+        out.append(worst)
+    return tuple(out)
+
+
+def worst_errors_full_grid(methods: tuple[str, ...], exponent: float, dg_max_deg: float = 30.0) -> tuple[float, ...]:
+    """``_worst_errors`` by evaluating every cell of the grid: the definition it is tested against."""
+    curves = _error_curves(tuple(methods), float(exponent), _visible_grid(float(exponent), dg_max_deg), dg_max_deg)
     return tuple(float(c.max()) for c in curves)
 
 
