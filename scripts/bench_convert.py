@@ -7,8 +7,8 @@
 Imports the model with Blender's glTF importer, lights it with a sun and a point lamp, converts
 its material twice (Convert Materials' ``convert.convert``: the exact method on the OSL and on
 the node backend), then times, by the project's timing protocol (``harness.timing``:
-interleaved repeats, per-sample cost from renders at 1 and ``--samples`` samples, paired
-ratios with 95 % Student-t intervals, the machine's load measured), the original and the
+bracketed pairs, per-sample cost as the slope over three sample counts, paired ratios with
+95 % Student-t intervals, the machine's load measured), the original and the
 converted material in each of Cycles' shading systems: SVM (the node twin) and OSL (the
 script twin), each as a ratio to the original in the same system. Prints a Markdown table.
 """
@@ -72,8 +72,8 @@ def main(argv=None) -> int:
             mat, osl = variants[key]
             ob.material_slots[0].material = mat
             scene.cycles.shading_system = osl
-            return sc.measure(scene, warm_up)
-        ms, info = timing.run_repeats(list(variants), measure_one, lambda k: "original/" + k.split("/")[1],
+            return sc.sweep(scene, warm_up)
+        ms, info = timing.run_pairs(list(variants), measure_one, lambda k: "original/" + k.split("/")[1],
                                       budget_s=a.budget)
     rows = {}
     for system in ("svm", "osl"):
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
         rows.update(timing.ratios(group, f"original/{system}"))
     load = info["load"]
     print(f"Blender {bpy.app.version_string}, {Path(a.model).name}, {w}x{h}, {a.samples} spp, "
-          f"{info['repeats']} interleaved repeats ({info['stopped']}); others used at most "
+          f"{max(info['pairs'].values())} bracketed pairs at most ({info['stopped']}); others used at most "
           f"{100 * (load['others_share_max'] or 0):.1f} % of the CPUs (busy: {load['busy']}).\n")
     print("| material | per-sample cost, CPU clock: ratio [95 % interval] | wall clock | end to end (CPU) |")
     print("|---|---|---|---|")

@@ -15,6 +15,10 @@ NTP_DATA = ROOT / "tests" / "data" / "ntp"
 # package metadata, since importing bpy here would load the wrong OpenImageIO first.
 BPY_VERSION_STR = version("bpy")
 BPY_VERSION = tuple(int(x) for x in BPY_VERSION_STR.split(".")[:2])
+# Slow checks that do not depend on the Blender version run on the newest listed one only
+# (the first line of blender-versions.txt, the default environment's).
+NEWEST = BPY_VERSION_STR == next(line.strip() for line in (ROOT / "blender-versions.txt").read_text().splitlines()
+                                 if line.strip() and not line.startswith("#"))
 
 
 def run_bpy(*parts: str, timeout: float = 600, before: str = "") -> str:

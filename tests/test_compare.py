@@ -12,7 +12,7 @@ from scipy import stats
 
 from conftest import BPY_VERSION_STR, ROOT
 from perturbed_brdf.core import imageio
-from perturbed_brdf.harness import scenes
+from perturbed_brdf.harness import scenes, timing
 from perturbed_brdf.harness.scenes import Variant
 
 
@@ -43,28 +43,31 @@ def test_report_files_and_structure(report):
             assert x["reference"]["status"] == "ok" and x["reference"]["median_s"] > 0
             names = [v["name"] for v in x["variants"]]
             assert "native" in names and "exact/map" in names and "isotropic/heron2" in names
-            reps = r["timing"]["per_scene"][s["name"]]["repeats"]
-            assert reps >= 3 and len(x["reference"]["measurements"]) == reps
+            info = r["timing"]["per_scene"][s["name"]]
             clock = r["timing"]["primary_clock"]
+            ref_ms = x["reference"]["measurements"]
+            assert len(ref_ms) >= 1 + 2 * timing.MIN_PAIRS  # R V R ...: at least two pairs a variant
+
+            def slope(m):  # the per-sample cost, refitted with numpy
+                return float(np.polyfit(m["counts"], m[clock], 1)[0])
+
+            def logs(v):  # each pair: the variant's sweep over the mean of the reference sweeps around it
+                return [math.log(slope(m) / (0.5 * (slope(ref_ms[m["before"]]) + slope(ref_ms[m["after"]]))))
+                        for m in v["measurements"]]
+            every = {v["name"]: logs(v) for v in x["variants"]}
+            df = sum(len(lg) - 1 for lg in every.values())
+            sd = math.sqrt(sum(((np.array(lg) - np.mean(lg)) ** 2).sum() for lg in every.values()) / df)
             for v in x["variants"]:
                 assert v["status"] == "ok", v
-                assert len(v["times_s"]) == len(v["measurements"]) == reps
-                # the ratio, recomputed: geometric mean over repeats of the paired per-sample ratios
-                def per_sample(m):
-                    return (m[f"{clock}_high"] - m[f"{clock}_low"]) / (m["samples_high"] - m["samples_low"])
-                paired = [per_sample(a) / per_sample(b) for a, b in zip(v["measurements"], x["reference"]["measurements"])
-                          if per_sample(a) > 0 and per_sample(b) > 0]  # tiny quick renders: noise can win
-                if len(paired) < 2:
-                    continue
-                assert abs(v["ratio_to_reference"] - float(np.exp(np.mean(np.log(paired))))) < 1e-9
+                n = len(v["measurements"])
+                assert n == info["pairs"][Variant(v["timed_at_exponent"], v["name"]).key] >= timing.MIN_PAIRS
+                assert len(v["times_s"]) == n and all(m["counts"] == [1, 4, 16] for m in v["measurements"])
+                lg = np.array(every[v["name"]])
+                assert v["ratio_to_reference"] == pytest.approx(math.exp(lg.mean()), rel=1e-9)
+                half = stats.t.ppf(0.975, df) * sd / math.sqrt(n)  # the pooled 95 % interval, with scipy's t
                 low, high = v["ratio_interval"]
-                logs = np.log(paired)  # the 95 % interval, recomputed with scipy's Student t
-                half = stats.t.ppf(0.975, len(logs) - 1) * logs.std(ddof=1) / math.sqrt(len(logs))
-                assert low == pytest.approx(math.exp(logs.mean() - half), rel=1e-3)
-                assert high == pytest.approx(math.exp(logs.mean() + half), rel=1e-3)
-                e2e = [a["wall_high"] / b["wall_high"] for a, b in zip(v["measurements"], x["reference"]["measurements"])]
-                if clock == "wall":
-                    assert abs(v["end_to_end_ratio"] - float(np.exp(np.mean(np.log(e2e))))) < 1e-9
+                assert low == pytest.approx(math.exp(lg.mean() - half), rel=1e-3)
+                assert high == pytest.approx(math.exp(lg.mean() + half), rel=1e-3)
                 assert (out / v["image"]).is_file() and (out / v["diff_image"]).is_file()
     assert r["timing"]["load"]["measured"] and r["timing"]["load_before"]["wall_s"] > 0.5
     md = (out / "report.md").read_text()
@@ -100,10 +103,9 @@ def test_pareto_auto_and_cheapest_identical_are_consistent(report):
     for s in r["scenes"]:
         for x in s["exponents"]:
             every = [v for v in x["variants"] if v["role"] == "variant"]
-            # a per-sample cost that noise made undefined (quick renders) has no ratio; such a
-            # variant is on no front and no cheapest list, and stays the exception
+            # the per-sample cost is never undefined: every variant has a ratio, even in --quick
             cand = [v for v in every if "ratio_interval" in v]
-            assert len(cand) >= 0.8 * len(every) and not any(v.get("pareto") for v in every if v not in cand)
+            assert cand == every
             # faster only when the intervals say so: b beats a if b's interval lies below a's
             def beats(b, a):
                 return b["ratio_interval"][1] < a["ratio_interval"][0]

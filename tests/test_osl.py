@@ -1,10 +1,12 @@
 """The OSL shader: generated header up to date, selectors in the core's order, compiles with
 the pip bpy module, and renders what the core predicts (a reduced verify-osl)."""
 import json
+import statistics
 import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from conftest import ROOT, run_bpy
@@ -169,25 +171,29 @@ def test_bench_osl_quick_report_is_consistent(tmp_path):
     by = {v["name"]: v for v in r["variants"]}
     clock = r["primary_clock"]
 
-    def per_sample(m):
-        return (m[f"{clock}_high"] - m[f"{clock}_low"]) / (m["samples_high"] - m["samples_low"])
+    def per_sample(m):  # the slope, refitted with numpy
+        return float(np.polyfit(m["counts"], m[clock], 1)[0])
     for fmt in ("exr", "png8"):
         assert by[f"classic {fmt}"].get("ratio_to_classic", 1.0) == 1.0
         for layout in ("normal", "cos", "cos_tilt", "cos_sin_tilt", "cos_dxdy"):
             assert by[f"fetch {layout} {fmt}"]["median_s"] > 0
-    assert r["timing"]["repeats"] == r["settings"]["repeats"] == 1 and r["timing"]["load"]["measured"]
+    assert r["timing"]["rounds"] == r["settings"]["repeats"] == 1 and r["timing"]["load"]["measured"]
     for v in r["variants"]:
-        assert len(v["times_s"]) == len(v["measurements"]) == 1
-        # both node kinds are timed against SVM's specialized classic
         sfx = {"osl": "", "svm": " svm", "svm_generic": " svm-generic"}[v["backend"]]
-        if v["kind"] == "method" and "ratio_to_classic" in v:  # tiny quick renders: noise can make it undefined
-            c = by[f"classic {v['format']}{' svm' if sfx else ''}"]["measurements"][0]
-            assert abs(v["ratio_to_classic"] - per_sample(v["measurements"][0]) / per_sample(c)) < 1e-9
+        ref = f"classic {v['format']}{' svm' if sfx else ''}"
+        n = len(v["measurements"])
+        assert len(v["times_s"]) == n and (n == 1 if v["name"] != ref else n > 1)  # R V R V' R ...
+        # both node kinds are timed against SVM's specialized classic, paired with the sweeps around them
+        if v["kind"] == "method" and v["name"] != ref:
+            m, c = v["measurements"][0], by[ref]["measurements"]
+            want = per_sample(m) / (0.5 * (per_sample(c[m["before"]]) + per_sample(c[m["after"]])))
+            assert abs(v["ratio_to_classic"] - want) < 1e-9
         base = v["name"][:len(v["name"]) - len(sfx)]
         for key, twin in (("ratio_svm_to_osl", base), ("ratio_to_specialized", base + " svm"),
                           ("ratio_to_normal_map_node", f"classic normal-map-node {v['format']} svm")):
             if sfx and v["kind"] != "stress" and key in v:
-                want = per_sample(v["measurements"][0]) / per_sample(by[twin]["measurements"][0])
+                want = statistics.median(per_sample(m) for m in v["measurements"]) / statistics.median(
+                    per_sample(m) for m in by[twin]["measurements"])
                 assert abs(v[key] - want) < 1e-9, (v["name"], key)
         if v["backend"] == "svm" and v["kind"] == "method":
             assert 20 < v["nodes"] < 200, v["name"]  # a specialized tree: a few dozen nodes

@@ -1,5 +1,6 @@
-"""The timing protocol (harness.timing): per-sample cost, paired intervals, interval-aware Pareto
-front, the steadier clock, adaptive repeats, and load measured from outside our process."""
+"""The timing protocol (harness.timing): per-sample cost as a fitted slope that is never
+undefined, bracketed pairs that cancel drift, pooled intervals, the interval-aware Pareto front,
+racing, the steadier clock, and load measured from outside our process."""
 import json
 import subprocess
 import sys
@@ -7,53 +8,104 @@ import time
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from conftest import ROOT
 from perturbed_brdf.harness import timing
 
 
-def _m(fixed, per_sample, samples=16, noise=0.0, rng=None, cpu_scale=1.0):
-    e = (rng.normal(0, noise, 2) if rng is not None else np.zeros(2))
-    lo, hi = fixed + per_sample * 1 + e[0], fixed + per_sample * samples + e[1]
-    return timing.Measurement(lo, hi, lo * cpu_scale, hi * cpu_scale, 1, samples)
+def _sweep(fixed, per_sample, samples=16, noise=0.0, rng=None, cpu_scale=1.0, drift=1.0):
+    counts = timing.sample_counts(samples)
+    e = rng.normal(0, noise, len(counts)) if rng is not None else np.zeros(len(counts))
+    wall = [drift * (fixed + per_sample * k) * (1 + x) for k, x in zip(counts, e)]
+    return timing.Sweep(counts, wall, [w * cpu_scale for w in wall], samples)
 
 
-def test_per_sample_cost_removes_the_fixed_cost_that_pulls_ratios_toward_one():
-    # the numbers of the issue: 0.07 s fixed per render, shading 0.8x classic's per sample
-    ref = [_m(0.07, 0.01) for _ in range(3)]
-    var = [_m(0.07, 0.008) for _ in range(3)]
-    rs = timing.ratios({"ref": ref, "var": var}, "ref")["var"]
+def _bracket(ref_sweeps, var_sweeps):
+    """Pairs as run_pairs makes them: R V R V R ... (variant i between reference i and i + 1)."""
+    for i, v in enumerate(var_sweeps):
+        v.before, v.after = i, i + 1
+    return {"ref": ref_sweeps, "var": var_sweeps}
+
+
+def test_sample_counts_span_at_least_three_points_and_hold_the_scene_samples():
+    for s in (1, 2, 4, 16, 64):
+        c = timing.sample_counts(s)
+        assert len(c) >= 3 and c[0] == 1 and s in c and max(c) >= timing.MIN_HIGH_SAMPLES
+    assert timing.sample_counts(16) == [1, 2, 16] and timing.sample_counts(4) == [1, 4, 16]
+
+
+def test_per_sample_cost_is_the_fitted_slope_free_of_the_fixed_cost():
+    # 0.07 s fixed per render, shading 0.8x classic's per sample
+    ms = _bracket([_sweep(0.07, 0.01) for _ in range(4)], [_sweep(0.07, 0.008) for _ in range(3)])
+    rs = timing.ratios(ms, "ref")["var"]
     assert rs["per_sample_wall"]["ratio"] == pytest.approx(0.8, abs=1e-12)
     e2e = (0.07 + 16 * 0.008) / (0.07 + 16 * 0.01)
     assert rs["end_to_end_wall"]["ratio"] == pytest.approx(e2e, abs=1e-12) and e2e > 0.85
+    # the slope and its standard error against numpy's own least squares
+    rng = np.random.default_rng(0)
+    s = _sweep(0.07, 0.01, noise=0.05, rng=rng)
+    (slope, icpt), cov = np.polyfit(s.counts, s.wall, 1, cov="unscaled")
+    resid = np.asarray(s.wall) - (slope * np.asarray(s.counts) + icpt)
+    se = np.sqrt(cov[0, 0] * resid @ resid / (len(s.counts) - 2))
+    assert s.slope("wall") == pytest.approx((slope, se), rel=1e-9)
 
 
-def test_intervals_cover_the_truth_and_shrink_with_repeats():
+def test_a_slope_that_is_not_positive_is_swept_again_never_dropped():
+    flat = timing.Sweep([1, 8, 16], [0.2, 0.19, 0.18], [0.2, 0.19, 0.18], 16)  # noise beat the shading
+    assert not flat.resolved()
+    script = {"ref": [], "var": [flat, flat]}
+
+    def measure(key, warm_up):
+        return script[key].pop(0) if script[key] else _sweep(0.07, 0.01 if key == "ref" else 0.009)
+    ms, info = timing.run_pairs(["ref", "var"], measure, lambda k: "ref", pairs=2)
+    assert info["resweeps"] == 2 and len(ms["var"]) == 2 and all(s.resolved() for s in ms["var"])
+    assert ms["var"][0].tries == 3 and not info["failed"]
+    # never resolved: the variant fails with a reason, the run goes on
+    ms, info = timing.run_pairs(["ref", "var"], lambda k, w: flat if k == "var" else _sweep(0.07, 0.01),
+                                lambda k: "ref", pairs=2)
+    assert "not positive" in info["failed"]["var"] and ms["var"] == []
+
+
+def test_intervals_cover_the_truth_and_shrink_with_pairs():
     rng = np.random.default_rng(1)
-    hits, widths = {3: 0, 12: 0}, {}
-    for n in (3, 12):
+    truths = {"ref": 1.0, **{f"v{j}": t for j, t in enumerate((0.8, 0.9, 1.1, 1.2, 1.3, 1.5))}}
+
+    def measure(key, warm_up):  # 4 % noise on every render, as measured on this machine's quiet runs
+        return _sweep(0.07, 0.01 * truths[key], noise=0.04, rng=rng)
+    hits, widths = {2: 0, 8: 0}, {}
+    for n in (2, 8):
         for trial in range(60):
-            ref = [_m(0.07, 0.01, noise=0.004, rng=rng) for _ in range(n)]
-            var = [_m(0.07, 0.008, noise=0.004, rng=rng) for _ in range(n)]
-            iv = timing.ratio_interval([m.value("per_sample", "wall") for m in var],
-                                       [m.value("per_sample", "wall") for m in ref])
-            assert iv["low"] <= iv["ratio"] <= iv["high"] and iv["repeats"] == n
+            ms, _ = timing.run_pairs(list(truths), measure, lambda k: "ref", pairs=n)
+            iv = timing.ratios(ms, "ref")["v0"]["per_sample_wall"]
+            assert iv["low"] <= iv["ratio"] <= iv["high"] and iv["pairs"] == n and iv["pooled_df"] == 6 * (n - 1)
             widths.setdefault(n, []).append(iv["half_width_rel"])
             hits[n] += iv["low"] <= 0.8 <= iv["high"]
-    assert np.median(widths[12]) < 0.5 * np.median(widths[3])
-    assert hits[3] >= 50 and hits[12] >= 50  # of 60 each: 95 % intervals, even from three repeats
+    assert np.median(widths[8]) < 0.6 * np.median(widths[2])
+    assert hits[2] >= 51 and hits[8] >= 51  # of 60 each: 95 % intervals, even from two pairs
 
 
-def test_pairing_cancels_drift_shared_by_a_repeat():
-    # every render of repeat i is slower by the same factor (a busy neighbour, a warm CPU)
-    drift = [1.0, 1.6, 0.7, 1.3, 0.9]
-    ref = [_m(0.07 * d, 0.01 * d) for d in drift]
-    var = [_m(0.07 * d, 0.009 * d) for d in drift]
-    iv = timing.ratios({"ref": ref, "var": var}, "ref")["var"]["per_sample_wall"]
-    assert iv["ratio"] == pytest.approx(0.9) and iv["high"] - iv["low"] < 1e-12
-    # unpaired medians would not see the pairing: the spread of either alone is wide
-    alone = [m.value("per_sample", "wall") for m in var]
-    assert (max(alone) - min(alone)) / np.median(alone) > 0.5
+def test_the_pooled_interval_is_students_t_on_the_logs_recomputed():
+    rng = np.random.default_rng(5)
+    logs = {"a": list(rng.normal(0, 0.05, 3)), "b": list(rng.normal(0.1, 0.05, 5))}
+    out = timing.pooled_intervals(logs)
+    ss = sum(((np.asarray(v) - np.mean(v)) ** 2).sum() for v in logs.values())
+    sd = np.sqrt(ss / 6)
+    half = stats.t.ppf(0.975, 6) * sd / np.sqrt(5)
+    assert out["b"]["low"] == pytest.approx(np.exp(np.mean(logs["b"]) - half), rel=2e-3)
+    assert out["b"]["pooled_df"] == 6
+
+
+def test_bracketing_cancels_a_drift_that_is_linear_over_a_pair():
+    # the machine slows by 5 % a sweep, steadily (a warming CPU, a neighbour ramping up)
+    drift = [1.0 + 0.05 * i for i in range(11)]
+    ref = [_sweep(0.07, 0.01, drift=drift[2 * i]) for i in range(6)]
+    var = [_sweep(0.07, 0.009, drift=drift[2 * i + 1]) for i in range(5)]
+    iv = timing.ratios(_bracket(ref, var), "ref")["var"]["per_sample_wall"]
+    assert iv["ratio"] == pytest.approx(0.9, rel=1e-12) and iv["high"] - iv["low"] < 1e-9
+    # the same sweeps paired with the reference sweep before them alone are off and spread
+    alone = [v.value("per_sample", "wall") / ref[i].value("per_sample", "wall") for i, v in enumerate(var)]
+    assert min(alone) > 0.9 * 1.03
 
 
 def test_pareto_front_counts_faster_only_beyond_the_intervals():
@@ -68,47 +120,66 @@ def test_pareto_front_counts_faster_only_beyond_the_intervals():
     assert accuracy.pareto_front([(p[0]["ratio"], p[1]) for p in pts])[0]
 
 
+def test_racing_spends_pairs_on_the_front_and_its_contenders_only():
+    iv = lambda r, w: {"ratio": r, "low": r * (1 - w), "high": r * (1 + w), "half_width_rel": w}  # noqa: E731
+    ivs = {"front": iv(1.0, 0.1), "contender": iv(0.95, 0.1),  # faster by its point, worse: could get on
+           "slow": iv(1.5, 0.1),  # worse and slower beyond doubt: settled off the front
+           "beaten": iv(1.05, 0.1),  # worse than front and slower by its point: stays off
+           "settled": iv(0.6, 0.01)}  # on the front and already within the target
+    err = {"front": 0.1, "contender": 0.2, "slow": 0.3, "beaten": 0.3, "settled": 0.9}
+    assert timing.undecided(ivs, err) == {"front": 0, "contender": 1}  # the front first
+    # the cheapest identical and whoever overlaps it are open too
+    assert timing.undecided(ivs, err, identical={"slow", "beaten"}) == {"front": 0, "contender": 1, "beaten": 1}
+
+
 def test_the_steadier_clock_is_primary():
     rng = np.random.default_rng(2)
-    ms = {"ref": [], "var": []}
-    for _ in range(6):
-        for k, ps in (("ref", 0.01), ("var", 0.008)):
-            lo_c, hi_c = 0.07 + ps, 0.07 + 16 * ps  # CPU steady, wall noisy
-            w = rng.normal(0, 0.01, 2)
-            ms[k].append(timing.Measurement(lo_c + abs(w[0]), hi_c + abs(w[1]), lo_c, hi_c, 1, 16))
-    assert timing.primary_clock([timing.ratios(ms, "ref")]) == "cpu"
+    ref, var = [], []
+    for i in range(6):
+        for out, ps in ((ref, 0.01), (var, 0.008)):
+            s = _sweep(0.07, ps)  # CPU steady, wall noisy
+            s.wall = [w + abs(x) for w, x in zip(s.wall, rng.normal(0, 0.01, 3))]
+            out.append(s)
+    assert timing.primary_clock([timing.ratios(_bracket(ref, var[:5]), "ref")]) == "cpu"
 
 
-def test_adaptive_repeats_stop_when_converged_and_report_what_did_not():
+def test_the_pair_loop_races_stops_and_records_what_happened():
     rng = np.random.default_rng(3)
-    noise = {"ref": 0.0, "steady": 0.0, "noisy": 0.02}
+    cost = {"ref": 0.01, "front": 0.009, "slow": 0.02, "noisy": 0.012}
+    noise = {"ref": 0.01, "front": 0.01, "slow": 0.01, "noisy": 0.2}
+    counts = {k: 0 for k in cost}
 
     def measure(key, warm_up):
-        time.sleep(0.01)
-        return _m(0.07, {"ref": 0.01, "steady": 0.009, "noisy": 0.012}[key], noise=noise[key], rng=rng)
-    ms, info = timing.run_repeats(["ref", "steady"], measure, lambda k: "ref", budget_s=60)
-    assert info["stopped"] == "converged" and info["repeats"] == timing.MIN_REPEATS and info["unconverged"] == []
-    ms, info = timing.run_repeats(["ref", "noisy"], measure, lambda k: "ref", budget_s=0.05)
-    assert info["stopped"] == "time budget" and info["unconverged"] == ["noisy"]
-    assert info["repeats"] == timing.MIN_REPEATS  # never fewer, however small the budget
-    ms, info = timing.run_repeats(["ref", "noisy"], measure, lambda k: "ref")  # no budget: capped
-    assert info["stopped"] == "max repeats" and info["repeats"] == timing.MAX_REPEATS
-    ms, info = timing.run_repeats(["ref", "noisy"], measure, lambda k: "ref", repeats=5)
-    assert info["repeats"] == 5 and len(ms["noisy"]) == 5 and info["stopped"] == "fixed repeats"
+        counts[key] += 1
+        time.sleep(0.002)
+        return _sweep(0.07, cost[key], noise=noise[key], rng=rng)
+    errors = timing.Errors({"20": {"front": 0.1, "slow": 0.3}})
+    ms, info = timing.run_pairs(["ref", "front", "slow"], measure, lambda k: "ref", budget_s=60, errors=errors)
+    assert info["stopped"] == "decided" and info["undecided"] == []
+    assert info["pairs"]["slow"] == timing.MIN_PAIRS < info["pairs"]["front"]  # slow: off the front at once
+    # each variant sweep sits between two reference sweeps taken just before and after it
+    for s in ms["front"]:
+        assert s.after == s.before + 1 and s.after < len(ms["ref"])
+    ms, info = timing.run_pairs(["ref", "noisy"], measure, lambda k: "ref", budget_s=0.01)
+    assert info["stopped"] == "time budget" and info["undecided"] == ["noisy"]
+    assert info["pairs"]["noisy"] == timing.MIN_PAIRS  # never fewer, however small the budget
+    ms, info = timing.run_pairs(["ref", "noisy"], measure, lambda k: "ref", pairs=5)
+    assert info["pairs"]["noisy"] == 5 == len(ms["noisy"]) and info["stopped"] == "fixed pairs"
+    assert len(ms["ref"]) == 2 * 5  # each round opens with its own reference sweep
 
     flags = []
 
     def spy(key, warm_up):
-        flags.append(warm_up)
+        flags.append((key, warm_up))
         return measure(key, warm_up)
-    timing.run_repeats(["ref", "steady"], spy, lambda k: "ref", repeats=3)
-    assert flags == [True, True] + [False] * 4  # the warm-up render only in the first repeat
+    timing.run_pairs(["ref", "front"], spy, lambda k: "ref", pairs=2)
+    assert [f for f in flags if f[1]] == [("ref", True), ("front", True)]  # a warm-up on first use only
 
     def broken(key, warm_up):
         if key == "bad":
             raise RuntimeError("no shader")
         return measure(key, warm_up)
-    ms, info = timing.run_repeats(["ref", "bad"], broken, lambda k: "ref", repeats=2)
+    ms, info = timing.run_pairs(["ref", "bad"], broken, lambda k: "ref", pairs=2)
     assert info["failed"] == {"bad": "RuntimeError: no shader"} and ms["bad"] == []
 
 
@@ -162,8 +233,8 @@ def test_the_protocol_under_load_flags_the_run(tmp_path):
     assert lo["timing"]["load"]["busy"] and lo["timing"]["withheld"]
     assert (tmp_path / "loaded" / "report.md").read_text().splitlines()[2].startswith("**The machine was busy")
     assert all("ratio_to_reference" not in v for s in lo["scenes"] for x in s["exponents"] for v in x["variants"])
-    def processes(r):  # the most other processes (not the hypervisor's steal) took in one repeat
+    def processes(r):  # the most other processes (not the hypervisor's steal) took in one round
         return max(x["others_share"] - x["steal_share"] for info in r["timing"]["per_scene"].values()
-                   for x in info["load_per_repeat"])
+                   for x in info["load_per_round"])
     assert processes(lo) - processes(q) > 0.2, (processes(lo), processes(q))
     assert pq.returncode in (0, 3)  # 3 only if this machine itself was busy: then it said so

@@ -107,14 +107,14 @@ def view_vector(camera: bpy.types.Object) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def measure(scene, warm_up: bool = True):
-    """One measurement of the scene as it is, by the timing protocol (``harness.timing.measure``:
-    a 1-sample warm-up if asked, then timed renders at 1 sample and at the scene's samples)."""
+def sweep(scene, warm_up: bool = False):
+    """One sweep of the scene as it is, by the timing protocol (``harness.timing.sweep``: a
+    1-sample warm-up if asked, then timed renders at each of ``timing.sample_counts``)."""
     from . import timing
 
     def set_samples(n):
         scene.cycles.samples = n
-    return timing.measure(lambda: bpy.ops.render.render(), scene.cycles.samples, set_samples, warm_up)
+    return timing.sweep(lambda: bpy.ops.render.render(), scene.cycles.samples, set_samples, warm_up)
 
 
 def render(scene, path: os.PathLike | str | None = None) -> np.ndarray:

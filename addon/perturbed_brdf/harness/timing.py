@@ -1,68 +1,114 @@
-"""The timing protocol every benchmark uses (``compare`` and ``bench-osl``), bpy-free.
+"""The timing protocol every benchmark uses (``compare``, ``bench-osl``), bpy-free.
 
-One *measurement* of a variant is a timed render at ``LOW_SAMPLES`` and one at the scene's own
-samples (after an untimed 1-sample warm-up in the first repeat: shader compilation, scene sync), each timed on the wall clock and on the process's CPU clock (user + system, all render
-threads). From them:
+**A sweep** is one variant rendered at ``sample_counts(samples)``: three sample counts (1, 2 or
+the scene's samples, and at least 16), each render timed on the wall clock and on the process's
+CPU clock (user + system, all render threads). From it:
 
-* **per-sample cost** = (t_high − t_low) / (samples_high − samples_low): the shading work, free of
-  the fixed cost every render pays (scene sync, film, writing), which otherwise pulls every
-  ratio toward 1;
-* **end-to-end** = t_high: what a user waits for at the scene's samples.
+* **per-sample cost** = the slope of a least-squares line through (samples, seconds), with its
+  standard error: the shading work, free of the fixed cost every render pays (scene sync, film,
+  writing), which otherwise pulls every ratio toward 1. A slope that is not positive on either
+  clock is swept again (``MAX_RESWEEPS`` times), never dropped; a fit over three counts cannot
+  come out undefined the way a two-point difference did;
+* **end-to-end** = the render at the scene's own samples: what a user waits for.
 
-Variants are measured in interleaved repeats (order rotated each repeat). A ratio to the
-reference is the geometric mean over repeats of the *paired* ratio (same repeat, so slow drift
-of a shared machine cancels), with a 95 % Student-t interval on the logarithms. Repeats go on
-until every interval's half-width is within ``TARGET_HALF_WIDTH`` of its ratio or the time
-budget is spent. The clock (wall or CPU) whose intervals are narrower over the run is the
-primary figure; both are reported.
+**A pair** is a variant's sweep between two sweeps of its reference, taken back to back
+(R V R V' R ...: each reference sweep is shared by its neighbours). Its ratio is the variant's
+figure over the mean of the two reference sweeps: a drift of the machine that is linear over
+those few seconds cancels inside the pair, as in ABBA, at two sweeps a pair instead of four.
+
+A ratio to the reference is the geometric mean of its pairs' ratios with a 95 % Student-t
+interval on their logarithms, the variance *pooled* over the variants of the group (the noise is
+the machine's, not the variant's: measured, the per-pair spread is alike for every variant), so
+that two or three pairs already give an interval with many degrees of freedom.
+
+**Racing**: after ``MIN_PAIRS`` each, more pairs go only to the variants whose place the report
+decides (``undecided``, given the errors): the Pareto front's members every round; the
+contenders that more pairs could put on it, and the cheapest-identical list, every second round;
+until each is within ``TARGET_HALF_WIDTH`` or the time budget is spent. Without errors, to every
+variant not yet within the target.
 
 Load: what *others* used of the machine while we timed is measured directly, as the machine's
 busy CPU time (``/proc/stat``, the hypervisor's steal included) minus our own process's, over
-the wall time × cores; the steal alone is recorded beside it.
+the wall time x cores; the steal alone is recorded beside it.
 """
 from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, asdict
+from dataclasses import dataclass, asdict, field
 from pathlib import Path
 
 import numpy as np
 
-LOW_SAMPLES = 1
-TARGET_HALF_WIDTH = 0.03  # relative half-width of a 95 % interval that ends the repeats
-MIN_REPEATS = 3
-MAX_REPEATS = 30  # adaptive repeats stop here whatever the budget
+#: A sweep's sample counts reach at least this high, so that the slope spans enough shading
+#: work even where the scene itself takes few samples (``--quick``: 1, 4, 16).
+MIN_HIGH_SAMPLES = 16
+TARGET_HALF_WIDTH = 0.03  # relative half-width of a 95 % interval that settles a variant
+MIN_PAIRS = 2  # per variant, before racing (with the pooled variance: many degrees of freedom)
+MAX_PAIRS = 30  # per variant, whatever the budget
+MAX_RESWEEPS = 4  # sweeps again when a slope is not positive, then the variant fails
 #: Others' share of the machine's CPU time above which a timed phase counts as taken under load
 #: (one busy process on one of two cores is 0.5; a quiet machine here shows under 0.02).
 BUSY_SHARE = 0.10
-STATISTIC = "geometric mean of the paired per-repeat ratios, 95 % Student-t interval on their logarithms"
+STATISTIC = ("geometric mean of the paired ratios (each variant sweep over the mean of the reference sweeps "
+             "before and after it), 95 % Student-t interval on their logarithms, variance pooled over the "
+             "variants of the group")
+ORDER = "bracketed pairs: R V R V' R ..., each reference sweep shared by its neighbours"
 CLOCKS = ("wall", "cpu")
 FIGURES = ("per_sample", "end_to_end")
 
 
-@dataclass
-class Measurement:
-    """One variant once: the low- and high-sample renders on both clocks."""
+def sample_counts(samples: int) -> list[int]:
+    """The counts of a sweep: 1, 2 and ``max(samples, MIN_HIGH_SAMPLES)``, with the scene's own
+    ``samples`` in place of 2 where it lies between. Why 2 and not the middle: the noise of a
+    render here is a share of its length (5-12 %), so the high render decides the slope; a cheap
+    second point costs 0.08 s where a middle one costs 0.16 s, for the same precision."""
+    high = max(samples, MIN_HIGH_SAMPLES)
+    return sorted({1, samples if 1 < samples < high else 2, high})
 
-    wall_low: float
-    wall_high: float
-    cpu_low: float
-    cpu_high: float
-    samples_low: int
-    samples_high: int
+
+def _fit(counts, times) -> tuple[float, float]:
+    """(slope, its standard error) of the least-squares line through (counts, times)."""
+    k, t = np.asarray(counts, float), np.asarray(times, float)
+    kc = k - k.mean()
+    sxx = float(kc @ kc)
+    slope = float(kc @ (t - t.mean())) / sxx
+    resid = t - t.mean() - slope * kc
+    dof = len(k) - 2
+    se = float(np.sqrt(resid @ resid / dof / sxx)) if dof > 0 else float("inf")
+    return slope, se
+
+
+@dataclass
+class Sweep:
+    """One variant once: its renders at ``counts`` on both clocks. ``before`` and ``after`` are
+    the indexes of its reference's sweeps that bracket it (None for a reference's own)."""
+
+    counts: list[int]
+    wall: list[float]
+    cpu: list[float]
+    samples: int  # the scene's own: the end-to-end figure
+    before: int | None = None
+    after: int | None = None
+    tries: int = 1  # sweeps it took to get a positive slope
+
+    def slope(self, clock: str) -> tuple[float, float]:
+        return _fit(self.counts, getattr(self, clock))
 
     def value(self, figure: str, clock: str) -> float:
-        lo, hi = getattr(self, f"{clock}_low"), getattr(self, f"{clock}_high")
         if figure == "end_to_end":
-            return hi
-        return (hi - lo) / max(1, self.samples_high - self.samples_low)
+            return getattr(self, clock)[self.counts.index(self.samples)]
+        return self.slope(clock)[0]
+
+    def resolved(self) -> bool:
+        """Whether the per-sample cost is positive on both clocks."""
+        return all(self.slope(c)[0] > 0 for c in CLOCKS)
 
     def to_json(self) -> dict:
         return asdict(self)  # full precision: every ratio in a report can be recomputed from it
 
     @classmethod
-    def from_json(cls, d: dict) -> "Measurement":
+    def from_json(cls, d: dict) -> "Sweep":
         return cls(**d)
 
 
@@ -71,36 +117,27 @@ def clocks() -> tuple[float, float]:
     return time.perf_counter(), time.process_time()
 
 
-def measure(render, samples: int, set_samples, warm_up: bool = True) -> Measurement:
+def sweep(render, samples: int, set_samples, warm_up: bool = False) -> Sweep:
     """The protocol's renders: ``render()`` renders once; ``set_samples(n)`` sets the samples
-    per pixel (restored to ``samples`` afterwards). ``warm_up`` adds the untimed first render
-    (``run_repeats`` asks for it on the first repeat only: measured here, a material's first
-    1-sample render after a switch is no slower than its next ones once it has rendered once in
-    the process, 0.116-0.133 s against 0.116 s)."""
-    low = min(LOW_SAMPLES, samples)
+    per pixel (restored to ``samples`` afterwards). ``warm_up`` adds an untimed 1-sample render
+    first (a material's first use: shader compilation; measured, its later first renders after a
+    switch are no slower than the next ones)."""
+    counts = sample_counts(samples)
+    wall, cpu = [], []
     try:
         if warm_up:
             set_samples(1)
-            render()  # shader compilation and scene sync, untimed
-        set_samples(low)
-        w0, c0 = clocks()
-        render()
-        w1, c1 = clocks()
-        set_samples(samples)
-        render()
-        w2, c2 = clocks()
+            render()
+        for k in counts:
+            set_samples(k)
+            w0, c0 = clocks()
+            render()
+            w1, c1 = clocks()
+            wall.append(w1 - w0)
+            cpu.append(c1 - c0)
     finally:
         set_samples(samples)
-    return Measurement(w1 - w0, w2 - w1, c1 - c0, c2 - c1, low, samples)
-
-
-def rotated(items: list, rep: int) -> list:
-    """The run order for repeat ``rep``: rotated by a third of the list each repeat, so that
-    over the repeats each part of the list runs early and late (drift cancels)."""
-    if not items:
-        return []
-    k = (rep * max(1, len(items) // MIN_REPEATS)) % len(items)
-    return items[k:] + items[:k]
+    return Sweep(counts, wall, cpu, samples)
 
 
 #: Student's t, two-sided 95 %, by degrees of freedom (1..30); beyond, the normal 1.96 + 2.4/df.
@@ -113,57 +150,64 @@ def t975(df: int) -> float:
     return _T975[df - 1] if df <= len(_T975) else 1.96 + 2.4 / df
 
 
-def ratio_interval(values: list[float], reference: list[float]) -> dict | None:
-    """The geometric mean of the paired ratios values[i] / reference[i] with its 95 % interval
-    (Student's t on the logarithms: honest for the few repeats a benchmark can afford, where a
-    bootstrap of three values is far too narrow). One repeat gives no interval (half-width inf)."""
-    v, r = np.asarray(values, float), np.asarray(reference, float)
-    n = min(len(v), len(r))
-    v, r = v[:n], r[:n]
-    ok = (r > 0) & (v > 0) & np.isfinite(v) & np.isfinite(r)
-    logs = np.log(v[ok] / r[ok])
-    if logs.size == 0:
-        return None
-    point = float(np.exp(logs.mean()))
-    if logs.size == 1:
-        return {"ratio": point, "low": point, "high": point, "half_width_rel": float("inf"), "repeats": 1}
-    half = t975(logs.size - 1) * float(logs.std(ddof=1)) / np.sqrt(logs.size)
-    low, high = point * float(np.exp(-half)), point * float(np.exp(half))
-    return {"ratio": point, "low": low, "high": high, "half_width_rel": (high - low) / 2 / point,
-            "repeats": int(logs.size)}
+def pair_logs(sweeps: list[Sweep], reference: list[Sweep], figure: str, clock: str) -> list[float]:
+    """log(variant / mean of its bracketing reference sweeps) of each of ``sweeps``' pairs."""
+    out = []
+    for s in sweeps:
+        if s.before is None or s.after is None:
+            continue
+        v = s.value(figure, clock)
+        r = 0.5 * (reference[s.before].value(figure, clock) + reference[s.after].value(figure, clock))
+        if v > 0 and r > 0 and np.isfinite(v) and np.isfinite(r):
+            out.append(float(np.log(v / r)))
+    return out
 
 
-def ratios(measurements: dict[str, list[Measurement]], reference: str) -> dict[str, dict]:
-    """Every figure x clock ratio of each variant to ``reference`` (paired by repeat)."""
-    ref = measurements.get(reference, [])
+def pooled_intervals(logs: dict[str, list[float]]) -> dict[str, dict | None]:
+    """Each key's geometric-mean ratio with a 95 % interval, the variance pooled over the keys
+    (Student's t with the pooled degrees of freedom). No pooled degree of freedom: half-width inf."""
+    ss = sum(float(np.sum((np.asarray(v) - np.mean(v)) ** 2)) for v in logs.values() if len(v) > 1)
+    df = sum(len(v) - 1 for v in logs.values() if len(v) > 1)
+    sd = np.sqrt(ss / df) if df else float("inf")
     out = {}
-    for name, ms in measurements.items():
-        row = {}
-        for fig in FIGURES:
-            for clock in CLOCKS:
-                row[f"{fig}_{clock}"] = ratio_interval([m.value(fig, clock) for m in ms],
-                                                       [m.value(fig, clock) for m in ref])
-        out[name] = row
+    for k, v in logs.items():
+        if not v:
+            out[k] = None
+            continue
+        point = float(np.exp(np.mean(v)))
+        own = float(np.std(v, ddof=1)) if len(v) > 1 else float("inf")
+        half = t975(df) * sd / np.sqrt(len(v)) if df else float("inf")
+        low, high = point * float(np.exp(-half)), point * float(np.exp(half))
+        out[k] = {"ratio": point, "low": low, "high": high,
+                  "half_width_rel": (high - low) / 2 / point if np.isfinite(half) else float("inf"),
+                  "pairs": len(v), "pooled_df": int(df), "pooled_sd_log": float(sd), "own_sd_log": own}
+    return out
+
+
+def ratios(measurements: dict[str, list[Sweep]], reference: str) -> dict[str, dict]:
+    """Every figure x clock ratio of each key to ``reference`` (its pairs, variance pooled over
+    the keys given); the reference's own is 1 exactly."""
+    ref = measurements.get(reference, [])
+    out: dict[str, dict] = {k: {} for k in measurements}
+    for fig in FIGURES:
+        for clock in CLOCKS:
+            logs = {k: pair_logs(v, ref, fig, clock) for k, v in measurements.items() if k != reference}
+            for k, iv in pooled_intervals(logs).items():
+                out[k][f"{fig}_{clock}"] = iv
+            if reference in out:
+                out[reference][f"{fig}_{clock}"] = ({"ratio": 1.0, "low": 1.0, "high": 1.0, "half_width_rel": 0.0,
+                                                     "pairs": len(ref), "pooled_df": 0, "reference": True}
+                                                    if ref else None)
     return out
 
 
 def primary_clock(all_ratios: list[dict[str, dict]]) -> str:
     """The clock whose per-sample intervals are narrower (median relative half-width)."""
     widths = {c: [x[f"per_sample_{c}"]["half_width_rel"] for rs in all_ratios for x in rs.values()
-                  if x.get(f"per_sample_{c}") and x[f"per_sample_{c}"]["repeats"] > 1
-                  and x[f"per_sample_{c}"]["ratio"] != 1.0] for c in CLOCKS}
+                  if x.get(f"per_sample_{c}") and not x[f"per_sample_{c}"].get("reference")
+                  and np.isfinite(x[f"per_sample_{c}"]["half_width_rel"])] for c in CLOCKS}
     med = {c: float(np.median(w)) if w else float("inf") for c, w in widths.items()}
     return min(CLOCKS, key=lambda c: (med[c], CLOCKS.index(c)))
-
-
-def converged(rs: dict[str, dict], target: float = TARGET_HALF_WIDTH) -> list[str]:
-    """The variants whose per-sample interval (on either clock) is not yet within ``target``."""
-    left = []
-    for name, row in rs.items():
-        widths = [row[f"per_sample_{c}"]["half_width_rel"] for c in CLOCKS if row.get(f"per_sample_{c}")]
-        if not widths or min(widths) > target:
-            left.append(name)
-    return left
 
 
 def faster(a: dict, b: dict) -> bool:
@@ -181,6 +225,35 @@ def pareto_front(points: list[tuple[dict, float]]) -> list[bool]:
                         for j, (tb, eb) in enumerate(points) if j != i)
         flags.append(not dominated)
     return flags
+
+
+def undecided(intervals: dict[str, dict], errors: dict[str, float], identical: set[str] = frozenset(),
+              target: float = TARGET_HALF_WIDTH) -> dict[str, int]:
+    """The keys whose interval is wider than ``target`` and whose place the report decides, each
+    with its priority: 0 for the Pareto front's members (their intervals are what the report is
+    read for); 1 for the *contenders*, off the front only because the intervals overlap, though
+    faster by the point estimate than every key that dominates them (more pairs can put them
+    on), and for the cheapest-identical list: the cheapest with those whose interval overlaps it."""
+    iv = {k: x for k, x in intervals.items() if x and k in errors}
+    keys = list(iv)
+    front = dict(zip(keys, pareto_front([(iv[k], errors[k]) for k in keys])))
+
+    def dominators(a):
+        return [b for b in keys if b != a and ((errors[b] <= errors[a] and faster(iv[b], iv[a]))
+                                               or (errors[b] < errors[a] and not faster(iv[a], iv[b])))]
+    out = {k: 1 for k in keys}
+    second = set()
+    for a in keys:
+        doms = dominators(a)
+        if doms and not any(faster(iv[b], iv[a]) for b in doms) and all(iv[a]["ratio"] < iv[b]["ratio"] for b in doms):
+            second.add(a)
+    ident = [k for k in keys if k in identical]
+    if ident:
+        cheapest = min(ident, key=lambda k: iv[k]["ratio"])
+        second |= {cheapest} | {k for k in ident if not faster(iv[cheapest], iv[k])}
+    out = {k: 0 for k in keys if front[k]}
+    out.update({k: 1 for k in second if k not in out})
+    return {k: p for k, p in out.items() if iv[k]["half_width_rel"] > target}
 
 
 # ---------------------------------------------------------------------------------------
@@ -244,70 +317,143 @@ def busy(records: list[dict]) -> dict:
 
 
 # ---------------------------------------------------------------------------------------
-# The repeat loop
+# The pair loop
 
 
-def run_repeats(keys: list[str], measure_one, reference_of, *, budget_s: float | None = None,
-                repeats: int | None = None, on_step=None) -> tuple[dict[str, list[Measurement]], dict]:
-    """Measure every key in interleaved repeats; returns the measurements and what happened.
+@dataclass
+class Errors:
+    """What racing needs to know of the variants: per question (e.g. an exponent), each key's
+    error and the keys whose render equals the reference's in 8 bits."""
 
-    ``measure_one(key, warm_up)`` returns a Measurement (an exception marks the key failed,
-    recorded, and it is skipped from then on; ``warm_up`` is true on the first repeat); ``reference_of(key)`` names the key it is a ratio to.
-    With ``repeats`` the count is fixed; otherwise at least ``MIN_REPEATS``, then on until
-    every ratio's interval is within ``TARGET_HALF_WIDTH`` or another repeat would overrun
-    ``budget_s``. ``on_step()`` is called after each render triple.
+    error: dict[str, dict[str, float]] = field(default_factory=dict)  # question -> key -> error
+    identical: dict[str, set[str]] = field(default_factory=dict)  # question -> keys
+
+
+def run_pairs(keys: list[str], measure_one, reference_of, *, budget_s: float | None = None,
+              pairs: int | None = None, errors: Errors | None = None, on_step=None,
+              min_pairs: int = MIN_PAIRS) -> tuple[dict[str, list[Sweep]], dict]:
+    """Measure every key in bracketed pairs with its reference; returns the sweeps and what
+    happened.
+
+    ``measure_one(key, warm_up)`` returns a Sweep (an exception marks the key failed, recorded,
+    and it is skipped from then on; ``warm_up`` is true on the key's first sweep);
+    ``reference_of(key)`` names its reference (a key that is its own reference is one).
+    With ``pairs`` every variant gets exactly that many; otherwise ``min_pairs``, then racing
+    (``undecided``; with no ``errors``, every key still wider than the target) until none is left,
+    ``MAX_PAIRS``, or another round would overrun ``budget_s``. ``on_step()`` follows each sweep.
     """
-    ms: dict[str, list[Measurement]] = {k: [] for k in keys}
+    ms: dict[str, list[Sweep]] = {k: [] for k in keys}
     failed: dict[str, str] = {}
+    groups: dict[str, list[str]] = {}
+    for k in keys:
+        r = reference_of(k)
+        if r not in ms:
+            raise ValueError(f"{k}'s reference {r!r} is not measured")
+        if r != k:
+            groups.setdefault(r, []).append(k)
     meter = LoadMeter()
-    per_repeat: list[dict] = []
+    per_round: list[dict] = []
+    resweeps = 0
     t0 = time.perf_counter()
-    rep, stopped, left = 0, "", list(keys)
-    while True:
-        meter.start()
-        for key in rotated(keys, rep):
-            if key not in failed:
-                try:
-                    ms[key].append(measure_one(key, rep == 0))
-                except Exception as ex:  # noqa: BLE001 - one variant's failure is a result
-                    failed[key] = f"{type(ex).__name__}: {ex}"
+
+    def one(key) -> Sweep | None:
+        nonlocal resweeps
+        if key in failed:
+            return None
+        try:
+            for tries in range(1, MAX_RESWEEPS + 2):
+                s = measure_one(key, not ms[key] and tries == 1)
+                if s.resolved():
+                    s.tries = tries
+                    return s
+                resweeps += 1
+            raise RuntimeError(f"per-sample cost not resolved: the slope was not positive in {tries} sweeps "
+                               "(renders too short for the clocks; raise the samples or the resolution)")
+        except Exception as ex:  # noqa: BLE001 - one variant's failure is a result
+            failed[key] = f"{type(ex).__name__}: {ex}"
+            return None
+        finally:
             if on_step:
                 on_step()
-        per_repeat.append(meter.stop())
-        rep += 1
+
+    def round_(todo: dict[str, list[str]], rnd: int) -> None:
+        meter.start()
+        for ref, vs in todo.items():
+            if ref in failed or not vs:
+                continue
+            s = one(ref)  # a round opens with its own reference sweep
+            if s is None:
+                continue
+            ms[ref].append(s)
+            k = rnd * max(1, len(vs) // 3) % len(vs)  # rotated: each variant runs early and late
+            for key in vs[k:] + vs[:k]:
+                s = one(key)
+                r = one(ref)
+                if r is None:
+                    break
+                ms[ref].append(r)
+                if s is not None:
+                    s.before, s.after = len(ms[ref]) - 2, len(ms[ref]) - 1
+                    ms[key].append(s)
+        per_round.append(meter.stop())
+
+    def intervals() -> dict[str, dict]:
+        out = {}
+        for ref, vs in groups.items():
+            if ref in failed:
+                continue
+            rs = ratios({k: ms[k] for k in [ref, *vs] if k not in failed}, ref)
+            out.update({k: rs[k] for k in vs if k in rs})
+        return out
+
+    def left(ivs) -> dict[str, int]:
+        """The keys still racing, with their priority (``undecided``)."""
+        def width(k):
+            return min((ivs[k][f"per_sample_{c}"] or {"half_width_rel": float("inf")})["half_width_rel"]
+                       for c in CLOCKS)
+        if errors is None or not errors.error:
+            out = {k: 0 for k in ivs if width(k) > TARGET_HALF_WIDTH}
+        else:
+            out = {}
+            clock = primary_clock([ivs])  # the clock the report will rank by
+            per = {k: ivs[k][f"per_sample_{clock}"] for k in ivs}
+            for q, err in errors.error.items():
+                for k, pr in undecided(per, err, errors.identical.get(q, set())).items():
+                    out[k] = min(pr, out.get(k, pr))
+            out.update({k: 0 for k in ivs if width(k) == float("inf")})  # no interval yet: never settled
+        return {k: p for k, p in out.items() if len(ms[k]) < MAX_PAIRS}
+
+    rnd, stopped, racing = 0, "", {}
+    target_pairs = pairs if pairs is not None else min_pairs
+    while True:
+        if rnd < target_pairs:
+            todo = {r: [k for k in vs if k not in failed] for r, vs in groups.items()}
+        else:  # racing: priority 0 every round, 1 every second round
+            due = {k for k, pr in racing.items() if pr == 0 or (rnd - target_pairs) % 2 == 0}
+            todo = {r: [k for k in vs if k in due] for r, vs in groups.items()}
+            todo = {r: vs for r, vs in todo.items() if vs}
+        round_(todo, rnd)
+        rnd += 1
         elapsed = time.perf_counter() - t0
-        left = _unconverged(ms, failed, reference_of)
-        if repeats is not None:
-            if rep >= repeats:
-                stopped = "fixed repeats"
+        if pairs is not None:
+            if rnd >= pairs:
+                stopped = "fixed pairs"
                 break
             continue
-        if rep < MIN_REPEATS:
+        if rnd < min_pairs:
             continue
-        if not left:
-            stopped = "converged"
+        racing = left(intervals())
+        if not racing:
+            stopped = "decided"
             break
-        if budget_s is not None and elapsed + elapsed / rep > budget_s:
+        per_sweep = elapsed / max(1, sum(len(v) for v in ms.values()))
+        if budget_s is not None and elapsed + per_sweep * (2 * len(racing) + len(groups)) > budget_s:
             stopped = "time budget"
             break
-        if rep >= MAX_REPEATS:
-            stopped = "max repeats"
-            break
-    info = {"repeats": rep, "stopped": stopped, "unconverged": left, "failed": failed,
-            "seconds": round(time.perf_counter() - t0, 2), "load_per_repeat": per_repeat,
-            "load": busy(per_repeat), "target_half_width": TARGET_HALF_WIDTH}
+    ivs = intervals()
+    info = {"rounds": rnd, "stopped": stopped, "undecided": sorted(left(ivs)) if pairs is None else [],
+            "failed": failed, "resweeps": resweeps, "pairs": {k: len(ms[k]) for k in keys if k not in groups},
+            "seconds": round(time.perf_counter() - t0, 2), "load_per_round": per_round,
+            "load": busy(per_round), "target_half_width": TARGET_HALF_WIDTH, "order": ORDER,
+            "min_pairs": min_pairs, "max_pairs": MAX_PAIRS}
     return ms, info
-
-
-def _unconverged(ms, failed, reference_of) -> list[str]:
-    groups: dict[str, dict[str, list[Measurement]]] = {}
-    for k, v in ms.items():
-        if k not in failed:
-            groups.setdefault(reference_of(k), {})[k] = v
-    left = []
-    for ref, group in groups.items():
-        if ref in failed or ref not in ms:
-            continue
-        group = dict(group, **{ref: ms[ref]})
-        left += [k for k in converged(ratios(group, ref)) if k != ref]
-    return left

@@ -2,8 +2,8 @@
 
 A shading-dominated scene: an orthographic camera over a plane that fills the frame, camera
 rays only, emission, a fixed thread count. Every variant is measured by the timing protocol
-(``harness.timing``: interleaved repeats, a warm-up, renders at 1 sample and at ``--samples`` on
-the wall and CPU clocks; adaptive repeats within ``--time-budget``; the machine's load
+(``harness.timing``: sweeps over three sample counts on the wall and CPU clocks, in bracketed
+pairs with each variant's reference, more pairs within ``--time-budget``; the machine's load
 recorded). Reported: the per-sample cost's ratio to classic normal mapping in the same run
 with its 95 % interval (and the end-to-end ratio), and the ratio *net of the texture fetch*
 (each variant minus a material that only fetches the same map, over the same for classic).
@@ -71,7 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", type=int, default=512, help="render width = height (default 512)")
     p.add_argument("--samples", type=int, default=16, help="samples per pixel (default 16)")
     p.add_argument("--repeats", type=int, default=None,
-                   help="a fixed number of repeats (default: adaptive, at least 3, until every ratio's "
+                   help="a fixed number of pairs per variant (default: adaptive, at least 2, until every ratio's "
                         "95 %% interval is within 3 %% or --time-budget is spent)")
     p.add_argument("--time-budget", type=float, default=TIME_BUDGET_S, metavar="S",
                    help=f"seconds for the timed renders (default {TIME_BUDGET_S:g})")
@@ -91,6 +91,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lamp-cost", action="store_true",
                    help="also time classic and exact/map with the lamp as Blender defines it (a sun: "
                         "1/pi and the bump correction), against the paper's lamp in the same run")
+    p.add_argument("--instructions", action="store_true",
+                   help="also count the instructions each method row executes per pixel sample with Valgrind's "
+                        "cachegrind (an instruction count, not time; about 45 s a row, two rows at a time; "
+                        "narrow with --methods, --sines, --formats)")
     p.add_argument("--quick", action="store_true", help="tiny renders, one repeat (for tests)")
 
 
@@ -107,11 +111,11 @@ def run(args: argparse.Namespace) -> int:
                   time_budget_s=args.time_budget,
                   threads=args.threads, map_size=args.map_size, methods=args.methods,
                   sines=args.sines, formats=args.formats, stress=args.stress, svm=not args.no_svm,
-                  eevee_compile=args.eevee_compile, lamp_cost=args.lamp_cost)
+                  eevee_compile=args.eevee_compile, lamp_cost=args.lamp_cost, instructions=args.instructions)
     except (RuntimeError, OSError, ValueError) as e:
         print(f"bench-osl: {e}", file=sys.stderr)
         return 2
-    print(f"bench-osl: {len(r['variants'])} variants x {r['timing']['repeats']} repeats in {r['seconds']:.0f} s; "
+    print(f"bench-osl: {len(r['variants'])} variants, {r['timing']['rounds']} rounds of pairs in {r['seconds']:.0f} s; "
           f"wrote {args.out}/bench_osl.json, .md")
     if r["timing"]["load"]["busy"]:
         print(f"bench-osl: the machine was busy while timing (others used up to "
@@ -197,7 +201,93 @@ def variants(methods, sines, formats, stress: int, svm: bool = True, lamp_cost: 
     return out
 
 
-def _material(v: Variant, images: dict):
+#: The counted renders' size and map size (``harness.instructions``): small, since every
+#: instruction is counted under Valgrind; the count per pixel sample does not depend on either.
+COUNT_SIZE, COUNT_MAP_SIZE = 64, 64
+
+
+def count_instructions(vs: list[Variant], rows: list[dict], work: Path, *, methods, sines, formats, svm: bool,
+                       lamp_cost: bool) -> dict:
+    """Instructions per pixel sample of every method row in the first format (cachegrind), each
+    also as a ratio to classic in the same shading system; added to ``rows``; returns the record."""
+    from ..harness import instructions
+    main = formats[0]
+    todo = [v for v in vs if v.kind == "method" and v.format == main]
+    if not instructions.valgrind():
+        print(f"bench-osl: {instructions.MISSING}", file=sys.stderr)
+        return {"error": instructions.MISSING}
+    done = [0]
+
+    def step(key, r):
+        done[0] += 1
+        print(f"\rbench-osl: counted {done[0]}/{len(todo)} rows ", end="", file=sys.stderr, flush=True)
+    tasks = {v.name: count_task(v.name, size=COUNT_SIZE, map_size=COUNT_MAP_SIZE, methods=methods,
+                                sines=sines, formats=formats, svm=svm, lamp_cost=lamp_cost)
+             for v in todo}
+    counts = instructions.many(tasks, COUNT_COMMAND, work=work, jobs=2, on_done=step)
+    print(file=sys.stderr)
+    by = {r["name"]: r for r in rows}
+    for name, c in counts.items():
+        if "per_sample" in c:
+            by[name]["instructions_per_sample"] = c["per_sample"]
+    for v in todo:
+        ref = by.get(v.reference) if v.backend == "osl" else by.get(f"classic {main}" + SUFFIX[v.backend])
+        row = by[v.name]
+        if ref and ref.get("instructions_per_sample") and row.get("instructions_per_sample"):
+            row["instructions_ratio"] = row["instructions_per_sample"] / ref["instructions_per_sample"]
+    return {"counts": counts, "size": COUNT_SIZE, "map_size": COUNT_MAP_SIZE,
+            "samples": [instructions.LOW, instructions.HIGH], "tool": "valgrind --tool=cachegrind --cache-sim=no",
+            "note": instructions.NOTE}
+
+
+#: The counted process: ``python -m perturbed_brdf.jobs.bench_osl TASK.json`` renders one row once.
+COUNT_COMMAND = [sys.executable, "-m", "perturbed_brdf.jobs.bench_osl"]
+
+
+def count_task(variant_name: str, *, size: int, map_size: int, methods, sines, formats, svm: bool,
+               lamp_cost: bool = False, exponent: float | None = None) -> dict:
+    """The task of one counted row, by name (its Variant is rebuilt from the same arguments), at
+    ``exponent`` (default: bench-osl's own)."""
+    return {"name": variant_name, "size": size, "map_size": map_size, "methods": list(methods),
+            "sines": list(sines), "formats": list(formats), "svm": svm, "lamp_cost": lamp_cost,
+            "exponent": exponent}
+
+
+def count_render(task_file: str) -> int:
+    """The counted process (``harness.instructions``): the bench scene with one row, rendered once
+    at the task's samples on one thread."""
+    task = json.loads(Path(task_file).read_text())
+    from ..blender import runtime  # noqa: F401 - bpy's paths first
+    import bpy
+    from ..harness import scene as sc
+    vs = {v.name: v for v in variants(task["methods"], task["sines"], task["formats"], 0, task["svm"],
+                                      task.get("lamp_cost", False))}
+    v = vs[task["name"]]
+    scene = sc.reset()
+    sc.cycles_settings(scene, osl=v.backend == "osl", samples=task["samples"], threads=1,
+                       width=task["size"], height=task["size"], filter_width=1.5)
+    mesh = sc.uv_plane(scene, "Plane").data
+    sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
+    with tempfile.TemporaryDirectory(prefix="pb_count_") as tmp:
+        images = load_maps(make_maps(Path(tmp), task["map_size"], [v.format or task["formats"][0]]))
+        mesh.materials.append(material_for(v, images, task.get("exponent") or EXPONENT))
+        bpy.ops.render.render()
+    return 0
+
+
+def load_maps(maps: dict) -> dict:
+    """``make_maps``' files as Blender images (Non-Color, channels packed), by the same keys."""
+    import bpy
+    images = {}
+    for key, path in maps.items():
+        img = bpy.data.images.load(str(path))
+        img.colorspace_settings.name = "Non-Color"
+        img.alpha_mode = "CHANNEL_PACKED"
+        images[key] = img
+    return images
+
+
+def material_for(v: Variant, images: dict, exponent: float = EXPONENT):
     from ..blender import material, runtime
     from ..core import contract, osl_source
     if v.kind == "method":
@@ -205,7 +295,7 @@ def _material(v: Variant, images: dict):
         kw = {"normal_image": img} if v.method == "classic" else {"offset_image": img}
         sockets = material.settings_to_sockets(v.method, v.sine, v.sine_dg,
                                                layout=v.layout if v.method != "classic" else "cos_sin_tilt",
-                                               LightVector=LIGHT, Exponent=EXPONENT, TangentSign=1.0,
+                                               LightVector=LIGHT, Exponent=exponent, TangentSign=1.0,
                                                radiometry=v.radiometry)
         backend = {"osl": "osl", "svm": "nodes", "svm_generic": "nodes_generic"}[v.backend]
         mat, _ = material.shader_material(v.name, backend=backend, sockets=sockets, normal_node=v.normal_node,
@@ -234,7 +324,7 @@ def _material(v: Variant, images: dict):
 
 def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: int, map_size: int,
           methods, sines, formats, stress: int, svm: bool = True, time_budget_s: float = TIME_BUDGET_S,
-          eevee_compile: bool = False, lamp_cost: bool = False) -> dict:
+          eevee_compile: bool = False, lamp_cost: bool = False, instructions: bool = False) -> dict:
     from ..blender import runtime  # noqa: F401 - bpy's OpenImageIO first
     import bpy
     from ..harness import scene as sc
@@ -250,13 +340,8 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
                            filter_width=1.5)
         mesh = sc.uv_plane(scene, "Plane").data
         sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
-        images = {}
-        for key, path in maps.items():
-            img = bpy.data.images.load(str(path))
-            img.colorspace_settings.name = "Non-Color"
-            img.alpha_mode = "CHANNEL_PACKED"
-            images[key] = img
-        mats = {v.name: _material(v, images) for v in vs}
+        images = load_maps(maps)
+        mats = {v.name: material_for(v, images) for v in vs}
         by = {v.name: v for v in vs}
         done = [0]
 
@@ -264,15 +349,15 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
             mesh.materials.clear()
             mesh.materials.append(mats[name])
             scene.cycles.shading_system = by[name].backend == "osl"  # the node kinds render on SVM
-            return sc.measure(scene, warm_up)
+            return sc.sweep(scene, warm_up)
 
         def step():
             done[0] += 1
             el = time.perf_counter() - t0
             print(f"\rbench-osl: {done[0]} renders, {el:4.0f} s of a {time_budget_s:g} s budget ",
                   end="", file=sys.stderr, flush=True)
-        ms, info = timing.run_repeats([v.name for v in vs], measure_one, lambda n: _reference(n, by, vs),
-                                      budget_s=time_budget_s, repeats=repeats, on_step=step)
+        ms, info = timing.run_pairs([v.name for v in vs], measure_one, lambda n: _reference(n, by, vs),
+                                    budget_s=time_budget_s, pairs=repeats, on_step=step)
         print(file=sys.stderr)
         for v in vs:
             v.measurements = ms[v.name]
@@ -287,11 +372,15 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
                 and v.name.split(" ")[0] in EEVEE_ROWS and not v.normal_node})
         report["timing"] = dict(info, primary_clock=report["primary_clock"],
                                 failed=info.get("failed", {}))
+        if instructions:
+            report["instructions"] = count_instructions(vs, report["variants"], Path(tmp) / "count",
+                                                        methods=methods, sines=sines, formats=formats, svm=svm,
+                                                        lamp_cost=lamp_cost)
     report.update({
         "seconds": round(time.perf_counter() - t0, 1),
         "settings": {"size": size, "samples": samples, "repeats": repeats, "time_budget_s": time_budget_s,
                      "threads": threads, "map_size": map_size, "exponent": EXPONENT, "light": list(LIGHT),
-                     "statistic": timing.STATISTIC, "order": "interleaved, rotated each repeat",
+                     "statistic": timing.STATISTIC, "order": timing.ORDER,
                      "shading_system": "OSL", "device": "CPU"},
         "blender": bpy.app.version_string,
         "machine": machine(),
@@ -375,7 +464,7 @@ def summarize(vs: list[Variant], formats, evals_per_pass: int, node_counts: dict
         row = {"name": v.name, "kind": v.kind, "backend": v.backend, "method": v.method, "sine": v.sine,
                "sine_dg": v.sine_dg, "layout": v.layout, "format": v.format, "repeat": v.repeat,
                "measurements": [m.to_json() for m in v.measurements],
-               "times_s": [round(m.wall_high, 4) for m in v.measurements], "median_s": v.median(),
+               "times_s": [round(m.value("end_to_end", "wall"), 4) for m in v.measurements], "median_s": v.median(),
                f"per_sample_{clock}_median_s": cost(v)}
         if v.kind in ("method", "fetch", "constant") and v.backend != "osl":
             base = v.name[:-len(SUFFIX[v.backend])]
@@ -425,8 +514,8 @@ def to_markdown(r: dict) -> str:
     m = r["machine"]
     lines = ["# bench-osl: speed against error inside Cycles (OSL, CPU)", "",
              f"{m['cpu']}, {s['threads']} threads, Blender {r['blender']}; {s['size']}x{s['size']} px, "
-             f"{s['samples']} spp, camera rays only, maps {s['map_size']}^2; {r['timing']['repeats']} "
-             f"interleaved repeats ({r['timing']['stopped']}); {r['seconds']:.0f} s in all.", "",
+             f"{s['samples']} spp, camera rays only, maps {s['map_size']}^2; {r['timing']['rounds']} "
+             f"rounds of bracketed pairs ({r['timing']['stopped']}); {r['seconds']:.0f} s in all.", "",
              load_sentence(r["timing"]["load"]), "",
              f"`ratio` is the per-sample cost (time at {s['samples']} spp minus time at 1 spp, per extra sample) "
              f"on the {r['primary_clock']} clock over classic normal mapping's (same map format, same run), "
@@ -452,6 +541,22 @@ def to_markdown(r: dict) -> str:
                          f"{ratio} | {num(v, 'end_to_end_ratio')} | {num(v, 'net_ratio_to_classic_math', 2)} | "
                          f"{num(v, 'ratio_svm_to_osl')} | {num(v, 'ratio_to_specialized')} | "
                          f"{num(v, 'ratio_to_normal_map_node')} | {v.get('nodes') or ''} |")
+    ic = r.get("instructions")
+    if ic:
+        lines += ["", "## Instructions executed per pixel sample (Valgrind's cachegrind)", ""]
+        if "error" in ic:
+            lines.append(f"Not counted: {ic['error']}.")
+        else:
+            lines += [f"{ic['note']} {ic['size']}x{ic['size']} px, one thread, the difference between renders at "
+                      f"{ic['samples'][0]} and {ic['samples'][1]} samples.", "",
+                      "| variant | instructions / sample | / classic (same system) | time ratio |", "|---|---|---|---|"]
+            for v in r["variants"]:
+                if "instructions_per_sample" in v:
+                    lines.append(f"| {v['name']} | {v['instructions_per_sample']:.0f} | {num(v, 'instructions_ratio', 4)} | "
+                                 f"{num(v, 'ratio_to_classic')} |")
+            for name, c in ic["counts"].items():
+                if "error" in c:
+                    lines.append(f"| {name} | failed: {c['error']} | | |")
     ee = r.get("eevee_compile") or {}
     if ee:
         lines += ["", "## EEVEE shader compile (software GL: CPU work)", "",
@@ -478,3 +583,7 @@ def to_markdown(r: dict) -> str:
                          f"{x.get('ratio_to_exact', float('nan')):.2f} | {'' if pr is None else f'{pr:.2f}'} |")
     lines.append("")
     return "\n".join(lines)
+
+
+if __name__ == "__main__":  # the counted process (COUNT_COMMAND)
+    sys.exit(count_render(sys.argv[1]))

@@ -23,9 +23,14 @@ and the images under DIR/images/. Exit 0 when the report was written (failed ren
 2 on bad arguments, 3 with --strict when the machine was busy while timing (timings withheld).
 """
 DEFAULT_METHODS = ("isotropic", "signed", "exact")
-TIME_BUDGET_S = 150.0
+TIME_BUDGET_S = 240.0
 QUICK_TIME_BUDGET_S = 15.0
-QUICK_SINES = ("exact", "cubic", "heron2", "cubic_u")
+QUICK_SINES = ("exact", "cubic", "heron2")
+#: The default report's sines: the exact square root and the paper's two cheapest approximations
+#: (cubic, its headline; heron2, its fastest). Measured, the sines of one method differ in cost by
+#: a few instructions in 2 400 a sample, below what a clock resolves in minutes; our own
+#: approximations (lut, heron4, cubic_u, heron2_tuned, rsqrt2) are left to --sines.
+DEFAULT_SINES = ("exact", "cubic", "heron2")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,15 +40,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", nargs="+", default=list(scenes.SCENES), choices=list(scenes.SCENES), dest="scenes")
     p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=DEFAULT_METHODS)
     p.add_argument("--sines", nargs="+", default=None, choices=sines.SINE_NAMES,
-                   help="sine approximations (default: all; --quick: a few)")
+                   help="sine approximations (default: " + " ".join(DEFAULT_SINES) + "; --quick: "
+                        + " ".join(QUICK_SINES) + ")")
     p.add_argument("--exponents", nargs="+", type=float, default=None,
                    help="Blinn-Phong exponents (default: each scene's own)")
-    p.add_argument("--repeats", type=int, default=None,
-                   help="a fixed number of timing repeats (default: adaptive, at least 3, until every "
-                        "ratio's 95 %% interval is within 3 %% or --time-budget is spent)")
+    p.add_argument("--repeats", type=int, default=None, metavar="PAIRS",
+                   help="a fixed number of timed pairs per variant (default: raced: 2 each, then more for the "
+                        "variants whose place on the front is still open, within --time-budget)")
     p.add_argument("--time-budget", type=float, default=None, metavar="S",
                    help=f"seconds for the timed phase, all scenes together (default {TIME_BUDGET_S:g}; "
-                        f"--quick {QUICK_TIME_BUDGET_S:g}); at least 3 repeats are always done")
+                        f"--quick {QUICK_TIME_BUDGET_S:g}); two pairs a variant are always done")
     p.add_argument("--strict", action="store_true",
                    help="refuse to publish timings taken while others (processes, hypervisor steal) used over 10 %% of the CPUs "
                         "(the report is written without them; exit 3)")
@@ -59,6 +65,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stall-timeout", type=float, default=STALL_TIMEOUT_S, metavar="S",
                    help=f"kill a worker that reports no progress for S seconds; its renders are recorded "
                         f"as failed (default {STALL_TIMEOUT_S:g})")
+    p.add_argument("--instructions", action="store_true",
+                   help="also count every variant's instructions per pixel sample with Valgrind's cachegrind, a "
+                        "column beside the time (an instruction count, not time; about 70 s a variant and scene, "
+                        "two at a time: narrow with --scene)")
     p.add_argument("--quick", action="store_true", help="small and fast (what the tests run)")
 
 
@@ -154,6 +164,51 @@ def _worker(task: dict, progress: Progress, *, stall_timeout: float = STALL_TIME
     return {x.key: {"status": "error", "error": why} for x in Variant.all(task["exponents"], task["variants"])}
 
 
+def count_instructions(specs, exps, variants, work: Path, user_map=None) -> dict:
+    """Every variant's instructions per pixel sample in every scene, at the scene's first exponent
+    (``harness.instructions``; the exponent does not change them): scene -> name -> record."""
+    from ..harness import instructions
+    from . import compare_worker
+    if not instructions.valgrind():
+        print(f"compare: {instructions.MISSING}", file=sys.stderr)
+    tasks = {(s.name, v["name"]): compare_worker.count_task(s.name, v, exps[s.name][0], size=instructions.SIZE,
+                                                            map_size=64, user_map=user_map)
+             for s in specs for v in variants}
+    pg = Progress(len(tasks) * 2, "counted renders (cachegrind)")
+    done = instructions.many(tasks, compare_worker.COUNT_COMMAND, work=work, jobs=2, on_done=lambda k, r: pg.step(2))
+    pg.close()
+    out: dict = {}
+    for (scene, name), r in done.items():
+        out.setdefault(scene, {})[name] = r
+    return out
+
+
+def race_errors(spec, exps, variants, quality: dict) -> dict:
+    """What racing needs from the quality renders: per exponent, each variant's RMSE against
+    classic and which equal it in 8 bits, keyed as the timing worker keys them (first exponent)."""
+    from ..core import imageio
+    from ..harness import metrics
+    from ..harness.scenes import Variant
+    out: dict = {"error": {}, "identical": {}}
+    for e in exps:
+        ref = quality.get(Variant(e, "classic").key, {})
+        if ref.get("status") != "ok":
+            continue
+        a = imageio.read_image(ref["path"])[0][..., :3]
+        err, ident = {}, []
+        for v in variants:
+            r = quality.get(Variant(e, v["name"]).key, {})
+            if v["role"] != "variant" or r.get("status") != "ok":
+                continue
+            b = imageio.read_image(r["path"])[0][..., :3]
+            key = Variant(exps[0], v["name"]).key
+            err[key] = metrics.rmse(a, b)
+            if metrics.share_8bit_differs(a, b) == 0.0:
+                ident.append(key)
+        out["error"][f"{e:g}"], out["identical"][f"{e:g}"] = err, ident
+    return out
+
+
 def _quiet_sample(seconds: float = 1.0) -> dict:
     """What other processes use of the machine just before the timed phase (we are idle)."""
     from ..harness import timing
@@ -163,9 +218,8 @@ def _quiet_sample(seconds: float = 1.0) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..core import sines as sines_mod
     q = args.quick
-    sines = args.sines or (list(QUICK_SINES) if q else list(sines_mod.SINE_NAMES))
+    sines = args.sines or list(QUICK_SINES if q else DEFAULT_SINES)
     repeats = args.repeats  # None: adaptive
     budget_s = args.time_budget if args.time_budget is not None else (QUICK_TIME_BUDGET_S if q else TIME_BUDGET_S)
     res = tuple(args.resolution or ((128, 96) if q else (320, 240)))
@@ -193,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
                          exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
                          threads=args.threads, strict=args.strict,
                          resolution=res, samples=samples, budget=args.budget, quick=q,
-                         stall_timeout=args.stall_timeout)
+                         stall_timeout=args.stall_timeout, instructions=args.instructions)
     except (OSError, ValueError, RuntimeError) as e:
         print(f"compare: {e}", file=sys.stderr)
         return 2
@@ -213,7 +267,8 @@ def run(args: argparse.Namespace) -> int:
 
 def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents, repeats: int | None,
             time_budget_s: float, jobs: int, threads: int, strict: bool = False,
-            resolution, samples: int, budget: float, quick: bool, stall_timeout: float = STALL_TIMEOUT_S) -> dict:
+            resolution, samples: int, budget: float, quick: bool, stall_timeout: float = STALL_TIMEOUT_S,
+            instructions: bool = False) -> dict:
     from concurrent.futures import ThreadPoolExecutor
     from ..harness import scenes, timing
     from ..reports import compare_report
@@ -245,19 +300,26 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
         pg.close()
         t1 = time.perf_counter()
         load_before = _quiet_sample()
-        pg = Progress(n_quality * (repeats or timing.MIN_REPEATS), "timed renders (estimate)")
-        timed = {s.name: _worker(task(s, "timing", threads), pg, stall_timeout=stall_timeout) for s in specs}  # one at a time
+        n_sweeps = len(specs) * (2 * len(variants) - 1) * (repeats or timing.MIN_PAIRS)
+        pg = Progress(n_sweeps, "timed sweeps (before racing)")
+        timed = {}
+        for s in specs:  # one at a time, raced on the errors just measured
+            t = dict(task(s, "timing", threads), errors=race_errors(s, exps[s.name], variants, quality[s.name]))
+            timed[s.name] = _worker(t, pg, stall_timeout=stall_timeout)
         pg.close()
+        t_timed = time.perf_counter()
+        counts = count_instructions(specs, exps, variants, tmp / "count", user_map) if instructions else None
         t2 = time.perf_counter()
     report = compare_report.build(out, specs, exps, variants, quality, timed, budget=budget, load_before=load_before,
-                                  strict=strict,
+                                  strict=strict, instructions=counts,
                                   settings={"resolution": list(resolution), "samples": samples, "repeats": repeats,
                                             "time_budget_s": time_budget_s, "threads": threads, "jobs": jobs,
                                             "quick": quick, "methods": list(methods), "sines": list(sines),
                                             "budget": budget, "statistic": timing.STATISTIC,
-                                            "order": "interleaved, rotated each repeat",
+                                            "order": timing.ORDER,
                                             "shading_system": "OSL", "device": "CPU"})
-    report["durations"] = {"quality_s": round(t1 - t0, 1), "timing_s": round(t2 - t1, 1),
+    report["durations"] = {"quality_s": round(t1 - t0, 1), "timing_s": round(t_timed - t1, 1),
+                           **({"instructions_s": round(t2 - t_timed, 1)} if instructions else {}),
                            "report_s": round(time.perf_counter() - t2, 1), "total_s": round(time.perf_counter() - t0, 1)}
     compare_report.write(out, report)
     return report

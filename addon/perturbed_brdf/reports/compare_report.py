@@ -45,27 +45,42 @@ def _heat(diff: np.ndarray) -> np.ndarray:
     return cmap(np.clip(diff, 0, 1))[..., :3]
 
 
-def _measurements(t: dict) -> dict[str, list[timing.Measurement]]:
-    return {k: [timing.Measurement.from_json(m) for m in v.get("measurements", [])]
+def _measurements(t: dict) -> dict[str, list[timing.Sweep]]:
+    return {k: [timing.Sweep.from_json(m) for m in v.get("measurements", [])]
             for k, v in t.items() if not k.startswith("_")}
 
 
+def _counts(timed: dict) -> list[int] | None:
+    """The sample counts of the run's sweeps (the same for every scene: one --samples)."""
+    for t in timed.values():
+        for k, v in t.items():
+            if not k.startswith("_") and v.get("measurements"):
+                return v["measurements"][0]["counts"]
+    return None
+
+
+def timed_exponent(t: dict, exps: list[float]) -> float:
+    """The exponent a scene's variants were timed at (the worker's record; the first one)."""
+    return t.get("_timing", {}).get("exponent", exps[0])
+
+
 def _timing_summary(specs, exps, variants, timed, load_before, strict) -> tuple[dict, dict]:
-    """The run's timing facts (the primary clock, the load, repeats, what did not converge)
-    and every (scene, exponent)'s ratios to its reference."""
+    """The run's timing facts (the primary clock, the load, pairs, what stayed undecided)
+    and every scene's ratios to its reference, keyed by variant name (timed at one exponent)."""
     ratios = {}
     for spec in specs:
         ms = _measurements(timed[spec.name])
-        for e in exps[spec.name]:
-            keys = [Variant(e, v["name"]).key for v in variants]
-            ratios[spec.name, e] = timing.ratios({k: ms.get(k, []) for k in keys}, keys[0])
+        e0 = timed_exponent(timed[spec.name], exps[spec.name])
+        keys = {v["name"]: Variant(e0, v["name"]).key for v in variants}
+        rs = timing.ratios({k: ms.get(k, []) for k in keys.values()}, keys["classic"])
+        ratios[spec.name] = {name: rs[k] for name, k in keys.items()}
     per_scene = {s.name: dict(timed[s.name].get("_timing", {})) for s in specs}
-    records = [r for info in per_scene.values() for r in info.get("load_per_repeat", [])]
+    records = [r for info in per_scene.values() for r in info.get("load_per_round", [])]
     load = timing.busy(records + ([load_before] if load_before else []))
     return {"primary_clock": timing.primary_clock(list(ratios.values())), "primary_figure": "per_sample",
-            "statistic": timing.STATISTIC, "target_half_width": timing.TARGET_HALF_WIDTH,
-            "load_before": load_before, "load": load, "withheld": bool(strict and load["busy"]),
-            "per_scene": per_scene}, ratios
+            "statistic": timing.STATISTIC, "order": timing.ORDER, "target_half_width": timing.TARGET_HALF_WIDTH,
+            "sample_counts": _counts(timed), "load_before": load_before, "load": load,
+            "withheld": bool(strict and load["busy"]), "per_scene": per_scene}, ratios
 
 
 def _timing_fields(row: dict, rs: dict, clock: str, withheld: bool) -> None:
@@ -85,7 +100,10 @@ def _timing_fields(row: dict, rs: dict, clock: str, withheld: bool) -> None:
 
 
 def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, settings: dict,
-          load_before: dict | None = None, strict: bool = False) -> dict:
+          load_before: dict | None = None, strict: bool = False, instructions: dict | None = None) -> dict:
+    """The report's data: per scene and exponent every row's error, time ratio, front and auto
+    marks; ``instructions`` (scene -> variant name -> ``harness.instructions.per_sample``, or
+    None) adds the instruction count beside the time."""
     img_dir = out / "images"
     img_dir.mkdir(exist_ok=True)
     summary, all_ratios = _timing_summary(specs, exps, variants, timed, load_before, strict)
@@ -94,26 +112,36 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
     for spec in specs:
         q, t = quality[spec.name], timed[spec.name]
         ms = _measurements(t)
+        e0 = timed_exponent(t, exps[spec.name])
+        rs = all_ratios[spec.name]
         ex_out = []
         for e in exps[spec.name]:
             keys = [Variant(e, v["name"]).key for v in variants]
-            rs = all_ratios[spec.name, e]
 
             def rec(v, key):
                 r = dict(q.get(key, {"status": "error", "error": "not rendered"}))
-                tt = t.get(key, {})
-                mm = ms.get(key, [])
+                tkey = Variant(e0, v["name"]).key  # timed at one exponent: the same shader's cost
+                tt = t.get(tkey, {})
+                mm = ms.get(tkey, [])
                 row = {"name": v["name"], "method": v["method"], "sine_g": v["sine_g"], "sine_dg": v["sine_dg"],
                        "role": v["role"], "status": r.get("status"), "error": r.get("error"),
-                       "times_s": [round(m.wall_high, 4) for m in mm],
-                       "measurements": [m.to_json() for m in mm]}
+                       "times_s": [round(m.value("end_to_end", "wall"), 4) for m in mm],
+                       "measurements": [m.to_json() for m in mm], "timed_at_exponent": e0}
                 if tt.get("status") == "error" and row["status"] == "ok":
                     row["status"], row["error"] = "error", tt.get("error")
                 row["median_s"] = statistics.median(row["times_s"]) if row["times_s"] else None
                 per = [m.value("per_sample", clock) for m in mm]
                 row[f"per_sample_{clock}_median_s"] = statistics.median(per) if per else None
                 if row["status"] == "ok" and mm:
-                    _timing_fields(row, rs.get(key, {}), clock, withheld)
+                    _timing_fields(row, rs.get(v["name"], {}), clock, withheld)
+                counted = (instructions or {}).get(spec.name, {})
+                ic, ref_ic = counted.get(v["name"], {}), counted.get("classic", {})
+                if "per_sample" in ic:
+                    row["instructions_per_sample"] = ic["per_sample"]
+                    if ref_ic.get("per_sample"):
+                        row["instructions_ratio"] = ic["per_sample"] / ref_ic["per_sample"]
+                elif "error" in ic:
+                    row["instructions_error"] = ic["error"]
                 return row, r.get("path")
             rows = [rec(v, k) for v, k in zip(variants, keys)]
             ref_row, ref_path = rows[0]
@@ -163,6 +191,11 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
                            "auto_on_front": {m: any(r.get("pareto") for r in cand if r["name"] == n)
                                              for m, n in auto.items()}})
         scenes_out.append({"name": spec.name, "title": spec.title, "notes": spec.notes, "exponents": ex_out})
+    if instructions:
+        from ..harness import instructions as counting
+        summary["instructions"] = {"note": counting.NOTE, "size": counting.SIZE,
+                                   "samples": [counting.LOW, counting.HIGH],
+                                   "tool": "valgrind --tool=cachegrind --cache-sim=no"}
     return {"scenes": scenes_out, "settings": settings, "timing": summary, "machine": _machine(),
             "versions": _versions(),
             "metrics": {"error_axis": ERROR_KEY, "rmse_psnr_max_abs": "linear RGB, PSNR peak 1",
@@ -196,25 +229,31 @@ def load_line(r: dict) -> str:
 
 
 def timing_lines(r: dict) -> list[str]:
-    """How to read the time columns, and what the repeats reached."""
+    """How to read the time columns, and what the pairs reached."""
     t = r.get("timing", {})
     if not t:
         return []
     per = t.get("per_scene", {})
-    left = {s: info.get("unconverged", []) for s, info in per.items()}
-    reps = ", ".join(f"{s} {info.get('repeats', 0)} ({info.get('stopped', '')})" for s, info in per.items())
-    lines = [f"Time columns: **per-sample cost** (time at the scene's samples minus time at 1 sample, per extra "
-             f"sample: the shading work without each render's fixed cost) on the **{t['primary_clock']}** clock "
+    left = {s: info.get("undecided", []) for s, info in per.items()}
+    pairs = ", ".join(f"{s}: {min(info.get('pairs', {0: 0}).values(), default=0)} to "
+                      f"{max(info.get('pairs', {0: 0}).values(), default=0)} pairs a variant "
+                      f"({info.get('stopped', '')}, {info.get('seconds', 0):.0f} s)" for s, info in per.items())
+    counts = ", ".join(str(k) for k in t.get("sample_counts") or [])
+    lines = [f"Time columns: **per-sample cost** (the slope of a line fitted through renders at {counts} samples: "
+             f"the shading work without each render's fixed cost) on the **{t['primary_clock']}** clock "
              f"(the steadier of wall and process-CPU time in this run), as a ratio to classic with its 95 % "
              f"interval `ratio [low, high]` ({t['statistic']}); `end to end` is the whole render at the "
-             f"scene's samples. results.json has every figure on both clocks.",
-             "", f"Repeats per scene: {reps}."]
+             f"scene's samples. Order: {t.get('order', '')}; after two pairs each, further pairs go to the "
+             "variants whose place on the front or in the cheapest list is still open (racing). Each variant is "
+             "timed at the scene's first exponent (the exponent is a shader parameter; it does not change the "
+             "instructions executed). results.json has every figure on both clocks.",
+             "", f"Pairs per scene: {pairs}."]
     n_left = sum(len(v) for v in left.values())
     if n_left:
-        lines.append(f"Intervals wider than ±{100 * t['target_half_width']:.0f} % when the time budget ran out: "
-                     + "; ".join(f"{s}: {', '.join(v)}" for s, v in left.items() if v) + ".")
+        lines.append(f"Still open, with intervals wider than ±{100 * t['target_half_width']:.0f} %, when the time "
+                     "budget ran out: " + "; ".join(f"{s}: {', '.join(v)}" for s, v in left.items() if v) + ".")
     else:
-        lines.append(f"Every interval reached ±{100 * t['target_half_width']:.0f} %.")
+        lines.append(f"Every open place was settled (or its interval reached ±{100 * t['target_half_width']:.0f} %).")
     return lines
 
 
@@ -247,12 +286,18 @@ def to_markdown(r: dict) -> str:
     lines = ["# Speed against error: angle-perturbed BRDF vs classic normal mapping", "",
              load_line(r), "",
              f"{r['machine']['cpu']}, {st['threads']} threads for timed renders; {st['resolution'][0]}x{st['resolution'][1]} px, "
-             f"{st['samples']} spp, Cycles OSL (CPU); interleaved repeats. "
+             f"{st['samples']} spp, Cycles OSL (CPU); bracketed pairs. "
              f"Durations: {r.get('durations', {})}.", "", *timing_lines(r), "",
              "Errors against the classic normal-mapping render (same lamp, camera and samples): RMSE, PSNR (peak 1) "
              "and max abs on linear RGB; mean FLIP and the share of pixels whose 8-bit value differs on the "
              "display image. `native` is Blender's Principled BSDF + Normal Map node with the real lamp "
              "(context only: a different BRDF).", "", "## Headline", "", headline(r), ""]
+    ic = r.get("timing", {}).get("instructions")
+    counted = bool(ic)
+    if ic:
+        lines += [f"`instructions / classic`: instructions executed per pixel sample over classic's, counted with "
+                  f"Valgrind's cachegrind ({ic['size']}x{ic['size']} px, one thread, renders at {ic['samples'][0]} and "
+                  f"{ic['samples'][1]} samples; the count in brackets). {ic['note']}", ""]
     for s in r["scenes"]:
         for x in s["exponents"]:
             lines += [f"## {s['title']} — n = {x['exponent']:g}", "",
@@ -262,10 +307,16 @@ def to_markdown(r: dict) -> str:
                       + (f"`{x['cheapest_identical']}`" if x["cheapest_identical"] else "**none of the angle methods**")
                       + (f" (as cheap within the intervals: {', '.join(x['cheapest_identical_tied'])})"
                          if x.get("cheapest_identical_tied") else "") + ".",
-                      "", "| variant | status | time / classic (per sample) | end to end | RMSE | PSNR dB | max abs | mean FLIP | 8-bit differ | front | auto |",
-                      "|---|---|---|---|---|---|---|---|---|---|---|"]
+                      "", "| variant | status | time / classic (per sample) | end to end | "
+                      + ("instructions / classic | " if counted else "")
+                      + "RMSE | PSNR dB | max abs | mean FLIP | 8-bit differ | front | auto |",
+                      "|---|---|---|---|" + ("---|" if counted else "") + "---|---|---|---|---|---|---|"]
             for v in x["variants"]:
-                lines.append(f"| {v['name']} | {v['status']} | {ratio_cell(v)} | {ratio_cell(v, 'end_to_end')} | {_fmt(v.get('rmse'))} | "
+                ic = ""
+                if counted:
+                    ic = (f"{_fmt(v.get('instructions_ratio'), '.4f')} ({v['instructions_per_sample']:.0f}) | "
+                          if "instructions_per_sample" in v else f"{v.get('instructions_error', '—')} | ")
+                lines.append(f"| {v['name']} | {v['status']} | {ratio_cell(v)} | {ratio_cell(v, 'end_to_end')} | {ic}{_fmt(v.get('rmse'))} | "
                              f"{_fmt(v.get('psnr_db'), '.1f')} | {_fmt(v.get('max_abs'))} | {_fmt(v.get('flip_mean'))} | "
                              f"{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'} | "
                              f"{'yes' if v.get('pareto') else ''} | {'yes' if v.get('auto') else ''} |")
@@ -321,7 +372,7 @@ def to_html(r: dict) -> str:
              "<h1>Angle-perturbed BRDF against classic normal mapping</h1>",
              f"<p id='load'>{e(load_line(r).replace('**', ''))}</p>",
              f"<p>{e(r['machine']['cpu'])}; {r['settings']['resolution'][0]}x{r['settings']['resolution'][1]} px, "
-             f"{r['settings']['samples']} spp; {r['settings']['threads']} threads, interleaved repeats. "
+             f"{r['settings']['samples']} spp; {r['settings']['threads']} threads, bracketed pairs. "
              f"Difference heat maps: |variant − reference| × {AMPLIFY:g} in display units.</p>",
              "".join(f"<p>{e(line)}</p>" for line in timing_lines(r) if line),
              "<h2>Speed against error</h2>" + (
