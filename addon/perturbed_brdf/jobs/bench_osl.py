@@ -510,6 +510,7 @@ def summarize(vs: list[Variant], formats, evals_per_pass: int, node_counts: dict
 
 
 def to_markdown(r: dict) -> str:
+    from ..harness.timing import sample_counts
     s = r["settings"]
     m = r["machine"]
     lines = ["# bench-osl: speed against error inside Cycles (OSL, CPU)", "",
@@ -517,7 +518,7 @@ def to_markdown(r: dict) -> str:
              f"{s['samples']} spp, camera rays only, maps {s['map_size']}^2; {r['timing']['rounds']} "
              f"rounds of bracketed pairs ({r['timing']['stopped']}); {r['seconds']:.0f} s in all.", "",
              load_sentence(r["timing"]["load"]), "",
-             f"`ratio` is the per-sample cost (time at {s['samples']} spp minus time at 1 spp, per extra sample) "
+             f"`ratio` is the per-sample cost (the slope of a line through renders at {', '.join(map(str, sample_counts(s['samples'])))} spp) "
              f"on the {r['primary_clock']} clock over classic normal mapping's (same map format, same run), "
              "with its 95 % interval; `end to end` is the whole render's ratio; "
              "`net ratio` subtracts from each a material that only fetches the same map: the cost "
