@@ -42,7 +42,7 @@ def test_report_files_and_structure(report):
         for x in s["exponents"]:
             assert x["reference"]["status"] == "ok" and x["reference"]["median_s"] > 0
             names = [v["name"] for v in x["variants"]]
-            assert "native" in names and "exact/map" in names and "isotropic/heron2" in names
+            assert "native" in names and "exact/map" in names and "isotropic/cubic" in names
             info = r["timing"]["per_scene"][s["name"]]
             clock = r["timing"]["primary_clock"]
             ref_ms = x["reference"]["measurements"]

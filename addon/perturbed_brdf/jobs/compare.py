@@ -25,7 +25,7 @@ and the images under DIR/images/. Exit 0 when the report was written (failed ren
 DEFAULT_METHODS = ("isotropic", "signed", "exact")
 TIME_BUDGET_S = 240.0
 QUICK_TIME_BUDGET_S = 15.0
-QUICK_SINES = ("exact", "cubic", "heron2")
+QUICK_SINES = ("exact", "cubic")  # the exact root and the paper's headline: under a minute
 #: The default report's sines: the exact square root and the paper's two cheapest approximations
 #: (cubic, its headline; heron2, its fastest). Measured, the sines of one method differ in cost by
 #: a few instructions in 2 400 a sample, below what a clock resolves in minutes; our own
@@ -87,10 +87,12 @@ def plan(methods, sines) -> list[dict]:
 
 
 class Progress:
-    """One status line with an ETA for all workers together."""
+    """One status line with an ETA for all workers together. With ``budget_s`` (the raced timing
+    phase, whose sweeps are not known in advance) the ETA past ``total`` is what is left of it."""
 
-    def __init__(self, total: int, label: str):
-        self.total, self.label, self.done = max(1, total), label, 0
+    def __init__(self, total: int, label: str, unit: str = "renders", budget_s: float | None = None):
+        self.total, self.label, self.unit, self.done = max(1, total), label, unit, 0
+        self.budget_s = budget_s
         self.t0 = time.perf_counter()
         self.lock = threading.Lock()
 
@@ -99,7 +101,10 @@ class Progress:
             self.done += n
             el = time.perf_counter() - self.t0
             eta = max(0.0, el / self.done * (self.total - self.done)) if self.done else 0
-            print(f"\rcompare: {self.label} {self.done}/{self.total} renders, "
+            if self.budget_s is not None and self.done >= self.total:
+                eta = max(0.0, self.budget_s - el)
+            count = f"{self.done}/{self.total}" if self.done <= self.total else f"{self.done}"
+            print(f"\rcompare: {self.label} {count} {self.unit}, "
                   f"{el:4.0f} s, ETA {eta:4.0f} s ", end="", file=sys.stderr, flush=True)
 
     def close(self) -> None:
@@ -301,7 +306,7 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
         t1 = time.perf_counter()
         load_before = _quiet_sample()
         n_sweeps = len(specs) * (2 * len(variants) - 1) * (repeats or timing.MIN_PAIRS)
-        pg = Progress(n_sweeps, "timed sweeps (before racing)")
+        pg = Progress(n_sweeps, "timed", "sweeps", budget_s=time_budget_s)
         timed = {}
         for s in specs:  # one at a time, raced on the errors just measured
             t = dict(task(s, "timing", threads), errors=race_errors(s, exps[s.name], variants, quality[s.name]))
