@@ -253,21 +253,28 @@ def count_task(variant_name: str, *, size: int, map_size: int, methods, sines, f
             "exponent": exponent}
 
 
+def bench_scene(*, size: int, samples: int, threads: int, osl: bool):
+    """The benchmark's scene: an orthographic camera over a plane that fills the frame;
+    returns (scene, the plane's mesh)."""
+    from ..harness import scene as sc
+    scene = sc.reset()
+    sc.cycles_settings(scene, osl=osl, samples=samples, threads=threads, width=size, height=size,
+                       filter_width=1.5)
+    mesh = sc.uv_plane(scene, "Plane").data
+    sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
+    return scene, mesh
+
+
 def count_render(task_file: str) -> int:
     """The counted process (``harness.instructions``): the bench scene with one row, rendered once
     at the task's samples on one thread."""
     task = json.loads(Path(task_file).read_text())
     from ..blender import runtime  # noqa: F401 - bpy's paths first
     import bpy
-    from ..harness import scene as sc
     vs = {v.name: v for v in variants(task["methods"], task["sines"], task["formats"], 0, task["svm"],
                                       task.get("lamp_cost", False))}
     v = vs[task["name"]]
-    scene = sc.reset()
-    sc.cycles_settings(scene, osl=v.backend == "osl", samples=task["samples"], threads=1,
-                       width=task["size"], height=task["size"], filter_width=1.5)
-    mesh = sc.uv_plane(scene, "Plane").data
-    sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
+    scene, mesh = bench_scene(size=task["size"], samples=task["samples"], threads=1, osl=v.backend == "osl")
     with tempfile.TemporaryDirectory(prefix="pb_count_") as tmp:
         images = load_maps(make_maps(Path(tmp), task["map_size"], [v.format or task["formats"][0]]))
         mesh.materials.append(material_for(v, images, task.get("exponent") or EXPONENT))
@@ -335,11 +342,7 @@ def bench(out: Path, *, size: int, samples: int, repeats: int | None, threads: i
     vs = variants(methods, sines, formats, stress, svm, lamp_cost)
     with tempfile.TemporaryDirectory(prefix="pb_bench_") as tmp:
         maps = make_maps(Path(tmp), map_size, formats)
-        scene = sc.reset()
-        sc.cycles_settings(scene, osl=True, samples=samples, threads=threads, width=size, height=size,
-                           filter_width=1.5)
-        mesh = sc.uv_plane(scene, "Plane").data
-        sc.ortho_camera(scene, location=(0, 0, 5), rotation_deg=(0, 0, 0), scale=2.0)
+        scene, mesh = bench_scene(size=size, samples=samples, threads=threads, osl=True)
         images = load_maps(maps)
         mats = {v.name: material_for(v, images) for v in vs}
         by = {v.name: v for v in vs}
