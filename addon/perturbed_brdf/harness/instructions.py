@@ -36,6 +36,9 @@ NOTE = ("An instruction count, not time: a square root or a division counts as o
 MISSING = ("instruction counts need Valgrind's cachegrind, which is not installed "
            "(Debian: apt-get install valgrind)")
 TIMEOUT_S = 900.0
+#: The counting tool's options, as the records name them.
+TOOL_ARGS = ("--tool=cachegrind", "--cache-sim=no")
+TOOL = "valgrind " + " ".join(TOOL_ARGS)
 
 
 def valgrind() -> str | None:
@@ -60,7 +63,7 @@ def count(argv: list[str], *, timeout: float = TIMEOUT_S) -> int:
     with tempfile.TemporaryDirectory(prefix="pb_cg_") as tmp:
         out = Path(tmp) / "cachegrind.out"
         env = dict(os.environ, PYTHONHASHSEED="0")  # the same dict orders, the same code paths
-        p = subprocess.run([vg, "--tool=cachegrind", "--cache-sim=no", f"--cachegrind-out-file={out}",
+        p = subprocess.run([vg, *TOOL_ARGS, f"--cachegrind-out-file={out}",
                             *argv], capture_output=True, text=True, timeout=timeout, env=env)
         if p.returncode != 0 or not out.is_file():
             tail = (p.stderr or p.stdout).strip().splitlines()[-3:]

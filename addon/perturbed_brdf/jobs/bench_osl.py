@@ -236,7 +236,7 @@ def count_instructions(vs: list[Variant], rows: list[dict], work: Path, *, metho
         if ref and ref.get("instructions_per_sample") and row.get("instructions_per_sample"):
             row["instructions_ratio"] = row["instructions_per_sample"] / ref["instructions_per_sample"]
     return {"counts": counts, "size": COUNT_SIZE, "map_size": COUNT_MAP_SIZE,
-            "samples": [instructions.LOW, instructions.HIGH], "tool": "valgrind --tool=cachegrind --cache-sim=no",
+            "samples": [instructions.LOW, instructions.HIGH], "tool": instructions.TOOL,
             "note": instructions.NOTE}
 
 

@@ -50,15 +50,6 @@ def _measurements(t: dict) -> dict[str, list[timing.Sweep]]:
             for k, v in t.items() if not k.startswith("_")}
 
 
-def _counts(timed: dict) -> list[int] | None:
-    """The sample counts of the run's sweeps (the same for every scene: one --samples)."""
-    for t in timed.values():
-        for k, v in t.items():
-            if not k.startswith("_") and v.get("measurements"):
-                return v["measurements"][0]["counts"]
-    return None
-
-
 def timed_exponent(t: dict, exps: list[float]) -> float:
     """The exponent a scene's variants were timed at (the worker's record; the first one)."""
     return t.get("_timing", {}).get("exponent", exps[0])
@@ -79,7 +70,7 @@ def _timing_summary(specs, exps, variants, timed, load_before, strict) -> tuple[
     load = timing.busy(records + ([load_before] if load_before else []))
     return {"primary_clock": timing.primary_clock(list(ratios.values())), "primary_figure": "per_sample",
             "statistic": timing.STATISTIC, "order": timing.ORDER, "target_half_width": timing.TARGET_HALF_WIDTH,
-            "sample_counts": _counts(timed), "load_before": load_before, "load": load,
+            "load_before": load_before, "load": load,
             "withheld": bool(strict and load["busy"]), "per_scene": per_scene}, ratios
 
 
@@ -107,6 +98,7 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
     img_dir = out / "images"
     img_dir.mkdir(exist_ok=True)
     summary, all_ratios = _timing_summary(specs, exps, variants, timed, load_before, strict)
+    summary["sample_counts"] = timing.sample_counts(settings["samples"])
     clock, withheld = summary["primary_clock"], summary["withheld"]
     scenes_out = []
     for spec in specs:
@@ -195,7 +187,7 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
         from ..harness import instructions as counting
         summary["instructions"] = {"note": counting.NOTE, "size": counting.SIZE,
                                    "samples": [counting.LOW, counting.HIGH],
-                                   "tool": "valgrind --tool=cachegrind --cache-sim=no"}
+                                   "tool": counting.TOOL}
     return {"scenes": scenes_out, "settings": settings, "timing": summary, "machine": _machine(),
             "versions": _versions(),
             "metrics": {"error_axis": ERROR_KEY, "rmse_psnr_max_abs": "linear RGB, PSNR peak 1",
