@@ -149,10 +149,11 @@ def twin_of(mat: bpy.types.Material):
 
 
 def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, lamps: list, scene,
-            progress=None) -> tuple[bpy.types.Material, list[tuple[str, str]]]:
+            progress=None, bakes: dict | None = None) -> tuple[bpy.types.Material, list[tuple[str, str]]]:
     """The twin of ``mat`` (see the module's docstring) and (level, line) pairs on what it did
     (level INFO or WARNING, as an operator reports them); raises ``Unconvertible`` (nothing
-    changed) or ``baking.BakeInputError`` / ``ImageError``."""
+    changed) or ``baking.BakeInputError`` / ``ImageError``. ``bakes``: a dict kept between
+    calls, so that twins of one material for several variants bake each map once."""
     plan = analyse(mat)
     lines = [("INFO", n) for n in plan.notes]
     classic = settings.method == "classic"
@@ -168,10 +169,17 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     # changes it (then the bake writes one beside the offset map)
     normal_out = plan.strength != 1.0 or not baking.is_data(plan.image)
     stem = bpy.path.clean_name(f"{Path(plan.image.name).stem}")
-    result = baking.bake_image(plan.image, opts, folder, normal_out, progress, stem=stem)
-    lines += [("WARNING", w) for w in result.warnings]
-    offset = baking.load_map(result.output, settings.pack_map, opts.layout)
-    normal = baking.load_map(result.normal_output, settings.pack_map) if result.normal_output else plan.image
+    key = (plan.image.name, repr(opts), normal_out, str(folder), bool(settings.pack_map))
+    if bakes is None or key not in bakes:
+        result = baking.bake_image(plan.image, opts, folder, normal_out, progress, stem=stem)
+        offset = baking.load_map(result.output, settings.pack_map, opts.layout)
+        normal = baking.load_map(result.normal_output, settings.pack_map) if result.normal_output else plan.image
+        if bakes is not None:
+            bakes[key] = (offset, normal, result.warnings)
+    else:
+        offset, normal, _ = bakes[key]
+        result = None
+    lines += [("WARNING", w) for w in (result.warnings if result else [])]
 
     twin = mat.copy()
     twin.name = mat.name + SUFFIX

@@ -169,3 +169,12 @@ def bump_correction() -> str:
     Blender (``core.lamps.BUMP_CORRECTIONS``): measured ``chiang`` on 4.2, ``ggx`` on 4.5 and
     5.0 (4.3 and 4.4, untested, are taken as 4.2)."""
     return "chiang" if bpy.app.version < (4, 5, 0) else "ggx"
+
+
+def single_layer_image(image_settings) -> None:
+    """Image settings that write one image, not a multilayer file: Blender 5.0 moved the
+    choice from ``file_format`` (``OPEN_EXR_MULTILAYER``) to ``media_type``."""
+    if hasattr(image_settings, "media_type"):
+        image_settings.media_type = "IMAGE"
+    elif image_settings.file_format == "OPEN_EXR_MULTILAYER":
+        image_settings.file_format = "OPEN_EXR"

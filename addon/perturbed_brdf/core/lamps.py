@@ -110,3 +110,34 @@ def light_at(position, light_type: str, vector, *, strength: float = 1.0, radiom
     if light_type == "spot":
         scale = scale * spot_mask(cos_e, spot_size, spot_blend)
     return L, scale
+
+
+def approximations(light_type: str, *, size: float = 0.0, size_y: float | None = None, radius: float = 0.0,
+                   angle: float = 0.0, shadows: str = "", node_tree: bool = False, bounces: int = 0) -> list[str]:
+    """What the material models only approximately for one Blender lamp (empty when it models
+    the lamp as Blender does): the lines a scene-file report gives per lamp, so that a user knows
+    where the comparison with the native render is not like for like.
+
+    ``size`` / ``size_y``: an area lamp's size (m); ``radius``: a point or spot lamp's soft
+    radius (m); ``angle``: a sun's angular diameter (radians); ``shadows``: what the wiring built
+    (``material._wire_one``'s record); ``node_tree``: the lamp's own emission nodes are in use;
+    ``bounces``: the scene's light bounces (the material takes direct light only)."""
+    out = []
+    if light_type == "area":
+        sy = size if size_y is None else size_y
+        out.append(f"area lamp {size:g} x {sy:g} m: shaded as a Lambert emitter at its centre, "
+                   "P cos(e) / (pi d^2), exact only far from the lamp; native integrates the whole area")
+    if light_type in ("point", "spot") and radius > 0.0:
+        out.append(f"soft radius {radius:g} m: a point lamp's highlight and, where traced, hard shadows; "
+                   "native's are soft")
+    if light_type == "sun" and angle > 0.0:
+        out.append(f"angle {np.degrees(angle):.3g} degrees: a distant point's highlight and hard shadows; "
+                   "native's are soft")
+    if shadows.startswith("none: node"):
+        out.append("no shadows: node materials (SVM, EEVEE) trace no shadow rays")
+    if node_tree:
+        out.append("its emission nodes are not read: colour and strength as the lamp's own settings give them")
+    if bounces > 0:
+        out.append(f"direct light only: none of this lamp's light reaches a converted material by a bounce "
+                   f"(native has the scene's {bounces})")
+    return out
