@@ -9,6 +9,10 @@ errors the quality phase measured, and records the load. Timing is done at the s
 exponent only: the exponent is a parameter of the same shader and does not change its cost
 (``tests/test_instructions.py`` counts it). A failed variant is recorded with its error; the
 others go on. Progress lines: ``PROGRESS done total`` (the total is an estimate when raced).
+
+A task with ``scene_file`` is a user's scene (``compare_scene``): the quality phase opens it,
+converts its materials for every variant and saves them as the task's variants file, which the
+timing phase and the ``tune`` mode (the chosen twins kept, saved, rendered once) open instead.
 """
 from __future__ import annotations
 
@@ -47,83 +51,184 @@ def _count(task: dict) -> int:
     return 0
 
 
-def main(task_file: str) -> int:
-    task = json.loads(Path(task_file).read_text())
-    from ..blender import runtime  # noqa: F401 - bpy's paths first
-    import bpy
-    if task["mode"] == "count":
-        return _count(task)
-    from ..harness import scene as sc, scene_build as sb
-    from ..harness import scenes, timing
-    from ..core.io_atomic import atomic_write_text
-
+def _builtin(task: dict) -> dict:
+    """A built-in scene built, one material per variant: the stage the loops render."""
+    from ..harness import scene_build as sb, scenes
     spec = scenes.get(task["scene"], task.get("user_map"))
-    out = Path(task["out"])
-    results: dict[str, dict] = {}
     h = sb.build(spec, Path(task["work"]), resolution=tuple(task["resolution"]), samples=task["samples"],
                  threads=task["threads"], map_size=task.get("map_size"))
-    mats = {}
     by_name = {v["name"]: v for v in task["variants"]}
-    stems = {}
     timed = task["mode"] == "timing"
+    uses, results = {}, {}
     for x in scenes.Variant.all(task["exponents"][:1] if timed else task["exponents"], task["variants"]):
         key, e, v = x.key, x.exponent, by_name[x.name]
-        stems[key] = x.stem
         try:
             if v["method"] == "native":
-                mats[key] = (sb.add_native(h, key, e), True)
+                mat, native = sb.add_native(h, key, e), True
             else:
-                mats[key] = (sb.add_variant(h, key, v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout")),
-                             False)
+                mat, native = sb.add_variant(h, key, v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout")), False
+            uses[key] = (lambda m=mat, n=native: sb.use(h, m, n))
             results[key] = {"status": "ok"}
         except Exception as ex:  # noqa: BLE001 - one variant's failure is a result, not the end
             results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
-    scene = h["scene"]
-    done = 0
+    return {"scene": h["scene"], "uses": uses, "results": results, "record": {}}
+
+
+def prepared(task: dict) -> dict:
+    """``harness.scene_file.prepare``'s arguments from a scene-file task (every phase renders alike)."""
+    return {k: task.get(k) for k in ("camera", "frame", "resolution", "width", "max_pixels", "samples", "threads")}
+
+
+def _scene_file(task: dict) -> dict:
+    """A user's scene file (``harness.scene_file``): in the quality phase opened and converted
+    for every variant, then saved as the variants file the later phases open (no second bake)."""
+    import bpy
+    from ..harness import scene_file as sf, scenes
+    scene = sf.open_scene(Path(task["scene_file"]))
+    sf.ensure_registered()
+    sf.camera_object(scene, task.get("camera"))  # before the conversion's minutes, not after
+    record = {}
     if task["mode"] == "quality":
-        keys = list(mats)
-        total = len(keys)
-        for key in keys:
-            try:
-                sb.use(h, *mats[key])
-                path = out / f"{stems[key]}.exr"
-                scene.render.filepath = str(path)
-                bpy.ops.render.render(write_still=True)
-                results[key]["path"] = str(path)
-            except Exception as ex:  # noqa: BLE001
-                results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}",
-                                "trace": traceback.format_exc(limit=3)}
-            done += 1
-            print(f"PROGRESS {done} {total}", flush=True)
+        record = sf.convert_all(scene, task["variants"], Path(task["work"]) / "maps")
+        bpy.context.preferences.filepaths.save_version = 0
+        bpy.ops.wm.save_as_mainfile(filepath=task["variants_file"], copy=True, compress=False)
+        twins = record["twins"]
     else:
-        keys = list(mats)  # the first exponent's variants: see the module's docstring
-        ref = scenes.Variant(task["exponents"][0], "classic").key
-        if ref not in mats:  # nothing to pair with: every variant says why
-            keys = []
-            for key in mats:
-                results[key] = {"status": "error", "error": "the reference (classic) could not be built"}
-        pairs = task.get("repeats")
-        total = max(1, (2 * len(keys) - 1) * (pairs or timing.MIN_PAIRS))  # raced: more
+        twins = task["twins"]
+    native_osl = bool(scene.cycles.shading_system)
+    record["prepared"] = sf.prepare(scene, **prepared(task))
+    uses, results = {}, {}
+    failed = record.get("failed", task.get("failed", {}))
 
-        def measure_one(key, warm_up):
-            sb.use(h, *mats[key])
-            return sc.sweep(scene, warm_up)
+    def use(chosen, osl):
+        sf.show(scene, chosen)
+        scene.cycles.shading_system = osl
+    for x in scenes.Variant.all(task["exponents"][:1], task["variants"]):
+        v = x.name
+        if v in failed:
+            results[x.key] = {"status": "error", "error": failed[v]}
+        elif v == "native" and task["mode"] == "timing":
+            results[x.key] = {"status": "ok"}  # context, not a variant: not timed on a scene file
+        elif v == "native":
+            uses[x.key] = (lambda: use({}, native_osl))
+            results[x.key] = {"status": "ok"}
+        elif v in twins:
+            uses[x.key] = (lambda t=twins[v]: use(t, True))
+            results[x.key] = {"status": "ok"}
+    return {"scene": scene, "uses": uses, "results": results, "record": record, "twins": twins}
 
-        def step():
-            nonlocal done
-            done += 1
-            print(f"PROGRESS {done} {total}", flush=True)
-        errs = task.get("errors")
-        errors = timing.Errors({q: e for q, e in errs["error"].items()},
-                               {q: set(v) for q, v in errs["identical"].items()}) if errs else None
-        ms, info = timing.run_pairs(keys, measure_one, lambda k: ref, budget_s=task.get("time_budget_s"),
-                                    pairs=pairs, errors=errors, on_step=step)
-        for key, why in info.pop("failed").items():
-            results[key] = {"status": "error", "error": why}
-        for key in keys:
-            if results[key]["status"] == "ok":
-                results[key]["measurements"] = [m.to_json() for m in ms[key]]
-        results["_timing"] = dict(info, exponent=task["exponents"][0])
+
+def _quality(stage: dict, task: dict, stems: dict) -> None:
+    import bpy
+    out, results, scene = Path(task["out"]), stage["results"], stage["scene"]
+    keys = list(stage["uses"])
+    for done, key in enumerate(keys, 1):
+        try:
+            stage["uses"][key]()
+            path = out / f"{stems[key]}.exr"
+            scene.render.filepath = str(path)
+            bpy.ops.render.render(write_still=True)
+            results[key]["path"] = str(path)
+        except Exception as ex:  # noqa: BLE001
+            results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}",
+                            "trace": traceback.format_exc(limit=3)}
+        print(f"PROGRESS {done} {len(keys)}", flush=True)
+
+
+def _timing(stage: dict, task: dict) -> None:
+    from ..harness import scene as sc, scenes, timing
+    results, scene = stage["results"], stage["scene"]
+    keys = list(stage["uses"])  # the first exponent's variants: see the module's docstring
+    ref = scenes.Variant(task["exponents"][0], "classic").key
+    if ref not in stage["uses"]:  # nothing to pair with: every variant says why
+        keys = []
+        for key in stage["uses"]:
+            results[key] = {"status": "error", "error": "the reference (classic) could not be built"}
+    pairs = task.get("repeats")
+    total = max(1, (2 * len(keys) - 1) * (pairs or timing.MIN_PAIRS))  # raced: more
+    done = 0
+
+    def measure_one(key, warm_up):
+        stage["uses"][key]()
+        return sc.sweep(scene, warm_up)
+
+    def step():
+        nonlocal done
+        done += 1
+        print(f"PROGRESS {done} {total}", flush=True)
+    errs = task.get("errors")
+    errors = timing.Errors({q: e for q, e in errs["error"].items()},
+                           {q: set(v) for q, v in errs["identical"].items()}) if errs else None
+    ms, info = timing.run_pairs(keys, measure_one, lambda k: ref, budget_s=task.get("time_budget_s"),
+                                pairs=pairs, errors=errors, on_step=step)
+    for key, why in info.pop("failed").items():
+        results[key] = {"status": "error", "error": why}
+    for key in keys:
+        if results[key]["status"] == "ok":
+            results[key]["measurements"] = [m.to_json() for m in ms[key]]
+    results["_timing"] = dict(info, exponent=task["exponents"][0])
+
+
+def _tune(task: dict) -> dict:
+    """The tuned scene: the variants file with each material's chosen twin only, saved as
+    ``task["tuned_file"]`` before any render setting changes, then rendered once."""
+    import bpy
+    from ..core.io_atomic import atomic_path
+    from ..harness import scene_file as sf
+    scene = sf.open_scene(Path(task["scene_file"]))
+    sf.ensure_registered()
+    chosen = {m: task["twins"][v][m] for m, v in task["choice"].items() if v in task["twins"]}
+    sf.keep_only(scene, chosen)
+    bpy.context.preferences.filepaths.save_version = 0
+    with atomic_path(Path(task["tuned_file"])) as tmp:
+        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=True)
+    sf.prepare(scene, **prepared(task))
+    scene.cycles.shading_system = True
+    path = Path(task["out"]) / "tuned.exr"
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    print("PROGRESS 1 1", flush=True)
+    return {"status": "ok", "path": str(path), "tuned_file": task["tuned_file"], "materials": chosen}
+
+
+def main(task_file: str) -> int:
+    task = json.loads(Path(task_file).read_text())
+    from ..blender import runtime  # noqa: F401 - bpy's paths first
+    import bpy  # noqa: F401
+    if task["mode"] == "count":
+        return _count(task)
+    from ..harness import scenes
+    from ..core.io_atomic import atomic_write_text
+    if task["mode"] == "tune":
+        atomic_write_text(Path(task["result"]), json.dumps(_tune(task), indent=1))
+        return 0
+    if task.get("scene_file"):
+        from ..harness.scene_file import SceneFileError
+        try:
+            stage = _scene_file(task)
+        except SceneFileError as e:  # the user's file or option: one line for the job to give
+            atomic_write_text(Path(task["result"]), json.dumps({"_error": str(e)}))
+            return 0
+    else:
+        stage = _builtin(task)
+    timed = task["mode"] == "timing"
+    stems = {x.key: x.stem for x in scenes.Variant.all(task["exponents"][:1] if timed else task["exponents"],
+                                                       task["variants"])}
+    if timed:
+        _timing(stage, task)
+        if task.get("scene_file"):
+            stage["results"]["_timing"]["resolution"] = stage["record"]["prepared"]["resolution"]
+    else:
+        _quality(stage, task, stems)
+    results = stage["results"]
+    if task.get("scene_file") and not timed:
+        from ..harness import scene_file as sf
+        rec = stage["record"]
+        rec["material_names"] = {str(k): n for k, n in
+                                 sf.material_ids(stage["scene"], Path(task["out"]) / "material_ids.exr").items()}
+        rec["material_ids"] = str(Path(task["out"]) / "material_ids.exr")
+        rec["lamps"] = sf.lamp_notes(stage["scene"], next(iter(rec["twins"].values()), {}))
+        results["_scene"] = rec
     atomic_write_text(Path(task["result"]), json.dumps(results, indent=1))
     return 0
 

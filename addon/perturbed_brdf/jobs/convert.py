@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..core.imageio import FORMATS, ImageError
+from ..core.imageio import FORMATS
 
 EPILOG = """examples:
   perturbed-brdf convert scene.blend -o scene_pb.blend
@@ -42,18 +42,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _refuse(msg: str) -> int:
     print(f"perturbed-brdf convert: {msg}", file=sys.stderr)
     return 2
-
-
-def _open(path: Path) -> None:
-    import bpy
-    if path.suffix.lower() == ".blend":
-        bpy.ops.wm.open_mainfile(filepath=str(path))
-        return
-    import addon_utils
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    addon_utils.enable("io_scene_gltf2", default_set=True)
-    if bpy.ops.import_scene.gltf(filepath=str(path)) != {"FINISHED"}:
-        raise ImageError(f"{path}: the glTF importer could not read it")
 
 
 def _ours_blend(path: Path) -> bool:
@@ -98,10 +86,11 @@ def run(args: argparse.Namespace) -> int:
         if not args.force:
             return _refuse(f"{out}: exists (an earlier conversion); use --force to replace it")
     t0 = time.monotonic()
+    from ..harness import scene_file
     try:
-        _open(src)
-    except RuntimeError as e:
-        return _refuse(f"{src}: cannot open it: {str(e).strip().splitlines()[-1]}")
+        scene_file.open_scene(src)
+    except scene_file.SceneFileError as e:
+        return _refuse(str(e))
     perturbed_brdf.register()
     scene = bpy.context.scene
     obs = [o for o in scene.objects if o.type == "MESH"]

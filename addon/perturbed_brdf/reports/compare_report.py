@@ -5,6 +5,7 @@ from __future__ import annotations
 import html
 import json
 import math
+import os
 import platform
 import statistics
 from pathlib import Path
@@ -91,10 +92,12 @@ def _timing_fields(row: dict, rs: dict, clock: str, withheld: bool) -> None:
 
 
 def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, settings: dict,
-          load_before: dict | None = None, strict: bool = False, instructions: dict | None = None) -> dict:
+          load_before: dict | None = None, strict: bool = False, instructions: dict | None = None,
+          auto: bool = True) -> dict:
     """The report's data: per scene and exponent every row's error, time ratio, front and auto
     marks; ``instructions`` (scene -> variant name -> ``harness.instructions.per_sample``, or
-    None) adds the instruction count beside the time."""
+    None) adds the instruction count beside the time. ``auto``: mark the add-on's auto choice at
+    each exponent (a scene file's materials have their own exponents: no such mark)."""
     img_dir = out / "images"
     img_dir.mkdir(exist_ok=True)
     summary, all_ratios = _timing_summary(specs, exps, variants, timed, load_before, strict)
@@ -119,6 +122,8 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
                        "role": v["role"], "status": r.get("status"), "error": r.get("error"),
                        "times_s": [round(m.value("end_to_end", "wall"), 4) for m in mm],
                        "measurements": [m.to_json() for m in mm], "timed_at_exponent": e0}
+                if r.get("path"):  # the linear EXR every metric is computed from, relative to the report
+                    row["render"] = Path(os.path.relpath(r["path"], out)).as_posix()
                 if tt.get("status") == "error" and row["status"] == "ok":
                     row["status"], row["error"] = "error", tt.get("error")
                 row["median_s"] = statistics.median(row["times_s"]) if row["times_s"] else None
@@ -158,8 +163,8 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
             front = timing.pareto_front([(r["timing"][f"per_sample_{clock}"], r[ERROR_KEY]) for r in cand])
             for r, f in zip(cand, front):
                 r["pareto"] = bool(f)
-            auto = {}
-            for m in sorted({r["method"] for r, _ in rows if r["role"] == "variant"}):
+            picks = {}
+            for m in sorted({r["method"] for r, _ in rows if r["role"] == "variant"}) if auto else ():
                 # exact is rendered both ways; auto serves it the map that stores sin dg
                 layout = choice.STORED_SIN_LAYOUT if m == "exact" else choice.LAYOUT_FOR.get(m)
                 try:
@@ -169,19 +174,20 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
                 name = f"{m}/{dg if m == 'exact' else g}"
                 if m == "exact" and dg == choice.MAP:
                     name = "exact/map"
-                auto[m] = name
+                picks[m] = name
             for r, _ in rows:
-                r["auto"] = r["name"] in auto.values()
+                r["auto"] = r["name"] in picks.values()
             identical = [r for r in cand if r["share_8bit_differs"] == 0.0]
             cheapest = min(identical, key=lambda r: r["ratio_to_reference"]) if identical else None
             # variants as cheap as the cheapest within their intervals: not counted as slower
             tied = [r["name"] for r in identical if r is not cheapest and not timing.faster(
                 cheapest["timing"][f"per_sample_{clock}"], r["timing"][f"per_sample_{clock}"])] if cheapest else []
-            ex_out.append({"exponent": e, "reference": ref_row, "variants": [r for r, _ in rows[1:]],
-                           "auto": auto, "cheapest_identical": cheapest["name"] if cheapest else None,
+            ex_out.append({"exponent": e, "label": f"n = {e:g}", "reference": ref_row,
+                           "variants": [r for r, _ in rows[1:]],
+                           "auto": picks, "cheapest_identical": cheapest["name"] if cheapest else None,
                            "cheapest_identical_tied": tied,
                            "auto_on_front": {m: any(r.get("pareto") for r in cand if r["name"] == n)
-                                             for m, n in auto.items()}})
+                                             for m, n in picks.items()}})
         scenes_out.append({"name": spec.name, "title": spec.title, "notes": spec.notes, "exponents": ex_out})
     if instructions:
         from ..harness import instructions as counting
@@ -195,6 +201,15 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
                         "share_8bit_differs": "share of pixels whose 8-bit display value differs",
                         "heat_map_amplification": AMPLIFY, "budget": settings.get("budget")},
             }
+
+
+def _label(x: dict) -> str:
+    """A block's title: ``n = 200``, or what a scene file's block says of its exponents."""
+    return x.get("label") or f"n = {x['exponent']:g}"
+
+
+def _n(x: dict) -> str:
+    return "own" if x["exponent"] is None else f"{x['exponent']:g}"
 
 
 def _fmt(x, spec=".3g"):
@@ -267,16 +282,17 @@ def headline(report: dict) -> str:
             for n in pick:
                 v = by[n]
                 tag = " (cheapest identical)" if n == x.get("cheapest_identical") else ""
-                lines.append(f"| {s['name']} | {x['exponent']:g} | {n}{tag} | {ratio_cell(v)} | "
+                lines.append(f"| {s['name']} | {_n(x)} | {n}{tag} | {ratio_cell(v)} | "
                              f"{_fmt(v.get('rmse'))} | {_fmt(v.get('psnr_db'), '.1f')} | {_fmt(v.get('flip_mean'))} | "
                              f"{_fmt(v.get('share_8bit_differs'), '.1%') if v.get('share_8bit_differs') is not None else '—'} |")
     return "\n".join(lines)
 
 
-def to_markdown(r: dict) -> str:
+def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str:
+    """The Markdown report; ``intro`` lines after the load line, ``sections`` at the end."""
     st = r["settings"]
     lines = ["# Speed against error: angle-perturbed BRDF vs classic normal mapping", "",
-             load_line(r), "",
+             load_line(r), "", *intro,
              f"{r['machine']['cpu']}, {st['threads']} threads for timed renders; {st['resolution'][0]}x{st['resolution'][1]} px, "
              f"{st['samples']} spp, Cycles OSL (CPU); bracketed pairs. "
              f"Durations: {r.get('durations', {})}.", "", *timing_lines(r), "",
@@ -292,10 +308,11 @@ def to_markdown(r: dict) -> str:
                   f"{ic['samples'][1]} samples; the count in brackets). {ic['note']}", ""]
     for s in r["scenes"]:
         for x in s["exponents"]:
-            lines += [f"## {s['title']} — n = {x['exponent']:g}", "",
-                      f"Reference time {_fmt(x['reference'].get('median_s'), '.3f')} s. Auto picks: "
-                      + ", ".join(f"{m} → `{n}` ({'on' if x['auto_on_front'].get(m) else 'off'} the front)"
-                                  for m, n in sorted(x["auto"].items())) + ". Cheapest 8-bit-identical: "
+            lines += [f"## {s['title']} — {_label(x)}", "",
+                      f"Reference time {_fmt(x['reference'].get('median_s'), '.3f')} s. "
+                      + ("Auto picks: " + ", ".join(f"{m} → `{n}` ({'on' if x['auto_on_front'].get(m) else 'off'} "
+                                                    "the front)" for m, n in sorted(x["auto"].items())) + ". "
+                         if x["auto"] else "") + "Cheapest 8-bit-identical: "
                       + (f"`{x['cheapest_identical']}`" if x["cheapest_identical"] else "**none of the angle methods**")
                       + (f" (as cheap within the intervals: {', '.join(x['cheapest_identical_tied'])})"
                          if x.get("cheapest_identical_tied") else "") + ".",
@@ -313,7 +330,7 @@ def to_markdown(r: dict) -> str:
                              f"{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'} | "
                              f"{'yes' if v.get('pareto') else ''} | {'yes' if v.get('auto') else ''} |")
             lines.append("")
-    return "\n".join(lines)
+    return "\n".join([*lines, *sections])
 
 
 def plot(r: dict, path: Path) -> None:
@@ -346,7 +363,8 @@ def plot(r: dict, path: Path) -> None:
         ax.set_xscale("log")
         ax.set_xlabel("RMSE against classic normal mapping (linear)")
         ax.set_ylabel("per-sample time / classic (95 % interval)")
-        ax.set_title(f"n = {e:g} (line and open circles: Pareto front)")
+        label = next(_label(x) for s in r["scenes"] for x in s["exponents"] if x["exponent"] == e)
+        ax.set_title(f"{label} (line and open circles: Pareto front)")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
     fig.tight_layout()
@@ -354,7 +372,8 @@ def plot(r: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def to_html(r: dict) -> str:
+def to_html(r: dict, intro: str = "", sections: str = "") -> str:
+    """The HTML report; ``intro`` and ``sections`` (HTML) after the load line and at the end."""
     e = html.escape
     parts = ["<!doctype html><html><head><meta charset='utf-8'><title>perturbed_brdf: speed against error</title>",
              "<style>body{font-family:sans-serif;margin:1.5em;max-width:1400px}table{border-collapse:collapse;font-size:13px}"
@@ -362,7 +381,7 @@ def to_html(r: dict) -> str:
              ".grid{display:grid;grid-template-columns:repeat(3,auto);gap:6px;align-items:start}"
              ".grid img{width:100%;max-width:400px;image-rendering:pixelated}.cap{font-size:12px}</style></head><body>",
              "<h1>Angle-perturbed BRDF against classic normal mapping</h1>",
-             f"<p id='load'>{e(load_line(r).replace('**', ''))}</p>",
+             f"<p id='load'>{e(load_line(r).replace('**', ''))}</p>", intro,
              f"<p>{e(r['machine']['cpu'])}; {r['settings']['resolution'][0]}x{r['settings']['resolution'][1]} px, "
              f"{r['settings']['samples']} spp; {r['settings']['threads']} threads, bracketed pairs. "
              f"Difference heat maps: |variant − reference| × {AMPLIFY:g} in display units.</p>",
@@ -373,7 +392,7 @@ def to_html(r: dict) -> str:
              "<h2>Headline</h2>", _md_table_html(headline(r))]
     for s in r["scenes"]:
         for x in s["exponents"]:
-            parts.append(f"<h2>{e(s['title'])} — n = {x['exponent']:g}</h2>")
+            parts.append(f"<h2>{e(s['title'])} — {e(_label(x))}</h2>")
             cheap = x["cheapest_identical"]
             parts.append("<p>Auto: " + ", ".join(f"{e(m)} → <code>{e(n)}</code>" for m, n in sorted(x["auto"].items()))
                          + ". Cheapest 8-bit-identical: " + (f"<code>{e(cheap)}</code>" if cheap else
@@ -395,6 +414,7 @@ def to_html(r: dict) -> str:
                              f"<td>{_fmt(v.get('flip_mean'))}</td><td>{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'}</td>"
                              f"<td>{'yes' if v.get('pareto') else ''}</td><td>{'yes' if v.get('auto') else ''}</td></tr>")
             parts.append("</table></details>")
+    parts.append(sections)
     parts.append("<script>document.addEventListener('DOMContentLoaded',function(){var im=document.images,ok=0,n=im.length,"
                  "c=function(){ok=0;for(var i=0;i<n;i++){if(im[i].complete&&im[i].naturalWidth>0)ok++;}"
                  "document.body.setAttribute('data-images',ok+'/'+n);};for(var i=0;i<n;i++){im[i].addEventListener('load',c);"
@@ -423,12 +443,13 @@ def _clean(o):
     return o
 
 
-def write(out: Path, r: dict) -> None:
-    """Every report file; a plot that fails is named in the report, and nothing else is lost."""
+def write(out: Path, r: dict, markdown=to_markdown, page=to_html) -> None:
+    """Every report file; a plot that fails is named in the report, and nothing else is lost.
+    ``markdown`` and ``page``: the report's own Markdown and HTML writers."""
     try:
         plot(r, out / "speed_vs_error.png")
     except Exception as ex:  # noqa: BLE001 - the renders and tables must survive a plotting bug
         r["plot_error"] = f"{type(ex).__name__}: {ex}"
     atomic_write_text(out / "results.json", json.dumps(_clean(r), indent=1))
-    atomic_write_text(out / "report.md", to_markdown(r))
-    atomic_write_text(out / "report.html", to_html(r))
+    atomic_write_text(out / "report.md", markdown(r))
+    atomic_write_text(out / "report.html", page(r))

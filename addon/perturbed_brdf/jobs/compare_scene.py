@@ -1,0 +1,170 @@
+"""``perturbed-brdf compare --scene-file FILE``: the comparison on a user's own scene.
+
+Three worker processes (``compare_worker``), each opening the scene afresh: the *quality* worker
+opens FILE, converts every material it can for every variant (each map baked once), saves that
+as a variants file in a temporary folder, and renders native, classic and every variant at the
+file's camera, plus the flat-colour render that attributes pixels to materials; the *timing*
+worker opens the variants file and times every variant by the timing protocol; with ``--tune``
+the *tune* worker opens it again, keeps each material's chosen twin only, saves DIR/tuned.blend
+(the scene otherwise as the file had it) and renders it once. FILE itself is only read.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .convert import SCENE_SUFFIXES as SUFFIXES
+from .runner import Progress, finish, plan, quiet_sample, race_errors, run_worker
+
+QUICK_WIDTH = 128
+#: Timed renders show the same view at no more pixels than this: the same mix of materials, so
+#: the same per-sample ratios, at a fraction of the full frame's cost. Measured on the example
+#: scene: a 320x240 frame costs 0.33 s a sample with OSL and every sweep renders 19 samples (a
+#: sweep 9 s); at 128x96 a sweep is 3.6 s, of which 2.6 s is the three renders' fixed cost.
+TIMING_PIXELS = 128 * 96
+#: The timed phase's default budget on a scene file: a six-variant compare at 320x240 and 16
+#: spp within three minutes here (two pairs a variant are always done, whatever the budget).
+TIME_BUDGET_S = 60.0
+
+
+@dataclass(frozen=True)
+class FileSpec:
+    """What the report needs of the scene (the built-in scenes' ``SceneSpec`` has the same)."""
+
+    name: str
+    title: str
+    notes: str
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _refuse(msg: str) -> int:
+    print(f"compare: {msg}", file=sys.stderr)
+    return 2
+
+
+def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution, samples: int) -> int:
+    """Check the arguments (exit 2 with one line), compare, write the report; see ``compare``."""
+    from ..harness import scenes, tune
+    src = Path(args.scene_file)
+    if src.suffix.lower() not in SUFFIXES:
+        return _refuse(f"{src}: not a scene file ({', '.join(SUFFIXES)})")
+    if not src.is_file():
+        return _refuse(f"{src}: not found")
+    for name, given in (("scene", args.scenes != list(scenes.SCENES)), ("height", args.height),
+                        ("normal", args.normal), ("instructions", args.instructions),
+                        ("exponents", args.exponents)):
+        if given:
+            why = " (each material's roughness gives its exponent)" if name == "exponents" else ""
+            return _refuse(f"--{name} does not apply with --scene-file{why}")
+    budget = tune.DEFAULT_BUDGET_DB if args.budget is None else args.budget
+    if budget < 1.0:
+        return _refuse(f"--budget with --scene-file is a PSNR in dB against classic (for example "
+                       f"{tune.DEFAULT_BUDGET_DB:g}), not {budget:g}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        return _refuse(f"{out}: exists and is not a folder")
+    if os.path.realpath(out / "tuned.blend") == os.path.realpath(src):
+        return _refuse(f"{src}: the tuned scene would be written over it; choose another --out")
+    try:
+        report = compare_scene(out, src, camera=args.camera, frame=args.frame, methods=args.methods, sines=sines,
+                               repeats=repeats, time_budget_s=budget_s, threads=args.threads, strict=args.strict,
+                               resolution=resolution, samples=samples, quick=args.quick, tune=args.tune,
+                               budget_db=budget, stall_timeout=args.stall_timeout)
+    except (OSError, ValueError, RuntimeError) as e:
+        return _refuse(str(e))
+    extra = f"; tuned scene: {out / 'tuned.blend'}" if report.get("tuned", {}).get("status") == "ok" else ""
+    return finish(report, out, args.strict, extra)
+
+
+def _failure(result: dict) -> str:
+    """A worker's one-line reason from its result (every variant carries the same one)."""
+    errs = [r.get("error") for k, r in result.items() if not k.startswith("_") and r.get("error")]
+    return errs[0] if errs else "the worker wrote no record"
+
+
+def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeats, time_budget_s: float,
+                  threads: int, strict: bool, resolution, samples: int, quick: bool, tune: bool,
+                  budget_db: float, stall_timeout: float) -> dict:
+    """The report on ``src`` (see the module's docstring); raises ``ValueError`` with one line
+    when the file cannot be compared (no camera, nothing to convert)."""
+    from ..harness import timing, tune as tuning
+    from ..reports import compare_report, scene_report
+
+    t0 = time.perf_counter()
+    src = src.resolve()
+    digest = sha256(src)
+    spec = FileSpec(name="file", title=src.name, notes=f"sha256 {digest}")
+    variants = plan(methods, sines)
+    e = scene_report.EXPONENT
+    out.mkdir(parents=True, exist_ok=True)
+    renders = out / "renders" / spec.name
+    renders.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="pb_scene_") as tmp:
+        tmp = Path(tmp)
+        base = {"scene": spec.name, "exponents": [e], "variants": variants, "out": str(renders), "work": str(tmp),
+                "camera": camera, "frame": frame, "resolution": list(resolution) if resolution else None,
+                "width": QUICK_WIDTH if quick and not resolution else None,
+                "samples": samples, "threads": threads, "repeats": repeats, "time_budget_s": time_budget_s,
+                "variants_file": str(tmp / "variants.blend")}
+        pg = Progress(len(variants), "quality renders (the conversion first)")
+        quality = run_worker(dict(base, mode="quality", scene_file=str(src), result=str(tmp / "quality.json")),
+                             pg, stall_timeout=stall_timeout)
+        pg.close()
+        if "_error" in quality:
+            raise ValueError(f"{src.name}: {quality['_error']}")
+        record = quality.get("_scene")
+        if record is None:
+            raise ValueError(f"{src.name}: {_failure(quality)}")
+        if not record["converted"]:
+            why = "; ".join(f"{n!r} {r}" for n, r in record["left"].items()) or "it has no material on a mesh"
+            raise ValueError(f"{src.name}: no material can be converted: {why}")
+        t1 = time.perf_counter()
+        load_before = quiet_sample()
+        pg = Progress((2 * len(variants) - 3) * (repeats or timing.MIN_PAIRS), "timed", "sweeps", budget_s=time_budget_s)
+        timed = run_worker(dict(base, mode="timing", scene_file=base["variants_file"], twins=record["twins"],
+                                max_pixels=TIMING_PIXELS,
+                                failed=record.get("failed", {}), result=str(tmp / "timing.json"),
+                                errors=race_errors(spec, [e], variants, quality)), pg, stall_timeout=stall_timeout)
+        pg.close()
+        t2 = time.perf_counter()
+        settings = {"resolution": record["prepared"]["resolution"], "samples": samples, "repeats": repeats,
+                    "time_budget_s": time_budget_s, "threads": threads, "jobs": 1, "quick": quick,
+                    "methods": list(methods), "sines": list(sines), "budget": budget_db,
+                    "statistic": timing.STATISTIC, "order": timing.ORDER, "shading_system": "OSL", "device": "CPU"}
+        report = compare_report.build(out, [spec], {spec.name: [e]}, variants, {spec.name: quality},
+                                      {spec.name: timed}, budget=budget_db, load_before=load_before, strict=strict,
+                                      settings=settings, auto=False)
+        scene_report.add_scene(report, record, {"name": src.name, "path": str(src), "sha256": digest}, quality)
+        if tune:
+            rows = {v["name"]: v for v in report["scenes"][0]["exponents"][0]["variants"]}
+            ratios = {n: r.get("ratio_to_reference") for n, r in rows.items()}
+            per = {n: m for n, m in report["per_material"].items() if rows[n]["role"] == "variant"}
+            choice = tuning.choose(per, ratios, budget_db, [v["name"] for v in variants])
+            pg = Progress(1, "tuned render")
+            tuned = run_worker(dict(base, mode="tune", scene_file=base["variants_file"], twins=record["twins"],
+                                    choice={m: c["variant"] for m, c in choice.items()},
+                                    tuned_file=str(out / "tuned.blend"), result=str(tmp / "tune.json")),
+                               pg, stall_timeout=stall_timeout)
+            pg.close()
+            if "status" not in tuned:  # the worker failed: every "variant" carries the reason
+                tuned = {"status": "error", "error": _failure(tuned)}
+            scene_report.add_tuned(report, choice, tuned, quality, out)
+        t3 = time.perf_counter()
+    report["durations"] = {"quality_s": round(t1 - t0, 1), "timing_s": round(t2 - t1, 1),
+                           **({"tune_s": round(t3 - t2, 1)} if tune else {}),
+                           "report_s": round(time.perf_counter() - t3, 1), "total_s": round(time.perf_counter() - t0, 1)}
+    scene_report.write(out, report)
+    return report

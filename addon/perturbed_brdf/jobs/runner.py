@@ -1,0 +1,169 @@
+"""What the comparison jobs share (``compare`` on the built-in scenes, ``compare_scene`` on a
+user's scene file): the variants to compare, the worker processes with one progress line and a
+stall timeout, the errors racing needs, and the machine's load before timing."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+DEFAULT_METHODS = ("isotropic", "signed", "exact")
+TIME_BUDGET_S = 240.0
+QUICK_TIME_BUDGET_S = 15.0
+QUICK_SINES = ("exact", "cubic")  # the exact root and the paper's headline: under a minute
+#: The default report's sines: the exact square root and the paper's two cheapest approximations
+#: (cubic, its headline; heron2, its fastest). Measured, the sines of one method differ in cost by
+#: a few instructions in 2 400 a sample, below what a clock resolves in minutes; our own
+#: approximations (lut, heron4, cubic_u, heron2_tuned, rsqrt2) are left to --sines.
+DEFAULT_SINES = ("exact", "cubic", "heron2")
+
+
+def plan(methods, sines) -> list[dict]:
+    """The variants of every scene and exponent, reference first."""
+    out = [{"name": "classic", "method": "classic", "sine_g": "exact", "sine_dg": "exact", "role": "reference"},
+           {"name": "native", "method": "native", "sine_g": "", "sine_dg": "", "role": "context"}]
+    for m in methods:
+        for s in sines:
+            out.append({"name": f"{m}/{s}", "method": m, "sine_g": s, "sine_dg": s, "role": "variant"})
+        if m == "exact":  # sin dg as the map stores it: the four-channel map, and sin dg d itself
+            out.append({"name": "exact/map", "method": "exact", "sine_g": "exact", "sine_dg": "map", "role": "variant"})
+            out.append({"name": "exact/map cos_dxdy", "method": "exact", "sine_g": "exact", "sine_dg": "map",
+                        "layout": "cos_dxdy", "role": "variant"})
+    return out
+
+
+class Progress:
+    """One status line with an ETA for all workers together. With ``budget_s`` (the raced timing
+    phase, whose sweeps are not known in advance) the ETA past ``total`` is what is left of it."""
+
+    def __init__(self, total: int, label: str, unit: str = "renders", budget_s: float | None = None):
+        self.total, self.label, self.unit, self.done = max(1, total), label, unit, 0
+        self.budget_s = budget_s
+        self.t0 = time.perf_counter()
+        self.lock = threading.Lock()
+
+    def step(self, n: int = 1) -> None:
+        with self.lock:
+            self.done += n
+            el = time.perf_counter() - self.t0
+            eta = max(0.0, el / self.done * (self.total - self.done)) if self.done else 0
+            if self.budget_s is not None and self.done >= self.total:
+                eta = max(0.0, self.budget_s - el)
+            count = f"{self.done}/{self.total}" if self.done <= self.total else f"{self.done}"
+            print(f"\rcompare: {self.label} {count} {self.unit}, "
+                  f"{el:4.0f} s, ETA {eta:4.0f} s ", end="", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        print(file=sys.stderr)
+
+
+#: A worker that prints no progress line for this long is killed (its variants fail). Building a
+#: scene (bakes included) and one render take seconds; a hung bpy process would block forever.
+STALL_TIMEOUT_S = 600.0
+WORKER = (sys.executable, "-m", "perturbed_brdf.jobs.compare_worker")
+
+
+def run_worker(task: dict, progress: Progress, *, stall_timeout: float = STALL_TIMEOUT_S,
+            command: tuple[str, ...] = WORKER) -> dict:
+    """Run one worker process; a crash, or no progress for ``stall_timeout`` s, marks its
+    unfinished variants as failed (the worker is killed then)."""
+    import queue
+    tf = Path(task["result"]).with_suffix(".task.json")
+    tf.write_text(json.dumps(task))
+    p = subprocess.Popen([*command, str(tf)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    err_lines: list[str] = []
+    lines: queue.Queue = queue.Queue()
+
+    def pump():
+        for line in p.stdout:
+            lines.put(line)
+        lines.put(None)
+    threads = [threading.Thread(target=lambda: err_lines.extend(p.stderr), daemon=True),
+               threading.Thread(target=pump, daemon=True)]
+    for t in threads:
+        t.start()
+    last, stalled = 0, False
+    while True:
+        try:
+            line = lines.get(timeout=stall_timeout)
+        except queue.Empty:
+            stalled = True
+            p.kill()
+            break
+        if line is None:
+            break
+        if line.startswith("PROGRESS "):
+            done = int(line.split()[1])
+            progress.step(done - last)
+            last = done
+    try:
+        rc = p.wait(timeout=stall_timeout)
+    except subprocess.TimeoutExpired:  # output closed but the process hangs (e.g. at exit)
+        stalled = True
+        p.kill()
+        rc = p.wait()
+    for t in threads:
+        t.join(timeout=5)
+    res = Path(task["result"])
+    if rc == 0 and res.is_file():
+        return json.loads(res.read_text())
+    if stalled:
+        why = f"worker made no progress for {stall_timeout:g} s and was killed"
+    else:
+        why = f"worker exited with status {rc}: " + "".join(err_lines[-5:]).strip()[-500:]
+    from ..harness.scenes import Variant
+    return {x.key: {"status": "error", "error": why} for x in Variant.all(task["exponents"], task["variants"])}
+
+
+def race_errors(spec, exps, variants, quality: dict) -> dict:
+    """What racing needs from the quality renders: per exponent, each variant's RMSE against
+    classic and which equal it in 8 bits, keyed as the timing worker keys them (first exponent)."""
+    from ..core import imageio
+    from ..harness import metrics
+    from ..harness.scenes import Variant
+    out: dict = {"error": {}, "identical": {}}
+    for e in exps:
+        ref = quality.get(Variant(e, "classic").key, {})
+        if ref.get("status") != "ok":
+            continue
+        a = imageio.read_image(ref["path"])[0][..., :3]
+        err, ident = {}, []
+        for v in variants:
+            r = quality.get(Variant(e, v["name"]).key, {})
+            if v["role"] != "variant" or r.get("status") != "ok":
+                continue
+            b = imageio.read_image(r["path"])[0][..., :3]
+            key = Variant(exps[0], v["name"]).key
+            err[key] = metrics.rmse(a, b)
+            if metrics.share_8bit_differs(a, b) == 0.0:
+                ident.append(key)
+        out["error"][f"{e:g}"], out["identical"][f"{e:g}"] = err, ident
+    return out
+
+
+def quiet_sample(seconds: float = 1.0) -> dict:
+    """What other processes use of the machine just before the timed phase (we are idle)."""
+    from ..harness import timing
+    meter = timing.LoadMeter()
+    time.sleep(seconds)
+    return meter.stop()
+
+
+def finish(report: dict, out: Path, strict: bool, extra: str = "") -> int:
+    """The job's last lines (where the report is, what failed, whether the machine was busy)
+    and its exit status: 0, or 3 with ``strict`` when the timings were withheld."""
+    failed = sum(1 for s in report["scenes"] for x in s["exponents"] for v in x["variants"] if v["status"] != "ok")
+    print(f"compare: report written to {out}/report.html (+ report.md, results.json, speed_vs_error.png) "
+          f"in {report['durations']['total_s']:.0f} s" + (f"; {failed} renders failed" if failed else "") + extra)
+    load = report["timing"]["load"]
+    if load["busy"]:
+        print(f"compare: the machine was busy while timing (others used up to "
+              f"{100 * load['others_share_max']:.0f} % of the CPUs)"
+              + ("; --strict: timings withheld" if strict else "; timings are not ratios of shading cost"),
+              file=sys.stderr)
+        if strict:
+            return 3
+    return 0

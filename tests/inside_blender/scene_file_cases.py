@@ -1,0 +1,114 @@
+"""Scene files for ``tests/test_scene_file.py``, and the checks it runs inside Blender.
+
+The scene is the example's (``examples/scene_file.py``: a Khronos model, a normal-mapped floor
+and a backdrop the converter leaves as it is). The independent attribution is ray casting:
+Blender's BVH (``Scene.ray_cast``) from the camera through every pixel centre, the face hit
+giving the slot and so the material, with no render and no code of the comparison's.
+"""
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _example():
+    spec = importlib.util.spec_from_file_location("scene_file_example", ROOT / "examples" / "scene_file.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def build(blend: str, glb: str) -> dict:
+    """The example scene saved as ``blend`` and exported as ``glb``."""
+    _example().build()
+    bpy.context.preferences.filepaths.save_version = 0
+    bpy.ops.wm.save_as_mainfile(filepath=blend, compress=True)
+    bpy.ops.export_scene.gltf(filepath=glb, export_format="GLB", export_cameras=True, export_lights=True)
+    return {"materials": sorted(m.name for m in bpy.data.materials if m.users)}
+
+
+def _open(path: str):
+    if path.endswith(".blend"):
+        bpy.ops.wm.open_mainfile(filepath=path)
+    else:
+        import addon_utils
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        addon_utils.enable("io_scene_gltf2", default_set=True)
+        bpy.ops.import_scene.gltf(filepath=path)
+    return bpy.context.scene
+
+
+def ray_cast_ids(path: str, width: int, height: int, out: str) -> list[str]:
+    """The material each pixel centre shows, by ray casting from the scene's camera: writes
+    ``out`` (.npy, rows top first, 0 for none) and returns the names (number k is names[k-1])."""
+    scene = _open(path)
+    cam = scene.camera
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    dg = bpy.context.evaluated_depsgraph_get()
+    frame = [cam.matrix_world @ v for v in cam.data.view_frame(scene=scene)]  # tr, br, bl, tl
+    tr, br, bl, tl = frame
+    origin = cam.matrix_world.translation
+    names: list[str] = []
+    ids = np.zeros((height, width), np.int32)
+    for r in range(height):
+        fy = (r + 0.5) / height  # row 0 at the top
+        left, right = tl.lerp(bl, fy), tr.lerp(br, fy)
+        for c in range(width):
+            p = left.lerp(right, (c + 0.5) / width)
+            hit, _, _, face, ob, _ = scene.ray_cast(dg, origin, (p - origin).normalized())
+            if not hit:
+                continue
+            ev = ob.evaluated_get(dg)
+            slot = ev.data.polygons[face].material_index
+            mat = ob.material_slots[slot].material if slot < len(ob.material_slots) else None
+            if mat is None:
+                continue
+            if mat.name not in names:
+                names.append(mat.name)
+            ids[r, c] = names.index(mat.name) + 1
+    np.save(out, ids)
+    return names
+
+
+def rerender(blend: str, out: str, settings: dict) -> dict:
+    """Reopen ``blend`` (the tuned file), render it with the comparison's settings (as the report
+    recorded them) and write ``out``; returns what the materials of its slots are."""
+    from perturbed_brdf.harness import scene_file as sf
+    scene = sf.open_scene(Path(blend))
+    sf.ensure_registered()
+    sf.prepare(scene, camera=settings["camera"], frame=settings["frame"], resolution=settings["resolution"],
+               samples=settings["samples"], threads=2)
+    scene.cycles.shading_system = True
+    scene.render.filepath = out
+    bpy.ops.render.render(write_still=True)
+    return {"slots": sorted({sl.material.name for o in scene.objects if o.type == "MESH"
+                             for sl in o.material_slots if sl.material}),
+            "resolution": [scene.render.resolution_x, scene.render.resolution_y]}
+
+
+def material_state(path: str, name: str) -> str:
+    """A material's node tree as JSON: every node's type and unlinked input values, every link."""
+    _open(path)
+    mat = bpy.data.materials[name]
+    tree = mat.node_tree
+    nodes = {}
+    for n in tree.nodes:
+        vals = {}
+        for s in n.inputs:
+            if not s.is_linked and hasattr(s, "default_value"):
+                v = s.default_value
+                vals[s.identifier] = [round(float(x), 6) for x in v] if hasattr(v, "__len__") else \
+                    (round(float(v), 6) if isinstance(v, (int, float)) else str(v))
+        nodes[n.name] = {"type": n.bl_idname, "inputs": vals}
+    links = sorted(f"{lk.from_node.name}.{lk.from_socket.identifier}->{lk.to_node.name}.{lk.to_socket.identifier}"
+                   for lk in tree.links)
+    return json.dumps({"nodes": nodes, "links": links, "users": [o.name for o in bpy.data.objects
+                                                                 if any(s.material == mat for s in o.material_slots)]},
+                      sort_keys=True)

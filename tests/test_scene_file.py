@@ -1,0 +1,191 @@
+"""``compare --scene-file``: a user's scene compared and tuned (the example scene of
+``examples/scene_file.py``: a Khronos model, a normal-mapped floor, a backdrop with a Bump node).
+
+Independent references: the pixel-to-material attribution against ray casting through every
+pixel centre (``inside_blender/scene_file_cases.py``) with scipy's erosion; the metrics
+recomputed here from the saved renders; the tuned file reopened and rendered again; the
+unconverted material's node tree read from the input and from the tuned file.
+"""
+import hashlib
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from conftest import NEWEST, ROOT, call_in_blender
+from perturbed_brdf.core import imageio
+from perturbed_brdf.harness import tune
+
+SIZE = (128, 96)
+ARGS = ["--quick", "--methods", "isotropic", "--sines", "exact", "cubic", "--resolution", *map(str, SIZE)]
+
+
+def _compare(path, out, *extra):
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--scene-file", str(path),
+                        "--out", str(out), *ARGS, *extra], capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+    return json.loads((out / "results.json").read_text()), p
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scene_file")
+    blend, glb = d / "scene.blend", d / "scene.glb"
+    call_in_blender("scene_file_cases.build", str(blend), str(glb))
+    digest = hashlib.sha256(blend.read_bytes()).hexdigest()
+    r, p = _compare(blend, d / "report", "--tune", "--budget", "30")
+    return {"dir": d, "blend": blend, "glb": glb, "digest": digest, "report": r, "out": d / "report", "stderr": p.stderr}
+
+
+def _read(path):
+    return imageio.read_image(path)[0][..., :3].astype(np.float64)
+
+
+def _render(out, r, name):
+    x = r["scenes"][0]["exponents"][0]
+    return _read(out / (x["reference"] if name == "classic" else
+                        next(v for v in x["variants"] if v["name"] == name))["render"])
+
+
+def test_the_report_says_what_was_converted_left_and_approximated(scene):
+    r, out = scene["report"], scene["out"]
+    f = r["scene_file"]
+    assert f["name"] == "scene.blend" and f["sha256"] == scene["digest"]
+    assert hashlib.sha256(scene["blend"].read_bytes()).hexdigest() == scene["digest"]  # the input is untouched
+    assert sorted(f["converted"]) == ["Floor", "Material"]
+    assert list(f["left"]) == ["Backdrop"] and "Bump node" in f["left"]["Backdrop"]
+    lamps = {lamp["name"]: lamp for lamp in f["lamps"]}
+    assert set(lamps) == {"Sun", "Point"}
+    assert any("angle 1 degrees" in a for a in lamps["Sun"]["approximations"])
+    assert any("soft radius 0.1 m" in a for a in lamps["Point"]["approximations"])
+    md = (out / "report.md").read_text()
+    assert "Backdrop | no |" in md and "Bump node" in md and "scene.blend" in md and scene["digest"] in md
+    assert "ETA" in scene["stderr"]  # the progress line
+    for name in ("report.html", "speed_vs_error.png", "images/tuned.png"):
+        assert (out / name).stat().st_size > 0
+    names = [v["name"] for v in r["scenes"][0]["exponents"][0]["variants"]]
+    assert names == ["native", "isotropic/exact", "isotropic/cubic"]
+
+
+def _masks(rc_ids, rc_names, wanted):
+    """Each material's interior pixels from the ray-cast numbers: scipy's 3x3 erosion, the
+    image border counted as outside."""
+    return {n: ndimage.binary_erosion(rc_ids == rc_names.index(n) + 1, structure=np.ones((3, 3)), border_value=0)
+            for n in wanted}
+
+
+def test_per_material_errors_match_masks_from_ray_casting(scene):
+    r, d = scene["report"], scene["dir"]
+    rc_names = call_in_blender("scene_file_cases.ray_cast_ids", str(scene["blend"]), *SIZE, str(d / "rc.npy"))
+    rc = np.load(d / "rc.npy")
+    f = r["scene_file"]
+    # the flat-colour render and the ray casts agree at the pixel centres (silhouettes may
+    # differ by a hair where a ray grazes an edge)
+    ids = np.rint(imageio.read_image(f["material_ids"])[0][..., 0]).astype(int)
+    names = {int(k): n for k, n in f["material_names"].items()}
+    ours = np.vectorize(lambda k: names.get(k, ""))(ids)
+    theirs = np.vectorize(lambda k: rc_names[k - 1] if k else "")(rc)
+    assert np.mean(ours != theirs) < 0.005
+    masks = _masks(rc, rc_names, f["converted"])
+    ref = _render(scene["out"], r, "classic")
+    spread = []
+    for v, rows in r["per_material"].items():
+        img = _render(scene["out"], r, v)
+        for m, row in rows.items():
+            mask = masks[m]
+            assert abs(row["pixels"] - mask.sum()) <= 0.01 * mask.sum() + 2
+            err = math.sqrt(np.mean((img[mask] - ref[mask]) ** 2))
+            psnr = 20 * math.log10(1 / err) if err else None
+            if psnr is None or row["psnr_db"] is None:
+                assert psnr == row["psnr_db"]
+            else:
+                assert abs(psnr - row["psnr_db"]) < 0.3, (v, m, psnr, row["psnr_db"])
+        spread.append(abs((rows["Floor"]["psnr_db"] or 99) - (rows["Material"]["psnr_db"] or 99)))
+    # the power: the materials' errors differ enough that a swapped attribution would fail
+    assert max(spread) > 3.0
+
+
+def test_the_tuned_file_reopened_gives_the_recorded_error(scene):
+    r, d, out = scene["report"], scene["dir"], scene["out"]
+    t = r["tuned"]
+    assert t["status"] == "ok" and t["budget_db"] == 30
+    rows = {v["name"]: v for v in r["scenes"][0]["exponents"][0]["variants"]}
+    # the choice follows the rule, recomputed from the report's own rows
+    expect = tune.choose({n: r["per_material"][n] for n in ("isotropic/exact", "isotropic/cubic")},
+                         {n: rows[n].get("ratio_to_reference") for n in rows}, 30, list(rows))
+    assert {m: c["variant"] for m, c in t["choice"].items()} == {m: c["variant"] for m, c in expect.items()}
+    tuned = out / "tuned.blend"
+    assert tuned.is_file() and tuned != scene["blend"]
+    again = call_in_blender("scene_file_cases.rerender", str(tuned), str(d / "again.exr"),
+                            r["scene_file"]["prepared"])
+    want = {f"{m} [{c['variant']}]" if c["variant"] else m for m, c in t["choice"].items()} | {"Backdrop"}
+    assert set(again["slots"]) == want
+    img, ref = _read(d / "again.exr"), _render(out, r, "classic")
+    err = math.sqrt(np.mean((img - ref) ** 2))
+    recorded = t["against_classic"]["psnr_db"]
+    if recorded is None:
+        assert err == 0.0
+    else:
+        assert abs(20 * math.log10(1 / err) - recorded) < 0.05
+    assert np.max(np.abs(img - _read(out / "renders" / "file" / "tuned.exr"))) < 1e-4
+
+
+def test_the_unconvertible_material_is_kept_as_it_was(scene):
+    before = call_in_blender("scene_file_cases.material_state", str(scene["blend"]), "Backdrop")
+    after = call_in_blender("scene_file_cases.material_state", str(scene["out"] / "tuned.blend"), "Backdrop")
+    assert json.loads(before)["nodes"] and before == after
+
+
+def test_bad_scene_file_arguments_are_refused_in_one_line(tmp_path, scene):
+    def refused(*args):
+        p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--out", str(tmp_path / "o"),
+                            *args], capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+        return p.stderr
+    assert "not a scene file" in refused("--scene-file", str(ROOT / "README.md"))
+    assert "not found" in refused("--scene-file", str(tmp_path / "none.blend"))
+    assert "PSNR in dB" in refused("--scene-file", str(scene["blend"]), "--budget", "0.002")
+    assert "does not apply" in refused("--scene-file", str(scene["blend"]), "--exponents", "50")
+    assert "needs --scene-file" in refused("--tune")
+    own = tmp_path / "own"
+    own.mkdir()
+    (own / "tuned.blend").write_bytes(scene["blend"].read_bytes())
+    assert "written over it" in refused("--scene-file", str(own / "tuned.blend"), "--out", str(own))
+    assert "no camera named" in refused("--scene-file", str(scene["blend"]), "--camera", "Nope")
+
+
+@pytest.mark.skipif(not NEWEST, reason="version-independent and slow: the newest Blender only")
+def test_a_glb_and_a_blend_of_one_scene_give_the_same_rows(scene, tmp_path):
+    a = scene["report"]
+    b, _ = _compare(scene["glb"], tmp_path / "glb")
+    fa, fb = a["scene_file"], b["scene_file"]
+    assert sorted(fa["converted"]) == sorted(fb["converted"]) and sorted(fa["left"]) == sorted(fb["left"])
+    va = {v["name"]: v for v in a["scenes"][0]["exponents"][0]["variants"]}
+    vb = {v["name"]: v for v in b["scenes"][0]["exponents"][0]["variants"]}
+    assert list(va) == list(vb)
+    assert {v: sorted(m) for v, m in a["per_material"].items()} == {v: sorted(m) for v, m in b["per_material"].items()}
+    for m in fa["converted"]:
+        assert abs(fa["material_pixels"][m] - fb["material_pixels"][m]) <= 0.05 * fa["material_pixels"][m]
+    for name in ("isotropic/exact", "isotropic/cubic"):
+        for m in fa["converted"]:
+            pa, pb = a["per_material"][name][m]["psnr_db"], b["per_material"][name][m]["psnr_db"]
+            assert abs((pa or 99) - (pb or 99)) < 0.5, (name, m, pa, pb)  # measured: within 0.1 dB
+
+
+def test_the_tune_rule_cheapest_within_the_budget_classic_otherwise():
+    per = {"a": {"M": {"pixels": 10, "psnr_db": 50.0}, "N": {"pixels": 10, "psnr_db": 20.0},
+                 "Hidden": {"pixels": 0}},
+           "b": {"M": {"pixels": 10, "psnr_db": 41.0}, "N": {"pixels": 10, "psnr_db": None},
+                 "Hidden": {"pixels": 0}}}
+    got = tune.choose(per, {"a": 0.95, "b": 0.90}, 40.0, ["classic", "a", "b"])
+    assert got["M"]["variant"] == "b"  # both within 40 dB: the cheaper
+    assert got["N"]["variant"] == "b"  # identical (None) is within any budget
+    assert got["Hidden"]["variant"] == "b" and "no pixel" in got["Hidden"]["why"]
+    got = tune.choose(per, {"a": 0.95, "b": 1.10}, 40.0, ["classic", "a", "b"])
+    assert got["M"]["variant"] == "a" and got["N"]["variant"] == "classic"  # b is slower than classic
+    got = tune.choose(per, {"a": None, "b": None}, 60.0, ["classic", "a", "b"])
+    assert got["M"]["variant"] == "classic" and "no variant within 60 dB" in got["M"]["why"]
