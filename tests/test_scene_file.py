@@ -134,6 +134,13 @@ def test_the_tuned_file_reopened_gives_the_recorded_error(scene):
     assert np.max(np.abs(img - _read(out / "renders" / "file" / "tuned.exr"))) < 1e-4
 
 
+def test_the_tuned_file_keeps_the_scene_as_the_input_had_it(scene):
+    before = call_in_blender("scene_file_cases.render_settings", str(scene["blend"]))
+    after = call_in_blender("scene_file_cases.render_settings", str(scene["out"] / "tuned.blend"))
+    assert before["samples"] == 128 and before["size"][:2] == [640, 480]  # the example's, not the comparison's
+    assert before == after
+
+
 def test_the_unconvertible_material_is_kept_as_it_was(scene):
     before = call_in_blender("scene_file_cases.material_state", str(scene["blend"]), "Backdrop")
     after = call_in_blender("scene_file_cases.material_state", str(scene["out"] / "tuned.blend"), "Backdrop")
@@ -156,6 +163,10 @@ def test_bad_scene_file_arguments_are_refused_in_one_line(tmp_path, scene):
     (own / "tuned.blend").write_bytes(scene["blend"].read_bytes())
     assert "written over it" in refused("--scene-file", str(own / "tuned.blend"), "--out", str(own))
     assert "no camera named" in refused("--scene-file", str(scene["blend"]), "--camera", "Nope")
+    plain = tmp_path / "plain.blend"
+    call_in_blender("scene_file_cases.build_unconvertible", str(plain))
+    msg = refused("--scene-file", str(plain), "--quick")
+    assert "no material can be converted" in msg and "'Plain'" in msg and "Diffuse BSDF" in msg
 
 
 @pytest.mark.skipif(not NEWEST, reason="version-independent and slow: the newest Blender only")

@@ -71,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
             ("verify-nodes", verify_nodes, "render the node-group material (SVM) and compare with the OSL shader"),
             ("bench-osl", bench_osl, "time every method x sine inside Cycles OSL, as ratios to classic"),
             ("build-extension", build_extension, "build the Blender extension zip and validate it"),
-            ("compare", compare, "render the built-in scenes with every variant; speed against error")):
+            ("compare", compare, "render the built-in scenes or your scene file with every variant; speed against error")):
         _add_job(sub, name, job, help_)
 
     p = sub.add_parser("report", help="the main job (what ./run report runs): compare with its defaults")

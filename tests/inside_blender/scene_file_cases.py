@@ -112,3 +112,39 @@ def material_state(path: str, name: str) -> str:
     return json.dumps({"nodes": nodes, "links": links, "users": [o.name for o in bpy.data.objects
                                                                  if any(s.material == mat for s in o.material_slots)]},
                       sort_keys=True)
+
+
+def render_settings(path: str) -> dict:
+    """What a file says of its renders: engine, size, samples, filter, camera, frame, output."""
+    scene = _open(path)
+    r, c = scene.render, scene.cycles
+    return {"engine": r.engine, "size": [r.resolution_x, r.resolution_y, r.resolution_percentage],
+            "samples": c.samples, "osl": bool(c.shading_system), "device": c.device, "seed": c.seed,
+            "denoise": bool(c.use_denoising), "adaptive": bool(c.use_adaptive_sampling),
+            "filter": [c.pixel_filter_type, round(c.filter_width, 6)], "bounces": c.max_bounces,
+            "camera": scene.camera.name if scene.camera else None, "frame": scene.frame_current,
+            "format": r.image_settings.file_format, "threads_mode": r.threads_mode,
+            "world": scene.world.name if scene.world else None,
+            "lamps": sorted(o.name for o in scene.objects if o.type == "LIGHT")}
+
+
+def build_unconvertible(blend: str) -> None:
+    """A plane whose material is a Diffuse BSDF (nothing to convert), a camera and a sun."""
+    import math
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.mesh.primitive_plane_add(size=2.0)
+    mat = bpy.data.materials.new("Plain")
+    mat.use_nodes = True
+    tree = mat.node_tree
+    tree.nodes.remove(tree.nodes["Principled BSDF"])
+    diffuse = tree.nodes.new("ShaderNodeBsdfDiffuse")
+    tree.links.new(diffuse.outputs[0], tree.nodes["Material Output"].inputs["Surface"])
+    bpy.context.active_object.data.materials.append(mat)
+    scene = bpy.context.scene
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    scene.collection.objects.link(cam)
+    cam.location, cam.rotation_euler = (0.0, -3.0, 2.0), (math.radians(55), 0.0, 0.0)
+    scene.camera = cam
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    scene.collection.objects.link(sun)
+    bpy.ops.wm.save_as_mainfile(filepath=blend)

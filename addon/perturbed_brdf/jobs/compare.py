@@ -24,8 +24,15 @@ _worker = run_worker  # the name the tests have used
 
 EPILOG = """\
 Writes DIR/report.html (opens from disk), DIR/report.md, DIR/results.json, DIR/speed_vs_error.png,
-and the images under DIR/images/. Exit 0 when the report was written (failed renders are in it),
-2 on bad arguments, 3 with --strict when the machine was busy while timing (timings withheld).
+and the images under DIR/images/ (the linear renders under DIR/renders/); with --scene-file --tune
+also DIR/tuned.blend. Exit 0 when the report was written (failed renders are in it), 2 on bad
+arguments or a scene file that cannot be compared, 3 with --strict when the machine was busy
+while timing (timings withheld).
+
+examples:
+  perturbed-brdf compare --out out                                  (the built-in scenes)
+  perturbed-brdf compare --scene-file scene.blend --tune --out out/mine
+  perturbed-brdf compare --scene-file asset.glb --camera Cam --resolution 640x360 --out out/asset
 """
 
 

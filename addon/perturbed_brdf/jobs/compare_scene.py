@@ -25,11 +25,12 @@ from .runner import Progress, finish, plan, quiet_sample, race_errors, run_worke
 QUICK_WIDTH = 128
 #: Timed renders show the same view at no more pixels than this: the same mix of materials, so
 #: the same per-sample ratios, at a fraction of the full frame's cost. Measured on the example
-#: scene: a 320x240 frame costs 0.33 s a sample with OSL and every sweep renders 19 samples (a
-#: sweep 9 s); at 128x96 a sweep is 3.6 s, of which 2.6 s is the three renders' fixed cost.
+#: scene: a 320x240 frame costs about 0.4 s a sample with OSL (16 samples 7.9 s, one 1.3 s), and
+#: a sweep renders 19 samples; at 128x96 a sweep took about 5 s, each render's fixed cost (OSL's
+#: shader compilation) about 1.0 s of it.
 TIMING_PIXELS = 128 * 96
-#: The timed phase's default budget on a scene file: a six-variant compare at 320x240 and 16
-#: spp within three minutes here (two pairs a variant are always done, whatever the budget).
+#: The timed phase's default budget on a scene file, short: a six-variant compare at 320x240 and
+#: 16 spp is at the protocol's floor already (two pairs a variant, whatever the budget: 129 s).
 TIME_BUDGET_S = 60.0
 
 

@@ -105,6 +105,8 @@ def _scene_file(task: dict) -> dict:
         scene.cycles.shading_system = osl
     for x in scenes.Variant.all(task["exponents"][:1], task["variants"]):
         v = x.name
+        if not record.get("converted", True):
+            continue  # nothing converted: nothing to compare (the job says why)
         if v in failed:
             results[x.key] = {"status": "error", "error": failed[v]}
         elif v == "native" and task["mode"] == "timing":
