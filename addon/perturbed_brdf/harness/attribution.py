@@ -15,10 +15,21 @@ import numpy as np
 from . import metrics
 
 
+#: ``harness.scene_file.material_ids``' flat colour of material number k: (k, G, B). The fixed G
+#: and B tell it from anything else the camera sees (an object with no material, lit grey; a
+#: visible lamp; the empty background): such a pixel shows no material.
+ID_GREEN, ID_BLUE = 0.25, 0.75
+
+
 def read_ids(path: Path) -> np.ndarray:
-    """The material numbers of a ``material_ids`` render: (rows, cols) int, file row order."""
+    """The material numbers of a ``material_ids`` render: (rows, cols) int, file row order, 0
+    where the pixel is not one of its flat colours."""
     from ..core import imageio
-    return np.rint(imageio.read_image(path)[0][..., 0]).astype(np.int32)
+    px = imageio.read_image(path)[0]
+    k = np.rint(px[..., 0])
+    flat = (np.abs(px[..., 0] - k) < 1e-3) & (np.abs(px[..., 1] - ID_GREEN) < 1e-3) & \
+        (np.abs(px[..., 2] - ID_BLUE) < 1e-3)
+    return np.where(flat, k, 0).astype(np.int32)
 
 
 def interior(ids: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ import bpy
 
 from ..blender import convert, material, runtime
 from ..core import choice, lamps as core_lamps
+from .attribution import ID_BLUE, ID_GREEN
 
 #: Custom property on a twin: the variant it was made for.
 VARIANT = "perturbed_brdf_variant"
@@ -165,6 +166,7 @@ def prepare(scene, *, camera: str | None = None, frame: int | None = None, resol
     if max_pixels and resolution[0] * resolution[1] > max_pixels:
         k = (max_pixels / (resolution[0] * resolution[1])) ** 0.5
         resolution = (max(8, int(resolution[0] * k)), max(8, int(resolution[1] * k)))
+    engine = r.engine  # the file's: native is rendered in Cycles whatever it was
     r.engine = "CYCLES"
     c = scene.cycles
     c.device, c.samples, c.seed = "CPU", samples, 0
@@ -185,19 +187,25 @@ def prepare(scene, *, camera: str | None = None, frame: int | None = None, resol
     s = r.image_settings
     runtime.single_layer_image(s)
     s.file_format, s.color_depth, s.exr_codec, s.color_mode = "OPEN_EXR", "32", "ZIP", "RGB"
-    return {"camera": cam.name, "frame": scene.frame_current, "resolution": list(resolution),
+    return {"camera": cam.name, "frame": scene.frame_current, "resolution": list(resolution), "engine": engine,
             "samples": samples, "view_layer": active.name, "bounces": int(c.max_bounces),
             "shading_system": "OSL" if c.shading_system else "SVM"}
 
 
+
+
 def material_ids(scene, path: Path) -> dict[int, str]:
-    """Render which material each pixel shows into ``path`` (R = the material's number, 0 for
-    none): every slot shows a flat emission of its original material's number, one sample at
-    each pixel's centre, no world. Returns number -> material name. The scene is restored."""
+    """Render which material each pixel shows into ``path`` (``attribution.read_ids`` reads it):
+    every slot of every object shows a flat emission (number, ``ID_GREEN``, ``ID_BLUE``) of its
+    original material, one sample at each pixel's centre, no world. Returns number -> material
+    name (the numbering covers the meshes' materials; others show as their own numbers too).
+    The scene is restored."""
     c, r = scene.cycles, scene.render
+    every = [(o, i, sl.material) for o in scene.objects for i, sl in enumerate(getattr(o, "material_slots", ()))
+             if sl.material is not None]
     saved = (c.samples, c.filter_width, c.pixel_filter_type, c.max_bounces, r.film_transparent, scene.world,
-             c.shading_system, [(ob, i, m) for ob, i, m in slots(scene)])
-    originals = list(dict.fromkeys(material.original_of(m) if VARIANT in m else m for *_, m in slots(scene)))
+             c.shading_system, every)
+    originals = list(dict.fromkeys(material.original_of(m) if VARIANT in m else m for *_, m in every))
     numbers = {m.name: k for k, m in enumerate(originals, 1)}
     flat = {}
     for m in originals:
@@ -206,7 +214,7 @@ def material_ids(scene, path: Path) -> dict[int, str]:
         tree = f.node_tree
         tree.nodes.clear()
         em = tree.nodes.new("ShaderNodeEmission")
-        em.inputs["Color"].default_value = (float(numbers[m.name]), 0.0, 0.0, 1.0)
+        em.inputs["Color"].default_value = (float(numbers[m.name]), ID_GREEN, ID_BLUE, 1.0)
         out = tree.nodes.new("ShaderNodeOutputMaterial")
         tree.links.new(em.outputs[0], out.inputs["Surface"])
         flat[m.name] = f

@@ -364,7 +364,7 @@ def plot(r: dict, path: Path) -> None:
         ax.set_xlabel("RMSE against classic normal mapping (linear)")
         ax.set_ylabel("per-sample time / classic (95 % interval)")
         label = next(_label(x) for s in r["scenes"] for x in s["exponents"] if x["exponent"] == e)
-        ax.set_title(f"{label} (line and open circles: Pareto front)")
+        ax.set_title(f"{label}\n(line and open circles: Pareto front)", fontsize=10)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
     fig.tight_layout()
@@ -394,8 +394,9 @@ def to_html(r: dict, intro: str = "", sections: str = "") -> str:
         for x in s["exponents"]:
             parts.append(f"<h2>{e(s['title'])} — {e(_label(x))}</h2>")
             cheap = x["cheapest_identical"]
-            parts.append("<p>Auto: " + ", ".join(f"{e(m)} → <code>{e(n)}</code>" for m, n in sorted(x["auto"].items()))
-                         + ". Cheapest 8-bit-identical: " + (f"<code>{e(cheap)}</code>" if cheap else
+            parts.append("<p>" + ("Auto: " + ", ".join(f"{e(m)} → <code>{e(n)}</code>"
+                                                        for m, n in sorted(x["auto"].items())) + ". "
+                                  if x["auto"] else "") + "Cheapest 8-bit-identical: " + (f"<code>{e(cheap)}</code>" if cheap else
                                                            "<b>none of the angle methods</b>") + ".</p>")
             show = [v for v in x["variants"] if v.get("image") and (v.get("pareto") or v.get("auto") or v["name"] in ("native",))]
             parts.append("<div class='grid'>")

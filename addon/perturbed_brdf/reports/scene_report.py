@@ -81,14 +81,18 @@ def _db(x) -> str:
 def intro_lines(r: dict) -> list[str]:
     f = r["scene_file"]
     p = f["prepared"]
+    engine = f"; the file's engine is {p['engine']}" if p.get("engine", "CYCLES") != "CYCLES" else ""
     tres = r.get("timing", {}).get("per_scene", {}).get("file", {}).get("resolution")
     timed = (f" Timed renders show the same view at {tres[0]}x{tres[1]} px (the same mix of materials at a "
              "fraction of the cost); native is context and is not timed." if tres else "")
     lines = [f"Scene file **{f['name']}** (sha256 `{f['sha256']}`), camera `{p['camera']}`, frame {p['frame']}, "
              f"view layer `{p['view_layer']}`, {p['resolution'][0]}x{p['resolution'][1]} px, {p['samples']} spp, "
              f"the file's lamps, world, pixel filter and {p['bounces']} bounces. `native` is the file as it came "
-             f"({p['shading_system']}); `classic` (the reference) and every variant are the converted materials, "
-             "all at once; unconverted materials render as they are in every row." + timed, ""]
+             f"(Cycles {p['shading_system']}" + engine + "); `classic` (the reference) and every variant are the converted materials, "
+             "all at once; unconverted materials render as they are in every row." + timed,
+             "", "The converted materials take direct light from the wired lamps and a constant ambient term "
+             "(the world's colour when it is plain); they do not reflect the world or other objects, so a metal "
+             "shows its lamp highlights only, where native shows its reflections.", ""]
     lines += ["## Materials", "", "| material | converted | pixels (interior) | |", "|---|---|---|---|"]
     for n in f["converted"]:
         lines.append(f"| {n} | yes | {f['material_pixels'].get(n, 0)} | |")
