@@ -18,6 +18,8 @@ import bpy
 import addon_utils
 import mathutils
 
+from perturbed_brdf.blender import runtime
+
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "tests" / "data" / "gltf" / "NormalTangentMirrorTest.glb"
 FLOOR_MAP = ROOT / "tests" / "data" / "ntp" / "squiggles_ntp_quick.png"
@@ -126,6 +128,7 @@ def main() -> None:
         bpy.ops.export_scene.gltf(filepath=str(glb), export_format="GLB", export_cameras=True,
                                   export_lights=True, export_apply=True)
         print(f"wrote {glb}")
+        runtime.leave_after_gltf_export()  # Blender 4.2 would crash at exit (its files are whole)
 
 
 if __name__ == "__main__":

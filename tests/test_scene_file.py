@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from conftest import NEWEST, ROOT, call_in_blender
+from conftest import NEWEST, ROOT, call_in_blender, run_bpy
 from perturbed_brdf.core import imageio
 from perturbed_brdf.harness import tune
 
@@ -35,7 +35,8 @@ def _compare(path, out, *extra):
 def scene(tmp_path_factory):
     d = tmp_path_factory.mktemp("scene_file")
     blend, glb = d / "scene.blend", d / "scene.glb"
-    call_in_blender("scene_file_cases.build", str(blend), str(glb))
+    run_bpy("from inside_blender import scene_file_cases", f"scene_file_cases.build({str(blend)!r}, {str(glb)!r})",
+            "runtime.leave_after_gltf_export()")  # Blender 4.2 would crash at exit after the export
     digest = hashlib.sha256(blend.read_bytes()).hexdigest()
     r, p = _compare(blend, d / "report", "--tune", "--budget", "30")
     return {"dir": d, "blend": blend, "glb": glb, "digest": digest, "report": r, "out": d / "report", "stderr": p.stderr}

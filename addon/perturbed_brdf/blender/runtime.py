@@ -178,3 +178,13 @@ def single_layer_image(image_settings) -> None:
         image_settings.media_type = "IMAGE"
     elif image_settings.file_format == "OPEN_EXR_MULTILAYER":
         image_settings.file_format = "OPEN_EXR"
+
+
+def leave_after_gltf_export(code: int = 0) -> None:
+    """End the process now where a glTF export would crash its exit: pip bpy 4.2 segfaults at
+    interpreter teardown after ``export_scene.gltf`` (measured: exit status 139 after exporting
+    one plane, the file written whole; 4.5 and 5.0 exit cleanly). Output is flushed first."""
+    if bpy.app.version < (4, 5, 0):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
