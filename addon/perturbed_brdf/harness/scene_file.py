@@ -79,7 +79,7 @@ def convert_all(scene, variants: list[dict], folder: Path) -> dict:
         except convert.Unconvertible as e:
             left[m.name] = str(e)
     s = scene.perturbed_brdf
-    s.output_dir, s.pack_map, s.format, s.backend = str(folder), True, "exr", "osl"
+    s.output_dir, s.pack_map, s.format = str(folder), True, "exr"
     folder.mkdir(parents=True, exist_ok=True)
     wired = lamps_of(scene)
     bakes: dict = {}

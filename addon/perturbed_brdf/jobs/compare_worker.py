@@ -117,7 +117,7 @@ def _scene_file(task: dict) -> dict:
         elif v in twins:
             uses[x.key] = (lambda t=twins[v]: use(t, True))
             results[x.key] = {"status": "ok"}
-    return {"scene": scene, "uses": uses, "results": results, "record": record, "twins": twins}
+    return {"scene": scene, "uses": uses, "results": results, "record": record}
 
 
 def _quality(stage: dict, task: dict, stems: dict) -> None:
