@@ -41,7 +41,8 @@ def add_scene(report: dict, record: dict, scene_file: dict, quality: dict) -> No
             p = _path(quality, v["name"])
             if v["status"] == "ok" and p:
                 rows[v["name"]] = attribution.per_material(ref, _image(p), ids, names, converted)
-    counts = {n: int((attribution.interior(ids) == k).sum()) for k, n in names.items()}
+    inner = attribution.interior(ids)  # once, not once a material
+    counts = {n: int((inner == k).sum()) for k, n in names.items()}
     report["scene_file"] = dict(scene_file, converted=record["converted"], left=record["left"],
                                 prepared=record["prepared"], lamps=record["lamps"],
                                 material_pixels=counts, failed=record.get("failed", {}),
