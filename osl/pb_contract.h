@@ -41,6 +41,13 @@
 #define PB_DEFAULT_LAYOUT PB_LAYOUT_COS_SIN_TILT
 #define PB_HELP_LAYOUT "the offset map's channels, signed parts stored as (v + 1) / 2: 0 cos, 1 cos_sin, 2 cos_tilt, 3 cos_sin_tilt, 4 cos_dxdy"
 
+// Filtered
+#define PB_FILTERED_NONE 0
+#define PB_FILTERED_RENORMALIZE 1
+#define PB_FILTERED_TOKSVIG 2
+#define PB_DEFAULT_FILTERED PB_FILTERED_NONE
+#define PB_HELP_FILTERED "what the method knows of a filtered (mip-mapped) map: renormalize the filtered offset (exact), or also lower the exponent by its shortening (Toksvig; classic, exact): 0 none, 1 renormalize, 2 toksvig"
+
 // LightType
 #define PB_LIGHT_SUN 0
 #define PB_LIGHT_POINT 1

@@ -7,6 +7,7 @@ import sys
 
 from conftest import ROOT, run_bpy
 from perturbed_brdf.core import sines
+from perturbed_brdf.jobs.verify_osl import FILTERED_CASES
 
 SHADER = (ROOT / "osl" / "perturbed_brdf.osl").read_text()
 
@@ -80,7 +81,8 @@ def test_specialized_trees_hold_only_what_their_choice_evaluates():
 def _case_count() -> int:
     # every sine in both places, plus sin dg from the map in each layout the method can use:
     # isotropic all five, signed and exact the three with a tilt; classic one case
-    return 1 + (len(sines.SINE_NAMES) + 5) + 2 * (len(sines.SINE_NAMES) + 3)
+    # then the filter-aware variants' cases (verify_osl.FILTERED_CASES)
+    return 1 + (len(sines.SINE_NAMES) + 5) + 2 * (len(sines.SINE_NAMES) + 3) + len(FILTERED_CASES)
 
 
 def test_verify_nodes_reduced(tmp_path):
@@ -89,7 +91,7 @@ def test_verify_nodes_reduced(tmp_path):
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
     r = json.loads((tmp_path / "verify_nodes.json").read_text())
     assert r["backend"] == "nodes" and r["all_pass"] and r["nan_count"] == 0
-    assert len({(c["method"], c["sine"], c["sine_dg"], c["layout"]) for c in r["cases"]}) == _case_count()
+    assert len({(c["method"], c["sine"], c["sine_dg"], c["layout"], c["filtered"]) for c in r["cases"]}) == _case_count()
     assert len(r["node_counts"]) == _case_count()  # one specialized tree per case
     for c in r["cases"]:
         assert c["max_abs_error"] <= 1e-3 + c["exponent"] * 2e-7 and c["pixels"] > 0
@@ -106,6 +108,6 @@ def test_verify_nodes_generic_group(tmp_path):
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
     r = json.loads((tmp_path / "verify_nodes.json").read_text())
     assert r["backend"] == "nodes_generic" and r["all_pass"] and r["nan_count"] == 0 and not r["node_counts"]
-    assert len({(c["method"], c["sine"], c["sine_dg"], c["layout"]) for c in r["cases"]}) == _case_count()
+    assert len({(c["method"], c["sine"], c["sine_dg"], c["layout"], c["filtered"]) for c in r["cases"]}) == _case_count()
     for c in r["cases"]:
         assert c["max_abs_error"] <= 1e-3 + c["exponent"] * 2e-7 and c["pixels"] > 0

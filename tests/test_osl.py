@@ -38,14 +38,16 @@ def _defines() -> dict[str, str]:
     ("Method", brdf.METHODS), ("SineG", sines.SINE_NAMES),
     ("SineDg", sines.SINE_NAMES + (brdf.SINE_DG_FROM_MAP,)),
     ("Layout", tuple(bake.LAYOUTS)), ("LightType", ("sun", "point", "spot", "area")),
-    ("Radiometry", ("blender", "paper")), ("BumpCorrection", ("ggx", "chiang", "none"))])
+    ("Radiometry", ("blender", "paper")), ("BumpCorrection", ("ggx", "chiang", "none")),
+    ("Filtered", ("none", "renormalize", "toksvig"))])
 def test_selector_constants_and_help_follow_the_core_order(param, names):
     d = _defines()
     for i, n in enumerate(names):
         prefix = "PB_SINE" if param.startswith("Sine") else {"Method": "PB_METHOD", "Layout": "PB_LAYOUT",
                                                               "LightType": "PB_LIGHT",
                                                               "Radiometry": "PB_RADIOMETRY",
-                                                              "BumpCorrection": "PB_BUMP"}[param]
+                                                              "BumpCorrection": "PB_BUMP",
+                                                              "Filtered": "PB_FILTERED"}[param]
         assert d[f"{prefix}_{n.upper()}"] == str(i)
     listed = re.findall(r"(\d+) ([a-z0-9_]+)", d[f"PB_HELP_{param.upper()}"].split(":")[-1])
     assert [(int(i), n) for i, n in listed] == list(enumerate(names))

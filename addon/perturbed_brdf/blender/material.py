@@ -20,15 +20,17 @@ TEXT_NAME = "perturbed_brdf.osl"
 def settings_to_sockets(method: str = "exact", sine_g: str = "exact", sine_dg: str = "map",
                         layout: str = "cos_sin_tilt", perturb_diffuse: bool = True,
                         iso_sign: float = 1.0, light_type: str = "sun", radiometry: str = "blender",
-                        bump_correction: str | None = None, **values: Any) -> dict:
+                        bump_correction: str | None = None, filtered: str = "none", **values: Any) -> dict:
     """Socket values for the shader node from core names (unknown names raise ValueError);
-    ``bump_correction`` None: this Blender's (``runtime.bump_correction``)."""
+    ``bump_correction`` None: this Blender's (``runtime.bump_correction``); ``filtered``: what
+    the method knows of a filtered map (``brdf.FILTERED``)."""
     v = contract.value
     out = {"Method": v("Method", method), "SineG": v("SineG", sine_g),
            "SineDg": v("SineDg", sine_dg), "Layout": v("Layout", layout),
            "PerturbDiffuse": int(bool(perturb_diffuse)), "IsotropicSign": float(iso_sign),
            "LightType": v("LightType", light_type), "Radiometry": v("Radiometry", radiometry),
-           "BumpCorrection": v("BumpCorrection", bump_correction or runtime.bump_correction())}
+           "BumpCorrection": v("BumpCorrection", bump_correction or runtime.bump_correction()),
+           "Filtered": v("Filtered", filtered)}
     out.update(values)
     return out
 

@@ -48,6 +48,7 @@ def _default(sock: str) -> int:
 INPUTS = (
     ("Method", "NodeSocketInt", _default("Method")), ("SineG", "NodeSocketInt", _default("SineG")),
     ("SineDg", "NodeSocketInt", _default("SineDg")), ("Layout", "NodeSocketInt", _default("Layout")),
+    ("Filtered", "NodeSocketInt", _default("Filtered")),
     ("PerturbDiffuse", "NodeSocketInt", 1), ("IsotropicSign", "NodeSocketFloat", 1.0),
     ("OffsetMap", "NodeSocketColor", (1.0, 0.0, 1.0, 1.0)), ("OffsetMapAlpha", "NodeSocketFloat", 0.5),
     ("NormalMap", "NodeSocketColor", (0.5, 0.5, 1.0, 1.0)), ("UV", "NodeSocketVector", (0.0, 0.0, 0.0)),
@@ -66,7 +67,7 @@ INPUTS = (
 OUTPUTS = (("Emission", "NodeSocketShader"), ("Radiance", "NodeSocketColor"), ("CosG", "NodeSocketFloat"),
            ("ShadingNormal", "NodeSocketVector"))
 #: Inputs that choose; a specialized group has none of them (its choice is built in).
-SELECTOR_INPUTS = ("Method", "SineG", "SineDg", "Layout", "PerturbDiffuse", "LightType", "Radiometry",
+SELECTOR_INPUTS = ("Method", "SineG", "SineDg", "Layout", "Filtered", "PerturbDiffuse", "LightType", "Radiometry",
                    "BumpCorrection", "ObjectScale")
 
 
@@ -87,11 +88,14 @@ class Spec:
     bump_correction: str = contract.DEFAULTS["BumpCorrection"]
     #: the object is scaled unevenly: the tangent frame as Blender's Normal Map node builds it
     object_scale: bool = False
+    #: what the method knows of a filtered map (``brdf.FILTERED``)
+    filtered: str = contract.DEFAULTS["Filtered"]
 
     def __post_init__(self):
         for sock, v in (("Method", self.method), ("SineG", self.sine_g), ("SineDg", self.sine_dg),
                         ("Layout", self.layout), ("LightType", self.light_type),
-                        ("Radiometry", self.radiometry), ("BumpCorrection", self.bump_correction)):
+                        ("Radiometry", self.radiometry), ("BumpCorrection", self.bump_correction),
+                        ("Filtered", self.filtered)):
             contract.value(sock, v)  # an unknown name is a ValueError here, not a broken tree
 
     @classmethod
@@ -106,14 +110,18 @@ class Spec:
                    bool(values.get("PerturbDiffuse", 1)),
                    radiometry=name["Radiometry"](values.get("Radiometry", _default("Radiometry"))),
                    bump_correction=name["BumpCorrection"](values.get("BumpCorrection", _default("BumpCorrection"))),
-                   object_scale=bool(values.get("ObjectScale", 0)))
+                   object_scale=bool(values.get("ObjectScale", 0)),
+                   filtered=name["Filtered"](values.get("Filtered", _default("Filtered"))))
 
     def canonical(self) -> "Spec":
         """The same tree under one name: choices the method does not use are reset."""
         s = self
         if s.method == "classic":
+            # classic renormalizes anyway; the Normal Map node's normal has no length to read
+            toksvig = s.filtered == "toksvig" and not s.normal_node
             s = Spec("classic", "exact", "exact", contract.DEFAULTS["Layout"], s.light_type, True,
-                     s.normal_node, s.radiometry, s.bump_correction, s.object_scale and not s.normal_node)
+                     s.normal_node, s.radiometry, s.bump_correction, s.object_scale and not s.normal_node,
+                     "toksvig" if toksvig else "none")
         if s.radiometry == "paper":  # the paper's lamp has no bump correction
             s = replace(s, bump_correction=contract.DEFAULTS["BumpCorrection"])
         if s.method == "classic":
@@ -156,6 +164,8 @@ class Spec:
         lamp = s.light_type + ("" if s.radiometry == contract.DEFAULTS["Radiometry"] else f" ({s.radiometry})")
         if s.bump_correction != contract.DEFAULTS["BumpCorrection"] and s.radiometry != "paper":
             lamp += f", {s.bump_correction} bump correction"
+        if s.filtered != "none":
+            what += f", filtered: {s.filtered}"
         return (f"{GROUP_NAME} [{what}, {lamp}{'' if s.perturb_diffuse else ', flat diffuse'}"
                 f"{', object scale' if s.object_scale else ''}]")
 
@@ -362,6 +372,7 @@ class _Builder:
 
     def __init__(self, g, gi, go, spec: Spec | None, members=None, switch=None, perturb=None):
         self.e, self.gi, self.go, self.spec = E(g), gi, go, spec
+        self.classic_len = self.offset_len = 1.0  # filtered normals' lengths (Toksvig)
         self.members, self.switch, self.perturb = members, switch, perturb
 
     def choice(self, selector: str, field: str):
@@ -411,6 +422,9 @@ class _Builder:
         elif spec is None or classic_only:
             e.stage("Classic normal mapping (the reference)")
             c = e.scale(e.vsub(gi["NormalMap"], (0.5, 0.5, 0.5)), 2.0)
+            filtered = self.choice("Filtered", "filtered")
+            if filtered != "none":  # Toksvig: the filtered normal's length (generic: always built)
+                self.classic_len = e.length(c)
             cx, cy, cz = e.xyz(c)
             Np = e.normalize(e.vadd(e.vadd(e.scale(T, cx), e.scale(B, cy)), e.scale(self.frame_normal, cz)))
             cg_classic, cq_classic = e.dot(Np, H), e.dot(Np, L)
@@ -508,7 +522,10 @@ class _Builder:
                 cos_np = e.select(classic, e.dot(Nn, Np), cos_np)
 
         e.stage("Lighting: Blinn-Phong + Lambert + ambient")
-        spec_lobe = e.mul(lit, e.pow(e.clamp01(cg), gi["Exponent"]))
+        n_eff, spec_scale = self._toksvig(method, classic_only)
+        spec_lobe = e.mul(lit, e.pow(e.clamp01(cg), n_eff))
+        if spec_scale is not None:
+            spec_lobe = e.mul(spec_lobe, spec_scale)
         diff = e.mul(lit, e.clamp01(cq))
         radio = self.choice("Radiometry", "radiometry")
         bump = self.choice("BumpCorrection", "bump_correction")
@@ -526,6 +543,30 @@ class _Builder:
         e.set(go["Radiance"], rad)
         e.set(go["CosG"], cg)
         e.set(go["ShadingNormal"], normal)
+
+    def _toksvig(self, method, classic_only):
+        """(the exponent, the specular's scale or None): Toksvig's from the filtered normal's
+        length where ``Filtered`` asks (``brdf.toksvig``), else the Exponent as it is."""
+        e, gi = self.e, self.gi
+        filtered = self.choice("Filtered", "filtered")
+        if filtered in ("none", "renormalize"):
+            return gi["Exponent"], None
+        if classic_only:
+            length = self.classic_len
+        elif self.spec is not None or isinstance(self.classic_len, float):
+            length = self.offset_len
+        else:  # the generic group: classic's length or the offset's, by Method
+            length = e.select(_is(e, method, "Method", "classic"), self.classic_len, self.offset_len)
+        if isinstance(length, float):
+            return gi["Exponent"], None
+        n = gi["Exponent"]
+        m = e.min(length, 1.0)
+        n_eff = e.mul(e.div(m, e.add(m, e.mul(n, e.sub(1.0, m)))), n)
+        scale = e.div(e.add(1.0, n_eff), e.add(1.0, n))
+        if filtered != "toksvig":  # the selector
+            is_t = _is(e, filtered, "Filtered", "toksvig")
+            return e.select(is_t, n_eff, n), e.select(is_t, scale, 1.0)
+        return n_eff, scale
 
     def _bump_shadowing(self, kind, cos_nl, cos_np, cos_pl):
         """``pb_bump_shadowing`` (core.lamps.bump_shadowing) for a named kind or the selector.
@@ -607,12 +648,18 @@ class _Builder:
         normal = e.normalize(n_raw)
         # an unevenly scaled frame is not orthonormal: N' is no longer of unit length
         scale = self.choice("ObjectScale", "object_scale")
-        if scale is False:
-            inv = None
-        else:
-            inv = e.div(1.0, e.length(n_raw))
-            if scale is not True:
-                inv = e.select(scale, inv, 1.0)
+        filtered = self.choice("Filtered", "filtered")
+        inv = None
+        if filtered != "none":  # a filtered map: |m| in the tangent frame, ``brdf.shade``
+            s_t = sin_exact  # as n_raw: 1 where the layout's tilt is sin dg d already
+            tx, ty = (dx, dy) if isinstance(s_t, float) and s_t == 1.0 else (e.mul(s_t, dx), e.mul(s_t, dy))
+            self.offset_len = e.sqrt(e.add(e.mul(cos_dg, cos_dg), e.add(e.mul(tx, tx), e.mul(ty, ty))))
+            inv = e.div(1.0, self.offset_len)
+            if not isinstance(filtered, str):
+                inv = e.select(_is(e, filtered, "Filtered", "none"), 1.0, inv)
+        if scale is not False:
+            by_frame = e.div(1.0, e.length(n_raw))
+            inv = by_frame if scale is True else e.select(scale, by_frame, 1.0 if inv is None else inv)
 
         def unit(c):
             return c if inv is None else e.mul(c, inv)

@@ -20,6 +20,18 @@ Methods (the order is the OSL ``Method`` selector):
 ``signed``    the same with s = sign(d . (H.T, H.B)): two dot products, no normalization;
 ``exact``     cos g' = cos g cos dg + sin dg (d . (H.T, H.B)): equals classic for an orthonormal
               frame, needs no normalization and no sin g.
+
+What a variant knows of a *filtered* map (``FILTERED``, the shader's ``Filtered`` selector). A
+renderer that mip-maps or bilinearly filters the map (EEVEE, any GPU, OSL's file textures)
+averages the stored parts: the filtered normal ``m`` of the cos_dxdy layout is the average of
+unit normals, shorter than one where they disagree. Classic normalizes it anyway; exact does not:
+
+``none``         as above (classic renormalizes; exact uses the filtered offset as it comes);
+``renormalize``  exact only: cos g' and cos q' divided by ``|m|`` (one reciprocal square root),
+                 which makes exact equal classic on the same filtered map;
+``toksvig``      also the Toksvig (2005) exponent from the shortening, ``n' = ft n`` with
+                 ``ft = |m| / (|m| + n (1 - |m|))``, and the specular scaled by
+                 ``(1 + ft n) / (1 + n)`` to keep its energy (classic and exact).
 """
 from __future__ import annotations
 
@@ -39,6 +51,27 @@ METHOD_SUMMARY = {
 }
 #: ``sine_dg`` may also name the map itself: sin dg stored in the map instead of approximated.
 SINE_DG_FROM_MAP = "map"
+#: What a variant knows of a filtered map (the order is the ``Filtered`` selector's).
+FILTERED: tuple[str, ...] = ("none", "renormalize", "toksvig")
+FILTERED_SUMMARY = {
+    "none": "the map as it comes (classic renormalizes its normal anyway)",
+    "renormalize": "exact: the filtered offset renormalized, one reciprocal square root",
+    "toksvig": "the filtered offset renormalized and the exponent lowered by its shortening (Toksvig)",
+}
+#: The methods each ``filtered`` choice applies to (classic renormalizes always).
+FILTERED_METHODS = {"none": METHODS, "renormalize": ("exact",), "toksvig": ("classic", "exact")}
+
+
+def toksvig(length, exponent: float, dtype=np.float32):
+    """(n', the specular's scale) for a filtered normal of ``length`` (Toksvig 2005):
+    ``ft = |m| / (|m| + n (1 - |m|))``, ``n' = ft n``, scale ``(1 + n') / (1 + n)``. ``|m|``
+    above one (a rounded map) counts as one: nothing to widen."""
+    t = np.dtype(dtype).type
+    m = np.minimum(np.asarray(length, dtype), t(1.0))
+    n = t(exponent)
+    ft = m / (m + n * (t(1.0) - m))
+    ne = ft * n
+    return ne, (t(1.0) + ne) / (t(1.0) + n)
 
 
 @dataclass(frozen=True)
@@ -114,7 +147,8 @@ def object_frame(normal, tangent, bitangent_sign, matrix, dtype=np.float32):
 
 def shade(method: str, *, normal, tangent, light, view, texels: Texels, exponent: float,
           sine_g: str = "exact", sine_dg: str = "exact", perturb_diffuse: bool = True,
-          iso_sign: float = 1.0, bitangent_sign: float = 1.0, matrix=None, dtype=np.float32) -> Shading:
+          iso_sign: float = 1.0, bitangent_sign: float = 1.0, matrix=None, filtered: str = "none",
+          dtype=np.float32) -> Shading:
     """Evaluate one light for arrays of pixels, in ``dtype`` (float32 is what OSL shades in).
 
     ``sine_g`` names the approximation of sin g (and sin q) from cos g; ``sine_dg`` that of
@@ -122,9 +156,15 @@ def shade(method: str, *, normal, tangent, light, view, texels: Texels, exponent
     gives NaN or Inf, including L = -V, grazing or backfacing light, exponents up to 1e4.
     ``matrix``: an unevenly scaled object's 3 x 3 matrix (``object_frame``; the shader's
     ObjectScale): its frame is not orthonormal, so the perturbed normal is normalized too.
+    ``filtered``: what the variant knows of a filtered map (``FILTERED``); ``texels`` may then
+    hold filtered, shortened offsets (``texels.normal`` of any length for classic).
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if filtered not in FILTERED or method not in FILTERED_METHODS[filtered]:
+        raise ValueError(f"filtered {filtered!r} is not a choice for the {method} method; "
+                         f"choose one of {', '.join(f for f in FILTERED if method in FILTERED_METHODS[f])}")
+    n_eff, spec_scale = exponent, 1.0
     t = np.dtype(dtype).type
     with np.errstate(all="ignore"):
         N = _normalize(np.asarray(normal, dtype), t)
@@ -141,6 +181,8 @@ def shade(method: str, *, normal, tangent, light, view, texels: Texels, exponent
             n = np.asarray(texels.normal, dtype)
             Np = _normalize(n[..., 0:1] * T + n[..., 1:2] * B + n[..., 2:3] * N, t)
             cg, cq = _dot(Np, H), _dot(Np, L)
+            if filtered == "toksvig":
+                n_eff, spec_scale = toksvig(np.sqrt(_dot(n, n)), exponent, dtype)
         else:
             cos_dg = np.asarray(texels.cos, dtype)
             tilt = np.asarray(texels.tilt, dtype)
@@ -154,16 +196,24 @@ def shade(method: str, *, normal, tangent, light, view, texels: Texels, exponent
             cq = _dot(N, L)
             if perturb_diffuse:
                 cq = _perturb(method, cq, L, T, B, cos_dg, sin_dg, tilt, sine_g, iso_sign, t)
-            if matrix is not None:  # |N'| = |cos dg N + sin dg (dx T' + dy B')| is not 1
-                n_raw = cos_dg[..., None] * N + np.asarray(sin_dg, dtype)[..., None] * (
-                    tilt[..., 0:1] * T + tilt[..., 1:2] * B)
-                inv = t(1.0) / np.sqrt(_dot(n_raw, n_raw))
+            if matrix is not None or filtered != "none":
+                s_t = np.asarray(sin_dg, dtype)[..., None] * tilt  # the offset's tangent part
+                # |m|: the filtered offset's length in the tangent frame
+                m_len = np.sqrt(cos_dg * cos_dg + _dot(s_t, s_t))
+                if matrix is not None:  # |N'| = |cos dg N + sin dg (dx T' + dy B')| is not 1
+                    n_raw = cos_dg[..., None] * N + s_t[..., 0:1] * T + s_t[..., 1:2] * B
+                    inv = t(1.0) / np.sqrt(_dot(n_raw, n_raw))
+                else:
+                    inv = t(1.0) / m_len
                 cg = cg * inv
                 if perturb_diffuse:
                     cq = cq * inv
+                if filtered == "toksvig":
+                    n_eff, spec_scale = toksvig(m_len, exponent, dtype)
 
         zero, one = t(0.0), t(1.0)
-        spec = np.where(lit, np.power(np.clip(cg, zero, one), t(exponent)), zero)
+        spec = np.where(lit, spec_scale * np.power(np.clip(cg, zero, one),
+                                                 np.asarray(n_eff, dtype)), zero)
         diff = np.where(lit, np.clip(cq, zero, one), zero)
     return Shading(cg, cq, spec, diff)
 

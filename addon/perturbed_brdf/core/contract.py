@@ -21,23 +21,26 @@ SELECTORS: dict[str, tuple[str, ...]] = {
     "SineG": sines.SINE_NAMES,
     "SineDg": sines.SINE_NAMES + (brdf.SINE_DG_FROM_MAP,),
     "Layout": tuple(bake.LAYOUTS),
+    "Filtered": brdf.FILTERED,
     "LightType": LIGHT_TYPES,
     "Radiometry": lamps.RADIOMETRIES,
     "BumpCorrection": lamps.BUMP_CORRECTIONS,
 }
 #: The C-preprocessor prefix of each selector's constants (SineG and SineDg share PB_SINE_).
 PREFIX = {"Method": "PB_METHOD", "SineG": "PB_SINE", "SineDg": "PB_SINE", "Layout": "PB_LAYOUT",
-          "LightType": "PB_LIGHT", "Radiometry": "PB_RADIOMETRY",
+          "Filtered": "PB_FILTERED", "LightType": "PB_LIGHT", "Radiometry": "PB_RADIOMETRY",
           "BumpCorrection": "PB_BUMP"}
 #: What an unconnected selector means (the shader's and the node group's defaults).
 DEFAULTS = {"Method": "exact", "SineG": "exact", "SineDg": brdf.SINE_DG_FROM_MAP,
-            "Layout": "cos_sin_tilt", "LightType": "sun", "Radiometry": "blender",
+            "Layout": "cos_sin_tilt", "Filtered": "none", "LightType": "sun", "Radiometry": "blender",
             "BumpCorrection": "ggx"}
 #: What each selector is, for the shader's help (followed by its numbered choices).
 HELP = {"Method": "0 classic, the reference; the others perturb the angle",
         "SineG": "sin g and sin q from their cosines",
         "SineDg": "sin dg from cos dg (map: as the offset map gives it, exact where it stores none)",
         "Layout": "the offset map's channels, signed parts stored as (v + 1) / 2",
+        "Filtered": "what the method knows of a filtered (mip-mapped) map: renormalize the filtered "
+                    "offset (exact), or also lower the exponent by its shortening (Toksvig; classic, exact)",
         "LightType": "sun: LightVector points to the lamp; otherwise it is the lamp's position",
         "Radiometry": "blender: the lamp as Blender defines it (falloff, cone, E / pi); "
                       "paper: a falloff-free lamp of constant strength",

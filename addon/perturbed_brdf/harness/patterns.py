@@ -20,6 +20,9 @@ from ..core import bake, brdf, lamps
 ANGLES_DEG = (0.0, 0.25, 0.5, 1, 2, 3, 5, 7.5, 10, 12.5, 15, 20, 25, 30, 35, 40, 45, 50, 55,
               60, 65, 70, 80, 89)
 TILTS = 16  # tilt directions, every 360/16 degrees
+#: The lengths of the odd tilt rows' normals: a filtered (mip-mapped) map's texels are shorter
+#: than one, which only the filter-aware variants (``brdf.FILTERED``) read; even rows stay unit.
+SHORTENED = (0.97, 0.9, 0.75, 0.5)
 #: (elevation, azimuth) in degrees of the light in the tangent frame: overhead, oblique,
 #: grazing (2, 0.5 degrees) and below the surface (-5, and -90 = L = -V for the top view).
 LIGHTS_DEG = ((90, 0), (60, 30), (45, 200), (30, 0), (30, 120), (20, 290), (10, 45), (5, 170),
@@ -43,7 +46,7 @@ def direction(elevation_deg: float, azimuth_deg: float) -> np.ndarray:
 class Pattern:
     """Per-pixel inputs (rows, cols, ...), rows in bpy order (row 0 = v = 0, the bottom)."""
 
-    normal: np.ndarray  # (H, W, 3) unit tangent-space texel normals, float32
+    normal: np.ndarray  # (H, W, 3) tangent-space texel normals (``SHORTENED`` rows), float32
     light: np.ndarray  # (H, W, 3) unit light direction in the tangent frame, float32
     exponent: np.ndarray  # (H, W)
     tile_light: np.ndarray  # (H, W) index into lights
@@ -70,6 +73,9 @@ def build(angles=ANGLES_DEG, tilts: int = TILTS, lights=LIGHTS_DEG, exponents=EX
     phi = 2 * np.pi * np.arange(tilts) / tilts
     A, P = np.meshgrid(a, phi)  # (tilts, angles)
     tile = np.stack([np.sin(A) * np.cos(P), np.sin(A) * np.sin(P), np.cos(A)], -1)
+    rows_ = np.arange(tilts)
+    length = np.where(rows_ % 2 == 1, np.take(SHORTENED, (rows_ // 2) % len(SHORTENED)), 1.0)
+    tile = tile * length[:, None, None]
     combos = [(li, e) for e in exponents for li in range(len(lights))]
     cols = columns or int(np.ceil(np.sqrt(len(combos))))
     rows = int(np.ceil(len(combos) / cols))
@@ -92,7 +98,8 @@ def build(angles=ANGLES_DEG, tilts: int = TILTS, lights=LIGHTS_DEG, exponents=EX
 
 def expected(p: Pattern, method: str, *, view, normal=(0, 0, 1), tangent=(1, 0, 0),
              bitangent_sign: float = 1.0, sine_g: str = "exact", sine_dg: str = "map",
-             layout: str = "cos_sin_tilt", texel_index=None, **material) -> np.ndarray:
+             layout: str = "cos_sin_tilt", texel_index=None, filtered: str = "none",
+             **material) -> np.ndarray:
     """The core's float32 radiance (H, W, 3) for the pattern seen from ``view``.
 
     ``texel_index`` (rows, cols) of the same shape picks, per rendered pixel, the pattern
@@ -128,6 +135,6 @@ def expected(p: Pattern, method: str, *, view, normal=(0, 0, 1), tangent=(1, 0, 
                                                               (tex.normal, tex.cos, tex.sin, tex.tilt,
                                                                tex.scaled))),
                        exponent=float(e), sine_g=sine_g, sine_dg=sine_dg,
-                       bitangent_sign=bitangent_sign, **shade_kw)
+                       bitangent_sign=bitangent_sign, filtered=filtered, **shade_kw)
         out[m] = brdf.radiance(s, **col_kw)
     return out

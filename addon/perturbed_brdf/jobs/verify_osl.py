@@ -33,20 +33,29 @@ def tolerance(exponent: float, abs_tol: float = TOL_ABS, per_n: float = TOL_PER_
     return abs_tol + exponent * per_n
 
 
-def case_list(methods, sines) -> list[tuple[str, str, str, str]]:
-    """(method, sine for sin g, sine for sin dg, layout): every sine in both places with the
-    cos_sin_tilt map, plus sin dg from the map in every layout the method can use; classic
-    uses no sine (nor an offset map)."""
+#: The cases of the filter-aware variants (method, sin g, sin dg, layout, filtered): the
+#: pattern's shortened texels (``patterns.build``) stand for a filtered map's.
+FILTERED_CASES = (("classic", "exact", "exact", "cos_sin_tilt", "toksvig"),
+                  ("exact", "exact", "map", "cos_dxdy", "renormalize"),
+                  ("exact", "exact", "map", "cos_dxdy", "toksvig"),
+                  ("exact", "exact", "map", "cos_sin_tilt", "renormalize"),
+                  ("exact", "cubic", "cubic", "cos_tilt", "toksvig"))
+
+
+def case_list(methods, sines) -> list[tuple[str, str, str, str, str]]:
+    """(method, sine for sin g, sine for sin dg, layout, filtered): every sine in both places
+    with the cos_sin_tilt map, plus sin dg from the map in every layout the method can use;
+    classic uses no sine (nor an offset map); then ``FILTERED_CASES`` of the methods asked."""
     from ..core import bake, choice
     out = []
     for m in methods:
         if m == "classic":
-            out.append((m, "exact", "exact", "cos_sin_tilt"))
+            out.append((m, "exact", "exact", "cos_sin_tilt", "none"))
             continue
-        out += [(m, s, s, "cos_sin_tilt") for s in sines]
-        out += [(m, "exact", "map", lay) for lay in bake.LAYOUTS
+        out += [(m, s, s, "cos_sin_tilt", "none") for s in sines]
+        out += [(m, "exact", "map", lay, "none") for lay in bake.LAYOUTS
                 if m not in choice.NEEDS_TILT or choice.has_tilt(lay)]
-    return out
+    return out + [c for c in FILTERED_CASES if c[0] in methods and (c[1] in sines or c[1] == "exact")]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -138,10 +147,11 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
         T = (1.0, 0.0, 0.0) if front else (-1.0, 0.0, 0.0)
         idx = (r[valid], c[valid])
         expo = pat.exponent[idx]
-        for method, sg, sdg, layout in case_list(methods, sines):
-            selectors = material.settings_to_sockets(method, sg, sdg, layout, radiometry=MATERIAL["radiometry"])
+        for method, sg, sdg, layout, filtered in case_list(methods, sines):
+            selectors = material.settings_to_sockets(method, sg, sdg, layout, radiometry=MATERIAL["radiometry"],
+                                                     filtered=filtered)
             if backend == "nodes":
-                key = (method, sg, sdg, layout)
+                key = (method, sg, sdg, layout, filtered)
                 if key not in specialized:
                     specialized[key] = make("nodes", selectors)
                 built["nodes"] = specialized[key]
@@ -153,7 +163,8 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
             got = render_with(backend)[valid]
             renders += 1
             core = patterns.expected(pat, method, view=V, normal=N, tangent=T, bitangent_sign=bsign,
-                                     sine_g=sg, sine_dg=sdg, layout=layout, texel_index=idx, **MATERIAL)
+                                     sine_g=sg, sine_dg=sdg, layout=layout, texel_index=idx,
+                                     filtered=filtered, **MATERIAL)
             if backend == "osl":
                 want = core
             else:
@@ -164,9 +175,9 @@ def verify(out: Path, *, backend: str, methods, sines, exponents, views, quick: 
             nan = ~np.all(np.isfinite(got), -1) | ~np.all(np.isfinite(want), -1)
             for e in np.unique(expo):
                 m = expo == e
-                key = (method, sg, sdg, layout, float(e))
+                key = (method, sg, sdg, layout, filtered, float(e))
                 row = rows.setdefault(key, {"method": method, "sine": sg, "sine_dg": sdg, "layout": layout,
-                                            "exponent": float(e), "max_abs_error": 0.0,
+                                            "filtered": filtered, "exponent": float(e), "max_abs_error": 0.0,
                                             "nan_count": 0, "pixels": 0, "worst_view": None,
                                             "max_abs_error_vs_core": 0.0})
                 em = np.where(nan[m], 0.0, err[m])

@@ -13,10 +13,11 @@ def to_markdown(r: dict, stem: str) -> str:
              f"pattern {r['pattern']['width']}x{r['pattern']['height']} px, {r['seconds']} s. "
              f"Tolerance {r['tolerance']['abs']:g} + n * {r['tolerance']['per_exponent']:g}.",
              "",
-             "| method | sine (g) | sine (dg) | layout | n | max abs error | tolerance | NaN | pass |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| method | sine (g) | sine (dg) | layout | filtered | n | max abs error | tolerance | NaN | pass |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for c in r["cases"]:
-        lines.append(f"| {c['method']} | {c['sine']} | {c['sine_dg']} | {c['layout']} | {c['exponent']:g} | "
+        lines.append(f"| {c['method']} | {c['sine']} | {c['sine_dg']} | {c['layout']} | {c.get('filtered', 'none')} "
+                     f"| {c['exponent']:g} | "
                      f"{c['max_abs_error']:.3g} | {c['tolerance']:.3g} | {c['nan_count']} | "
                      f"{'yes' if c['pass'] else '**no**'} |")
     lines += ["", f"Overall max abs error {r['max_abs_error']:.3g}; all pass: {r['all_pass']}.", ""]

@@ -1,0 +1,129 @@
+"""The filter-aware variants (``brdf.FILTERED``) in the numpy core, against float64 references
+built here: a filtered map's offset is the average of unit normals, shorter than one."""
+import numpy as np
+import pytest
+
+from perturbed_brdf.core import brdf
+from perturbed_brdf.harness import patterns
+
+RNG = np.random.default_rng(7)
+
+
+def _unit(v):
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _filtered_normals(k=400):
+    """Averages of four random unit normals within 40 degrees of +z: a 2x2 mip texel each."""
+    a = np.radians(40) * np.sqrt(RNG.random((k, 4)))
+    p = 2 * np.pi * RNG.random((k, 4))
+    n = np.stack([np.sin(a) * np.cos(p), np.sin(a) * np.sin(p), np.cos(a)], -1)
+    return n.mean(1)
+
+
+def _frame(k):
+    """The same k pixels' frame on every call: the variants are compared on one set."""
+    rng = np.random.default_rng(k)
+    N = np.tile([0.0, 0.0, 1.0], (k, 1))
+    T = np.tile([1.0, 0.0, 0.0], (k, 1))
+    L = _unit(rng.normal(size=(k, 3)) * [1, 1, 0.3] + [0, 0, 1.0])
+    V = _unit(rng.normal(size=(k, 3)) * [1, 1, 0.3] + [0, 0, 1.0])
+    return N, T, L, V
+
+
+def _shade(method, filtered, m, layout="cos_dxdy", n=200.0):
+    N, T, L, V = _frame(len(m))
+    if method == "classic":
+        tex = brdf.Texels(m, None, None, None)
+    else:  # the filtered map's parts in float64 (encode_layout would round them to float32)
+        sin = np.hypot(m[:, 0], m[:, 1])
+        tilt = m[:, :2] / sin[:, None]
+        tex = brdf.Texels(m, m[:, 2], sin, tilt, m[:, :2] if layout == "cos_dxdy" else None)
+    return brdf.shade(method, normal=N, tangent=T, light=L, view=V, texels=tex, exponent=n, sine_dg="map",
+                      filtered=filtered, dtype=np.float64), (N, T, L, V)
+
+
+def test_filtered_normals_are_shorter_than_one():
+    m = _filtered_normals()
+    length = np.linalg.norm(m, axis=-1)
+    assert length.max() < 1.0 and length.min() < 0.95  # the test below has something to measure
+
+
+def test_renormalized_exact_equals_normal_mapping_with_the_filtered_normal():
+    m = _filtered_normals()
+    s, (N, T, L, V) = _shade("exact", "renormalize", m)
+    H = _unit(L + V)
+    Np = _unit(m)  # the frame is the world's: T = x, B = y, N = z
+    lit = np.sum(N * L, -1) > 0
+    want = np.where(lit, np.clip(np.sum(Np * H, -1), 0, 1) ** 200.0, 0)
+    assert np.abs(s.specular - want).max() < 1e-9
+    assert np.abs(s.diffuse - np.where(lit, np.clip(np.sum(Np * L, -1), 0, 1), 0)).max() < 1e-12
+    plain, _ = _shade("exact", "none", m)  # power: without the renormalization it is darker
+    assert np.abs(plain.specular - want).max() > 0.05 and (plain.specular <= want + 1e-12).all()
+
+
+def test_toksvig_exponent_and_scale_follow_the_paper_formula():
+    m = _filtered_normals()
+    length = np.linalg.norm(m, axis=-1)
+    n = 200.0
+    ft = length / (length + n * (1 - length))  # Toksvig 2005, written out here
+    for method in ("classic", "exact"):
+        s, (N, T, L, V) = _shade(method, "toksvig", m, n=n)
+        H = _unit(L + V)
+        lit = np.sum(N * L, -1) > 0
+        want = np.where(lit, (1 + ft * n) / (1 + n) * np.clip(np.sum(_unit(m) * H, -1), 0, 1) ** (ft * n), 0)
+        assert np.abs(s.specular - want).max() < 1e-9, method
+
+
+def test_toksvig_of_unit_normals_is_the_plain_method():
+    n_unit = _unit(_filtered_normals())
+    for method, plain in (("classic", "none"), ("exact", "renormalize")):
+        a, _ = _shade(method, "toksvig", n_unit)
+        b, _ = _shade(method, plain, n_unit)
+        assert np.abs(a.specular - b.specular).max() < 1e-9
+
+
+def test_toksvig_keeps_the_lobes_energy():
+    """The scaled lobe (1 + n') / (1 + n) cos^n' integrates over the hemisphere to what cos^n does."""
+    theta = np.linspace(0, np.pi / 2, 200001)
+    w = np.sin(theta) * 2 * np.pi  # d omega
+
+    def energy(n, scale=1.0):
+        return np.trapz(scale * np.cos(theta) ** n * w, theta)
+    for n in (20.0, 200.0, 2000.0):
+        for length in (0.99, 0.9, 0.6):
+            ne, scale = brdf.toksvig(length, n, np.float64)
+            assert ne < n
+            assert energy(ne, scale) == pytest.approx(energy(n), rel=1e-4)
+
+
+def test_a_rounded_length_above_one_changes_nothing():
+    ne, scale = brdf.toksvig(np.array([1.0, 1.002]), 500.0, np.float64)
+    assert np.allclose(ne, 500.0) and np.allclose(scale, 1.0)
+
+
+def test_filtered_choices_are_refused_where_they_mean_nothing():
+    m = _filtered_normals(4)
+    for method, filtered in (("isotropic", "toksvig"), ("signed", "renormalize"), ("classic", "renormalize")):
+        with pytest.raises(ValueError, match="not a choice"):
+            _shade(method, filtered, m, layout="cos_sin_tilt")
+    with pytest.raises(ValueError):
+        _shade("exact", "mipmap", m)
+
+
+def test_the_verification_pattern_has_shortened_texels_that_tell_the_variants_apart():
+    """verify-osl/verify-nodes check the filtered variants on the pattern's shortened rows: there
+    the variants differ by far more than the verification's tolerance; on unit rows they agree."""
+    p = patterns.build(angles=(0.0, 2, 7.5, 20, 45), tilts=8, lights=((60, 30), (30, 120)), exponents=(50.0,))
+    length = np.linalg.norm(p.normal, axis=-1)
+    short = length < 0.999
+    assert short.any() and (~short).any()
+    kw = dict(view=(0.0, 0.0, 1.0), sine_g="exact", sine_dg="map", layout="cos_dxdy", diffuse_color=(0.6, 0.5, 0.4),
+              specular_color=(1, 1, 1), ambient=0.0, radiometry="paper")
+    plain = patterns.expected(p, "exact", filtered="none", **kw)
+    renorm = patterns.expected(p, "exact", filtered="renormalize", **kw)
+    toks = patterns.expected(p, "exact", filtered="toksvig", **kw)
+    tol = 1e-4 + 50 * 1e-7  # verify_osl.tolerance(50)
+    assert np.abs(renorm - plain)[short].max() > 100 * tol
+    assert np.abs(toks - renorm)[short].max() > 100 * tol
+    assert np.abs(renorm - plain)[~short].max() < tol and np.abs(toks - renorm)[~short].max() < tol
