@@ -357,7 +357,15 @@ def test_auto_backend_picks_nodes_for_eevee_and_gpu_and_osl_for_cpu(tmp_path):
             bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
             mat = plane.active_material
             kinds = sorted({n.bl_idname for n in mat.node_tree.nodes if n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup")})
-            got[name] = [json.loads(mat["perturbed_brdf"])["backend"], kinds, scene.render.engine]
+            rec = json.loads(mat["perturbed_brdf"])
+            got[name] = [rec["backend"], kinds, scene.render.engine]
+            got[name + "_filtered"] = [rec["filtered"], rec["footprint"]["max_texels_per_pixel"]]
+        # EEVEE mip-maps: a quarter of the resolution puts four texels in a pixel
+        scene.render.engine = runtime.eevee_engine()
+        scene.render.resolution_percentage = 25
+        bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+        rec = json.loads(plane.active_material["perturbed_brdf"])
+        got["eevee_minified"] = [rec["filtered"], rec["footprint"]["max_texels_per_pixel"], rec["filtered_reason"]]
         got["eevee_id"] = runtime.eevee_engine()
         print(json.dumps(got))
     """)
@@ -366,6 +374,11 @@ def test_auto_backend_picks_nodes_for_eevee_and_gpu_and_osl_for_cpu(tmp_path):
     assert r["eevee"] == ["nodes", ["ShaderNodeGroup"], r["eevee_id"]]  # EEVEE stays EEVEE
     assert r["gpu"] == ["nodes", ["ShaderNodeGroup"], "CYCLES"]
     assert r["cpu"] == ["osl", ["ShaderNodeScript"], "CYCLES"]
+    # the auto filtered-map choice: one texel a pixel is never minified; a quarter of the resolution is
+    for name in ("eevee", "gpu", "cpu"):
+        assert r[name + "_filtered"][0] == "none" and r[name + "_filtered"][1] == pytest.approx(1.0, abs=1e-3)
+    f, rho, why = r["eevee_minified"]
+    assert f == "renormalize" and rho == pytest.approx(4.0, rel=1e-3) and "minified" in why
 
 
 # Blender 4.2 bundles no OpenImageIO: the add-on's bake must then go through Blender's own

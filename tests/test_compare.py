@@ -229,3 +229,46 @@ def test_the_auto_choice_is_computed_once_per_question():
     assert again[0] == first[0] and len(again[1]["candidates"]) == len(accuracy.sines.SINE_NAMES)
     # and the cached answer is the computed one
     assert again[1]["candidates"][1]["worst_error"] == accuracy.worst_radiance_error(again[1]["candidates"][1]["sine"], 73.0)
+
+
+def _psnr(a, b):
+    d = a.astype(np.float64) - b
+    rmse = math.sqrt(float(np.mean(d * d)))
+    return rmse, (None if rmse == 0 else 20 * math.log10(1 / rmse))
+
+
+def test_every_row_is_measured_against_a_truth_that_meets_its_criterion(report):
+    """The truth: classic in Cycles on the packed map at 64 x the rows' samples, two seeds; every
+    row's error against their mean recomputed here, and the stated criterion met."""
+    out, r = report
+    for s in r["scenes"]:
+        for x in s["exponents"]:
+            t = x["truth"]
+            assert t["samples"] == 64 * r["settings"]["samples"] and t["seeds"] == [1, 2]
+            a, b = (imageio.read_image(out / p)[0][..., :3].astype(np.float64) for p in t["renders"])
+            truth = (a + b) / 2
+            noise = _psnr(a, b)[0] / 2
+            assert noise == pytest.approx(t["noise_rmse"], rel=1e-9)
+            rows = [x["reference"], *x["variants"]]
+            for v in rows:
+                img = imageio.read_image(out / v["render"])[0][..., :3]
+                rmse, psnr = _psnr(img, truth)
+                assert rmse == pytest.approx(v["vs_truth"]["rmse"], rel=1e-9)
+                assert psnr == pytest.approx(v["vs_truth"]["psnr_db"], abs=1e-9)
+            smallest = min(v["vs_truth"]["rmse"] for v in rows)
+            assert t["converged"] and smallest / noise >= 10 and t["margin"] == pytest.approx(smallest / noise)
+    md = (out / "report.md").read_text()
+    assert md.count("Truth: OSL, classic, packed normal map") == sum(len(s["exponents"]) for s in r["scenes"])
+    assert "| RMSE vs truth | PSNR vs truth |" in md
+
+
+def test_a_truth_with_too_few_samples_fails_its_criterion(tmp_path):
+    """The criterion has power: a truth of the rows' own samples is as noisy as they are."""
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--out", str(tmp_path), "--quick",
+                        "--scene", "disk", "--methods", "exact", "--sines", "exact", "--variants", "exact/map",
+                        "--no-timing", "--truth-samples", "4"], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+    x = json.loads((tmp_path / "results.json").read_text())["scenes"][0]["exponents"][0]
+    assert x["truth"]["samples"] == 4 and not x["truth"]["converged"] and x["truth"]["margin"] < 3
+    assert "**does not meet** the criterion" in (tmp_path / "report.md").read_text()
+    assert all("ratio_to_reference" not in v for v in x["variants"])  # --no-timing: no times

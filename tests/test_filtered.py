@@ -3,7 +3,7 @@ built here: a filtered map's offset is the average of unit normals, shorter than
 import numpy as np
 import pytest
 
-from perturbed_brdf.core import brdf
+from perturbed_brdf.core import brdf, footprint
 from perturbed_brdf.harness import patterns
 
 RNG = np.random.default_rng(7)
@@ -127,3 +127,73 @@ def test_the_verification_pattern_has_shortened_texels_that_tell_the_variants_ap
     assert np.abs(renorm - plain)[short].max() > 100 * tol
     assert np.abs(toks - renorm)[short].max() > 100 * tol
     assert np.abs(renorm - plain)[~short].max() < tol and np.abs(toks - renorm)[~short].max() < tol
+
+
+def _perspective(f: float, aspect: float = 1.0, near: float = 0.1, far: float = 100.0):
+    """OpenGL's projection looking down -z from the origin (focal length f in NDC units)."""
+    return np.array([[f / aspect, 0, 0, 0], [0, f, 0, 0],
+                     [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)], [0, 0, -1, 0]])
+
+
+def _square(z: float, half: float):
+    """A square facing the camera at depth z, UVs 0..1 across it (two triangles)."""
+    p = np.array([[-half, -half, z], [half, -half, z], [half, half, z], [-half, half, z]])
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]])
+    tri = [[0, 1, 2], [0, 2, 3]]
+    return p[tri], uv[tri]
+
+
+def test_footprint_of_a_square_facing_the_camera_is_the_analytic_one():
+    """At depth d a pixel step (2 / W in NDC) spans 2 d / (W f) world units; the square is 2 h
+    wide and holds S texels: rho = S * (2 d / (W f)) / (2 h)."""
+    f, W, H, S, h = 1.5, 200, 200, 512, 0.5
+    for d in (2.0, 4.0, 8.0):
+        P, uv = _square(-d, h)
+        rho = footprint.texels_per_pixel(P, uv, _perspective(f), (W, H), (S, S))
+        want = S * (2 * d / (W * f)) / (2 * h)
+        assert rho.size > 0 and np.allclose(rho, want, rtol=1e-6), (d, rho.min(), rho.max(), want)
+
+
+def test_footprint_grows_towards_the_horizon_of_a_grazing_plane():
+    f, W, H, S = 1.2, 160, 120, 512
+    # a floor 1 m below the camera, seen along -z: depth grows with distance, footprint with it
+    p = np.array([[-2, -1, -1.0], [2, -1, -1.0], [2, -1, -12.0], [-2, -1, -12.0]])
+    uv = np.array([[0, 0], [1, 0], [1, 3], [0, 3.0]])
+    tri = [[0, 1, 2], [0, 2, 3]]
+    proj = _perspective(f, W / H)
+    rho = footprint.texels_per_pixel(p[tri], uv[tri], proj, (W, H), (S, S))
+    assert rho.size > 0 and rho.max() > 5 * rho.min()
+    s = footprint.summary(rho)
+    assert s["max_texels_per_pixel"] == pytest.approx(rho.max()) and 0 < s["minified_share"] <= 1
+
+
+def test_footprint_leaves_out_what_the_camera_does_not_see():
+    P, uv = _square(+3.0, 0.5)  # behind the camera
+    assert footprint.texels_per_pixel(P, uv, _perspective(1.5), (100, 100), (64, 64)).size == 0
+    assert footprint.summary(np.zeros(0))["max_texels_per_pixel"] is None
+
+
+def test_auto_renormalizes_only_where_a_filtering_renderer_minifies_the_map():
+    from perturbed_brdf.core import choice
+    f, why = choice.choose_filtered("exact", filters=True, max_texels_per_pixel=2.5)
+    assert f == "renormalize" and "minified" in why["filtered"]
+    assert choice.choose_filtered("exact", filters=True, max_texels_per_pixel=0.8)[0] == "none"
+    assert choice.choose_filtered("exact", filters=False, max_texels_per_pixel=9.0)[0] == "none"
+    assert choice.choose_filtered("exact", filters=True, max_texels_per_pixel=None)[0] == "renormalize"
+    for m in ("classic", "isotropic", "signed"):
+        assert choice.choose_filtered(m, filters=True, max_texels_per_pixel=4.0)[0] == "none"
+    assert choice.choose_filtered("classic", "toksvig", filters=False, max_texels_per_pixel=None)[0] == "toksvig"
+    with pytest.raises(choice.ChoiceError, match="not a choice for the isotropic"):
+        choice.choose_filtered("isotropic", "renormalize", filters=True, max_texels_per_pixel=3.0)
+
+
+def test_the_comparison_plan_adds_the_filter_aware_variants_only_where_maps_are_filtered():
+    from perturbed_brdf.jobs import runner
+    plain = [v["name"] for v in runner.plan(["exact"], ["exact"])]
+    both = [v["name"] for v in runner.plan(["exact"], ["exact"], filtered=True)]
+    assert not any("renormalize" in n or "toksvig" in n for n in plain)
+    assert set(both) - set(plain) == {v["name"] for v in runner.FILTERED_VARIANTS}
+    only = runner.plan(["exact"], ["exact"], filtered=True, only=["classic toksvig"])
+    assert [v["name"] for v in only] == ["classic", "native", "classic toksvig"]
+    with pytest.raises(ValueError, match="unknown variant 'exact/map toksvig'"):
+        runner.plan(["exact"], ["exact"], filtered=True, only=["exact/map toksvig"])

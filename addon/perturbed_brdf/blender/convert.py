@@ -18,7 +18,7 @@ from pathlib import Path
 import bpy
 
 from ..core import choice, contract, pbr
-from . import baking, image_io, material, node_nav, runtime
+from . import baking, filtering, image_io, material, node_nav, runtime
 from .node_expr import E
 
 #: What Principled inputs the mapping reads, by the names Blender 4.2 to 5.0 use.
@@ -148,6 +148,20 @@ def twin_of(mat: bpy.types.Material):
                  in json.loads(m.get(material.RECORD, "{}"))), None)
 
 
+def _filtered(mat, plan, settings, scene, backend: str) -> tuple[str, dict]:
+    """``choice.choose_filtered`` for a material: the largest footprint over the objects that
+    use it, unknown where the artist's texture coordinates (a Mapping node) reach the map."""
+    mapped = node_nav.source(mat.node_tree.nodes[plan.image_node].inputs["Vector"]).linked
+    worst = None
+    if not mapped:
+        for ob in users_of(mat):
+            m = filtering.texels_per_pixel(ob, scene, plan.image)["max_texels_per_pixel"]
+            worst = m if worst is None or (m is not None and m > worst) else worst
+    return choice.choose_filtered(settings.method, getattr(settings, "filtered", choice.AUTO),
+                                  filters=filtering.filters(scene, backend, bool(settings.pack_map)),
+                                  max_texels_per_pixel=worst)
+
+
 def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, lamps: list, scene,
             progress=None, bakes: dict | None = None) -> tuple[bpy.types.Material, list[tuple[str, str]]]:
     """The twin of ``mat`` (see the module's docstring) and (level, line) pairs on what it did
@@ -163,6 +177,8 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     worst_n = pbr.N_MAX if rough.linked else float(pbr.exponent(rough.value))
     sine_g, sine_dg, why = choice.choose_sines(settings.method, layout, worst_n, settings.budget,
                                                settings.sine_g, settings.sine_dg)
+    filtered, fwhy = _filtered(mat, plan, settings, scene, backend)
+    why.update(filtered=filtered, filtered_reason=fwhy["filtered"])
     opts = baking.options_from_settings(settings, source="normal", convention="opengl", flip_x=False,
                                         normal_strength=plan.strength)
     # the classic image: the artist's own, unless Blender reads it as colour or the strength
@@ -213,7 +229,7 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
              if isinstance(x, bpy.types.NodeSocket)}
     sockets = material.settings_to_sockets(
         settings.method, sine_g, sine_dg, layout=layout or "cos_sin_tilt",
-        radiometry=getattr(settings, "radiometry", contract.DEFAULTS["Radiometry"]),
+        radiometry=getattr(settings, "radiometry", contract.DEFAULTS["Radiometry"]), filtered=filtered,
         Ambient=float(settings.ambient), LightVector=(0.3, -0.4, 0.866),
         ObjectScale=int(material.uneven_scale(users_of(mat))), **consts)
     kw = {"normal_image": normal} if classic else {"offset_image": offset}

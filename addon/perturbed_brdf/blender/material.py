@@ -181,7 +181,7 @@ LAMP_KIND = {v: k for k, v in lamps.BLENDER_TYPES.items()}
 
 def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | None,
                      record: dict, name: str | None = None,
-                     backend: str = "osl") -> tuple[bpy.types.Material, bpy.types.Node, str]:
+                     backend: str = "osl", filtered: str = "none") -> tuple[bpy.types.Material, bpy.types.Node, str]:
     """The material (OSL or node group) on ``obj``'s active slot (appended when it has none);
     the material it replaces is kept (``keep_replaced``, whose line is returned third)."""
     classic = settings.method == "classic"
@@ -194,7 +194,7 @@ def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | 
                   bump_correction=runtime.bump_correction())
     sockets = settings_to_sockets(
         settings.method, sine_g, sine_dg, layout=layout if layout and not classic else "cos_sin_tilt",
-        radiometry=radiometry,
+        radiometry=radiometry, filtered=filtered,
         Exponent=float(settings.exponent), Ambient=float(settings.ambient),
         DiffuseColor=tuple(settings.diffuse_color), SpecularColor=tuple(settings.specular_color),
         LightVector=(0.3, -0.4, 0.866), ObjectScale=int(uneven_scale([obj])))

@@ -11,7 +11,7 @@ import bpy
 from bpy.props import EnumProperty, StringProperty
 
 from ..core import choice, contract, imageio
-from . import baking, convert, material
+from . import baking, convert, filtering, material
 
 
 
@@ -129,13 +129,18 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
                                                         s.sine_g, s.sine_dg)
             backend, backend_why = self._backend(scene, s)
             engine_msg = self._engine_check(scene, s) if backend == "osl" else ""
+            view = filtering.texels_per_pixel(ob, scene, img)
+            filtered, fwhy = choice.choose_filtered(
+                s.method, s.filtered, filters=filtering.filters(scene, backend, filtering.is_packed(img)),
+                max_texels_per_pixel=view["max_texels_per_pixel"])
         except choice.ChoiceError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        why.update(backend=backend, backend_reason=backend_why)
+        why.update(backend=backend, backend_reason=backend_why, filtered=filtered,
+                   filtered_reason=fwhy["filtered"], footprint=view)
         lamps, gone = self._wired_before(ob)
         mat, _, kept = material.build_for_object(ob, s, sine_g=sine_g, sine_dg=sine_dg, layout=layout,
-                                                 record=why, backend=backend)
+                                                 record=why, backend=backend, filtered=filtered)
         if kept:
             self.report({"INFO"}, kept)
         if lamps:  # a rebuild keeps the lamps the material was wired to
@@ -156,7 +161,8 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
         if s.backend == choice.AUTO:
             self.report({"INFO"}, f"backend {backend}: {backend_why}")
         self.report({"INFO"}, f"material {mat.name!r} on {ob.name!r}: {s.method}, sin g {sine_g}, "
-                              f"sin dg {sine_dg} ({why.get('sine_g', '')})")
+                              f"sin dg {sine_dg} ({why.get('sine_g', '')}); filtered map: {filtered} "
+                              f"({why['filtered_reason']})")
         return {"FINISHED"}
 
     @staticmethod

@@ -37,6 +37,7 @@ def draw_material(layout, s) -> None:
     col.prop(s, "map_image")
     col.prop(s, "normal_image")
     col.prop(s, "method")
+    col.prop(s, "filtered")
     if s.method != "classic":
         if s.method != "exact":
             col.prop(s, "sine_g")

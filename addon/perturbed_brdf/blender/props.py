@@ -56,6 +56,10 @@ class PerturbedBRDFSettings(bpy.types.PropertyGroup):
     sine_dg: EnumProperty(name="Offset Sine", items=[(AUTO, "Auto", "From the map when it stores sin dg, else as Sine")]
                           + _items(sines.SINE_NAMES, _SINE_DESC) + [(brdf.SINE_DG_FROM_MAP, "Map", "Read sin dg from the map")],
                           default=AUTO)
+    filtered: EnumProperty(name="Filtered Map", items=[
+        (AUTO, "Auto", "Renormalize the exact method's offset where the renderer mip-maps the map and the "
+                       "camera minifies it; nothing otherwise")] + _items(brdf.FILTERED, brdf.FILTERED_SUMMARY),
+        default=AUTO)
     budget: FloatProperty(name="Error Budget", default=0.5 / 255, min=1e-6, max=1.0, precision=5,
                           description="Worst radiance error Auto may accept (0.5/255: invisible in 8 bit)")
     exponent: FloatProperty(name="Exponent", default=50.0, soft_min=contract.LIMITS["exponent"][0],

@@ -67,6 +67,17 @@ def eevee_engine() -> str:
     return "BLENDER_EEVEE" if bpy.app.version >= (5, 0, 0) else "BLENDER_EEVEE_NEXT"
 
 
+def eevee_render(scene, samples: int) -> None:
+    """EEVEE at ``samples`` (its anti-aliasing samples), with shadows and ray tracing off where
+    this Blender has them: the compared materials are emission and use neither, and under
+    software GL they cost seconds a frame (measured: 1 sample 10.6 s on, 4.5 s off, 160x120)."""
+    ee = scene.eevee
+    ee.taa_render_samples = samples
+    for prop in ("use_shadows", "use_raytracing", "use_gtao", "use_volumetric_shadows"):
+        if hasattr(ee, prop):
+            setattr(ee, prop, False)
+
+
 def is_pip_module() -> bool:
     """True in the pip ``bpy`` module (Python is the host), False inside the Blender application.
 

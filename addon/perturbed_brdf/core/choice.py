@@ -6,7 +6,7 @@ whose worst radiance error at this exponent is within the budget.
 """
 from __future__ import annotations
 
-from . import accuracy, bake, brdf, contract, sines
+from . import accuracy, bake, brdf, contract, footprint, sines
 
 AUTO = "AUTO"
 MAP = brdf.SINE_DG_FROM_MAP
@@ -76,3 +76,46 @@ def choose_sines(method: str, layout: str | None, exponent: float, budget: float
         why["sine_dg"] = "chosen by the user"
     why.update(chosen_sine_g=g, chosen_sine_dg=dg)
     return g, dg, why
+
+
+def choose_filtered(method: str, requested: str = AUTO, *, filters: bool,
+                    max_texels_per_pixel: float | None) -> tuple[str, dict]:
+    """(the ``Filtered`` choice, the reasoning) for one material: what it should know of a
+    filtered map. ``filters``: the renderer filters this map (EEVEE and any GPU engine mip-map
+    every image; Cycles mip-maps only OSL's file textures); ``max_texels_per_pixel``: the
+    largest footprint of a pixel in the camera's view (``core.footprint``; None: not known).
+
+    Auto asks for nothing where nothing is filtered or the map is never minified (at most one
+    texel a pixel: the filtered offset is a texel's own, or bilinear between two neighbours);
+    otherwise exact renormalizes the filtered offset (``AUTO_FILTERED``). The other methods are
+    left as they are: classic renormalizes its normal anyway, isotropic and signed read no
+    direction to renormalize."""
+    allowed = tuple(f for f in brdf.FILTERED if method in brdf.FILTERED_METHODS[f])
+    why: dict = {"filters": filters, "max_texels_per_pixel": max_texels_per_pixel}
+    if requested != AUTO:
+        if requested not in allowed:
+            raise ChoiceError(f"filtered {requested!r} is not a choice for the {method} method; "
+                              f"choose one of {', '.join(allowed)}")
+        why["filtered"] = "chosen by the user"
+        return requested, why
+    auto = AUTO_FILTERED.get(method)
+    if auto is None:
+        why["filtered"] = ("classic renormalizes its normal anyway" if method == "classic"
+                           else f"the {method} method reads no tilt to renormalize")
+        return "none", why
+    if not filters:
+        why["filtered"] = "the renderer reads this map unfiltered (no mip-maps)"
+        return "none", why
+    if max_texels_per_pixel is not None and max_texels_per_pixel <= footprint.MINIFIED_ABOVE:
+        why["filtered"] = (f"never minified in the camera's view (at most {max_texels_per_pixel:.2g} "
+                           "texels a pixel)")
+        return "none", why
+    why["filtered"] = ("minified in the camera's view" if max_texels_per_pixel is not None else
+                       "no camera view to measure: the filtered offset is assumed")
+    if max_texels_per_pixel is not None:
+        why["filtered"] += f" (up to {max_texels_per_pixel:.3g} texels a pixel)"
+    return auto, why
+
+
+#: What auto gives each method whose map a renderer minifies (``choose_filtered``).
+AUTO_FILTERED = {"exact": "renormalize"}

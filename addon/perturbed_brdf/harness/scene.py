@@ -111,10 +111,12 @@ def sweep(scene, warm_up: bool = False):
     """One sweep of the scene as it is, by the timing protocol (``harness.timing.sweep``: a
     1-sample warm-up if asked, then timed renders at each of ``timing.sample_counts``)."""
     from . import timing
+    # Cycles' samples per pixel, or EEVEE's anti-aliasing samples
+    owner, prop = (scene.cycles, "samples") if scene.render.engine == "CYCLES" else (scene.eevee, "taa_render_samples")
 
     def set_samples(n):
-        scene.cycles.samples = n
-    return timing.sweep(lambda: bpy.ops.render.render(), scene.cycles.samples, set_samples, warm_up)
+        setattr(owner, prop, n)
+    return timing.sweep(lambda: bpy.ops.render.render(), getattr(owner, prop), set_samples, warm_up)
 
 
 def render(scene, path: os.PathLike | str | None = None) -> np.ndarray:

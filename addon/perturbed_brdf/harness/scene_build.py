@@ -55,8 +55,11 @@ def _mesh(spec: scenes.SceneSpec) -> bpy.types.Object:
 
 
 def build(spec: scenes.SceneSpec, work: Path, *, resolution: tuple[int, int], samples: int,
-          threads: int, map_size: int | None = None) -> dict:
-    """The scene with its maps baked by the add-on; returns handles for ``add_variant``."""
+          threads: int, map_size: int | None = None, pack: bool = True) -> dict:
+    """The scene with its maps baked by the add-on; returns handles for ``add_variant``.
+    ``pack``: pack the maps (Cycles reads them texel by texel); else they stay files, which an
+    OSL shader reads through OpenImageIO's texture system, mip-mapped by ray differentials. The
+    handles' ``normal_packed`` is the normal map packed either way (the truth's, ``add_truth``)."""
     _ensure_registered()
     scene = sc.reset()
     scene.render.engine = "CYCLES"
@@ -84,9 +87,8 @@ def build(spec: scenes.SceneSpec, work: Path, *, resolution: tuple[int, int], sa
     st = scene.perturbed_brdf
     st.source_kind, st.filepath, st.source, st.strength = "FILE", str(source), kind, spec.strength
     # Packed maps go through Cycles' own image manager; file images in OSL go through OIIO's
-    # texture system, which mip-maps them by ray differentials (filtering encoded offsets
-    # differently from normals). Packed is also the add-on's default.
-    st.output_dir, st.format, st.pack_map = str(work), "exr", True
+    # texture system, which mip-maps them by ray differentials. Packed is the add-on's default.
+    st.output_dir, st.format, st.pack_map = str(work), "exr", pack
     maps = {}
     for layout in sorted(set(choice.LAYOUT_FOR.values()) | {choice.STORED_SIN_LAYOUT, "cos_dxdy"}):
         st.layout = layout
@@ -96,6 +98,10 @@ def build(spec: scenes.SceneSpec, work: Path, *, resolution: tuple[int, int], sa
         from ..blender import baking
         st.normal_image = baking.load_map(source, True)
     normal = st.normal_image
+    normal_packed = normal
+    if normal.packed_file is None:  # the truth reads the map unfiltered: a packed copy
+        normal_packed = normal.copy()
+        normal_packed.pack()
 
     lamp = bpy.data.lights.new("Lamp", spec.lamp.kind)
     lamp.energy, lamp.color = spec.lamp.energy, spec.lamp.color
@@ -117,7 +123,8 @@ def build(spec: scenes.SceneSpec, work: Path, *, resolution: tuple[int, int], sa
             if n.bl_idname == "ShaderNodeBackground":
                 n.inputs["Color"].default_value = (0, 0, 0, 1)
     scene.world = world
-    return {"scene": scene, "object": ob, "maps": maps, "normal": normal, "lamp": lamp_ob, "spec": spec}
+    return {"scene": scene, "object": ob, "maps": maps, "normal": normal, "normal_packed": normal_packed,
+            "lamp": lamp_ob, "spec": spec}
 
 
 def _run(op, **kw) -> None:
@@ -127,21 +134,26 @@ def _run(op, **kw) -> None:
 
 
 def add_variant(h: dict, name: str, method: str, sine_g: str, sine_dg: str, exponent: float,
-                layout: str | None = None) -> bpy.types.Material:
+                layout: str | None = None, *, backend: str = "osl", filtered: str = "none",
+                normal: bpy.types.Image | None = None) -> bpy.types.Material:
     """A material for one variant, built by Create Material + Wire Lights; ``layout`` the map's
-    (default: the least the variant needs, ``choice.layout_for``)."""
+    (default: the least the variant needs, ``choice.layout_for``); ``backend`` osl or nodes;
+    ``filtered`` what it knows of a filtered map; ``normal`` another normal image for classic."""
     scene, ob, spec = h["scene"], h["object"], h["spec"]
     st = scene.perturbed_brdf
     layout = layout or choice.layout_for(method, sine_dg)
     st.map_image = h["maps"][layout] if layout else None
-    st.normal_image = h["normal"]
+    st.normal_image = normal or h["normal"]
+    st.filtered = filtered
     st.method, st.sine_g, st.sine_dg, st.exponent = method, sine_g, sine_dg, exponent
     st.diffuse_color, st.specular_color, st.ambient = spec.diffuse, spec.specular, spec.ambient
     # the paper's model, measured as the paper states it: its falloff-free lamp and a constant
     # ambient (the world is black here only to keep the native setup's bounces out)
     st.radiometry, st.world_ambient = "paper", False
-    st.backend = "osl"
+    st.backend = backend
+    engine = scene.render.engine  # Create Material switches the scene to Cycles for OSL
     _run(bpy.ops.perturbed_brdf.create_material, object_name=ob.name)
+    scene.render.engine = engine
     _run(bpy.ops.perturbed_brdf.wire_lights, object_name=ob.name, lights=h["lamp"].name)
     mat = ob.active_material
     mat.name = name
@@ -168,10 +180,54 @@ def add_native(h: dict, name: str, exponent: float) -> bpy.types.Material:
     return mat
 
 
-def use(h: dict, mat: bpy.types.Material, native: bool = False) -> None:
-    """Show ``mat`` on the object; the native setup needs a bounce for its direct light."""
+def use(h: dict, mat: bpy.types.Material, native: bool = False, engine: str = "cycles") -> None:
+    """Show ``mat`` on the object in ``engine`` (cycles: OSL; eevee: its node material as it
+    is); the native setup needs a bounce for its direct light in Cycles."""
     ob = h["object"]
     ob.data.materials.clear()
     ob.data.materials.append(mat)
-    h["scene"].cycles.max_bounces = 1 if native else 0
-    h["scene"].cycles.shading_system = not native
+    scene = h["scene"]
+    scene.cycles.max_bounces = 1 if native else 0
+    scene.cycles.shading_system = not native
+    set_engine(scene, engine, scene.cycles.samples)
+
+
+#: The engines ``compare`` renders its rows in.
+ENGINES = ("cycles", "eevee")
+
+
+def set_engine(scene, engine: str, samples: int) -> None:
+    """Render with ``engine`` at ``samples`` per pixel (Cycles keeps its samples in
+    ``scene.cycles``; EEVEE in ``runtime.eevee_render``'s settings)."""
+    from ..blender import runtime
+    if engine == "eevee":
+        scene.render.engine = runtime.eevee_engine()
+        runtime.eevee_render(scene, samples)
+    else:
+        scene.render.engine = "CYCLES"
+        scene.cycles.samples = samples
+
+
+def add_truth(h: dict, exponent: float) -> bpy.types.Material:
+    """The truth's material: classic normal mapping (OSL) on the packed normal map, which
+    Cycles reads texel by texel; rendered with many samples, the pixel filter integrates the
+    shading over each pixel's footprint (``render_truth``)."""
+    return add_variant(h, f"{exponent:g}/truth", "classic", "exact", "exact", exponent, backend="osl",
+                       normal=h["normal_packed"])
+
+
+def render_truth(h: dict, mat: bpy.types.Material, paths, samples: int) -> None:
+    """``mat`` in Cycles at ``samples`` per pixel, once per path with seeds 1, 2, ...: two
+    seeds' agreement is the truth's own noise. The scene's engine and samples are restored."""
+    scene = h["scene"]
+    engine, before, seed = scene.render.engine, scene.cycles.samples, scene.cycles.seed
+    try:
+        use(h, mat, False, "cycles")
+        scene.cycles.samples = samples
+        for i, path in enumerate(paths, 1):
+            scene.cycles.seed = i
+            scene.render.filepath = str(path)
+            bpy.ops.render.render(write_still=True)
+    finally:
+        scene.cycles.samples, scene.cycles.seed = before, seed
+        scene.render.engine = engine

@@ -16,6 +16,8 @@ from pathlib import Path
 
 from ..harness.tune import DEFAULT_BUDGET_DB as TUNE_BUDGET_DB
 from . import compare_scene
+from ..harness.scene_build import ENGINES
+from ..reports.truth import TRUTH_FACTOR
 from .runner import (DEFAULT_METHODS, DEFAULT_SINES, QUICK_SINES, QUICK_TIME_BUDGET_S, STALL_TIMEOUT_S,  # noqa: F401
                      TIME_BUDGET_S, WORKER, Progress, finish, plan, quiet_sample, race_errors, run_worker)
 
@@ -76,6 +78,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also count every variant's instructions per pixel sample with Valgrind's cachegrind, a "
                         "column beside the time (an instruction count, not time; about 70 s a variant and scene, "
                         "two at a time: narrow with --scene)")
+    p.add_argument("--engine", choices=ENGINES, default="cycles",
+                   help="render the rows in Cycles (OSL) or EEVEE (node materials: the auto backend's choice "
+                        "there; shadows and ray tracing off); the truth renders in Cycles either way")
+    p.add_argument("--maps", choices=("packed", "file"), default="packed",
+                   help="packed maps (Cycles reads them texel by texel) or files (OSL's texture system "
+                        "mip-maps them by ray differentials); the truth reads a packed map either way")
+    p.add_argument("--variants", nargs="+", metavar="NAME",
+                   help="only these variants (with classic and native), e.g. 'exact/map cos_dxdy renormalize'")
+    p.add_argument("--truth-samples", type=int, default=None, metavar="S",
+                   help=f"samples of the truth render (default {TRUTH_FACTOR} x --samples; 0: no truth)")
+    p.add_argument("--no-timing", action="store_true",
+                   help="errors only: skip the timed phase (the report has no time columns)")
     p.add_argument("--quick", action="store_true", help="small and fast (what the tests run)")
     f = p.add_argument_group("your scene file", "compare on your own .blend, .glb or .gltf: its camera, lamps "
                                                 "and materials (every material the converter can convert)")
@@ -131,6 +145,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"compare: {e}", file=sys.stderr)
         return 2
     samples = args.samples if args.samples is not None else (4 if q else 16)
+    truth = args.truth_samples if args.truth_samples is not None else TRUTH_FACTOR * samples
+    if truth < 0:
+        print("compare: --truth-samples must be at least 0", file=sys.stderr)
+        return 2
     for name, v in (("repeats", 1 if repeats is None else repeats), ("time-budget", budget_s), ("jobs", args.jobs), ("threads", args.threads), ("samples", samples),
                     ("stall-timeout", args.stall_timeout)):
         if v < 1:
@@ -145,6 +163,9 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, name) not in (None, False):
             print(f"compare: --{name} needs --scene-file", file=sys.stderr)
             return 2
+    if args.engine == "eevee" and args.instructions:
+        print("compare: --instructions counts Cycles' renders; not with --engine eevee", file=sys.stderr)
+        return 2
     res = res or ((128, 96) if q else (320, 240))
     budget = args.budget if args.budget is not None else 0.5 / 255
     user = None
@@ -162,7 +183,9 @@ def run(args: argparse.Namespace) -> int:
                          exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
                          threads=args.threads, strict=args.strict,
                          resolution=res, samples=samples, budget=budget, quick=q,
-                         stall_timeout=args.stall_timeout, instructions=args.instructions)
+                         stall_timeout=args.stall_timeout, instructions=args.instructions,
+                         engine=args.engine, maps=args.maps, only=args.variants, truth_samples=truth,
+                         timed_phase=not args.no_timing)
     except (OSError, ValueError, RuntimeError) as e:
         print(f"compare: {e}", file=sys.stderr)
         return 2
@@ -171,14 +194,16 @@ def run(args: argparse.Namespace) -> int:
 def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents, repeats: int | None,
             time_budget_s: float, jobs: int, threads: int, strict: bool = False,
             resolution, samples: int, budget: float, quick: bool, stall_timeout: float = STALL_TIMEOUT_S,
-            instructions: bool = False) -> dict:
+            instructions: bool = False, engine: str = "cycles", maps: str = "packed", only=None,
+            truth_samples: int = 0, timed_phase: bool = True) -> dict:
     from concurrent.futures import ThreadPoolExecutor
     from ..harness import scenes, timing
     from ..reports import compare_report
 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    variants = plan(methods, sines)
+    filters = engine == "eevee" or maps == "file"  # the renderer filters the maps
+    variants = plan(methods, sines, filtered=filters, only=only)
     specs = [scenes.SCENES[n] for n in scene_names] + ([scenes.get("user", user_map)] if user_map else [])
     exps = {s.name: list(exponents) if exponents else list(s.exponents[:1] if quick else s.exponents) for s in specs}
     map_size = 128 if quick else None
@@ -192,10 +217,11 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
                     "out": str(renders / spec.name), "work": str(tmp / spec.name), "resolution": list(resolution),
                     "samples": samples, "threads": thr, "repeats": repeats, "map_size": map_size,
                     "time_budget_s": time_budget_s / max(1, len(specs)),
-                    "result": str(tmp / f"{spec.name}_{mode}.json"), "user_map": user_map}
+                    "result": str(tmp / f"{spec.name}_{mode}.json"), "user_map": user_map,
+                    "engine": engine, "maps": maps, "truth_samples": truth_samples if mode == "quality" else 0}
         for s in specs:
             (renders / s.name).mkdir(exist_ok=True)
-        n_quality = sum(len(exps[s.name]) * len(variants) for s in specs)
+        n_quality = sum(len(exps[s.name]) * (len(variants) + (2 if truth_samples else 0)) for s in specs)
         pg = Progress(n_quality, "quality renders")
         with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
             quality = dict(zip([s.name for s in specs],
@@ -205,8 +231,8 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
         load_before = quiet_sample()
         n_sweeps = len(specs) * (2 * len(variants) - 1) * (repeats or timing.MIN_PAIRS)
         pg = Progress(n_sweeps, "timed", "sweeps", budget_s=time_budget_s)
-        timed = {}
-        for s in specs:  # one at a time, raced on the errors just measured
+        timed = {s.name: {} for s in specs}
+        for s in specs if timed_phase else ():  # one at a time, raced on the errors just measured
             t = dict(task(s, "timing", threads), errors=race_errors(s, exps[s.name], variants, quality[s.name]))
             timed[s.name] = run_worker(t, pg, stall_timeout=stall_timeout)
         pg.close()
@@ -220,7 +246,9 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
                                             "quick": quick, "methods": list(methods), "sines": list(sines),
                                             "budget": budget, "statistic": timing.STATISTIC,
                                             "order": timing.ORDER,
-                                            "shading_system": "OSL", "device": "CPU"})
+                                            "shading_system": "OSL" if engine == "cycles" else "nodes (EEVEE)",
+                                            "engine": engine, "maps": maps, "filters": filters,
+                                            "truth_samples": truth_samples, "timed": timed_phase, "device": "CPU"})
     report["durations"] = {"quality_s": round(t1 - t0, 1), "timing_s": round(t_timed - t1, 1),
                            **({"instructions_s": round(t2 - t_timed, 1)} if instructions else {}),
                            "report_s": round(time.perf_counter() - t2, 1), "total_s": round(time.perf_counter() - t0, 1)}

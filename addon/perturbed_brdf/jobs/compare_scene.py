@@ -66,7 +66,9 @@ def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution
         return _refuse(f"{src}: not found")
     for name, given in (("scene", args.scenes != list(scenes.SCENES)), ("height", args.height),
                         ("normal", args.normal), ("instructions", args.instructions),
-                        ("exponents", args.exponents)):
+                        ("exponents", args.exponents), ("engine", getattr(args, "engine", "cycles") != "cycles"),
+                        ("maps", getattr(args, "maps", "packed") != "packed"), ("variants", getattr(args, "variants", None)),
+                        ("truth-samples", getattr(args, "truth_samples", None) is not None)):
         if given:
             why = " (each material's roughness gives its exponent)" if name == "exponents" else ""
             return _refuse(f"--{name} does not apply with --scene-file{why}")

@@ -52,11 +52,14 @@ def _count(task: dict) -> int:
 
 
 def _builtin(task: dict) -> dict:
-    """A built-in scene built, one material per variant: the stage the loops render."""
+    """A built-in scene built, one material per variant: the stage the loops render. In the
+    quality mode with ``truth_samples`` also the truth's material per exponent."""
     from ..harness import scene_build as sb, scenes
     spec = scenes.get(task["scene"], task.get("user_map"))
+    engine = task.get("engine", "cycles")
+    backend = "nodes" if engine == "eevee" else "osl"  # the auto backend's choice for the engine
     h = sb.build(spec, Path(task["work"]), resolution=tuple(task["resolution"]), samples=task["samples"],
-                 threads=task["threads"], map_size=task.get("map_size"))
+                 threads=task["threads"], map_size=task.get("map_size"), pack=task.get("maps", "packed") == "packed")
     by_name = {v["name"]: v for v in task["variants"]}
     timed = task["mode"] == "timing"
     uses, results = {}, {}
@@ -66,12 +69,21 @@ def _builtin(task: dict) -> dict:
             if v["method"] == "native":
                 mat, native = sb.add_native(h, key, e), True
             else:
-                mat, native = sb.add_variant(h, key, v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout")), False
-            uses[key] = (lambda m=mat, n=native: sb.use(h, m, n))
+                mat, native = sb.add_variant(h, key, v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout"),
+                                             backend=backend, filtered=v.get("filtered", "none")), False
+            uses[key] = (lambda m=mat, n=native: sb.use(h, m, n, engine))
             results[key] = {"status": "ok"}
         except Exception as ex:  # noqa: BLE001 - one variant's failure is a result, not the end
             results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
-    return {"scene": h["scene"], "uses": uses, "results": results, "record": {}}
+    truths = {}
+    if not timed:  # how far the camera minifies the map: what the auto choice reads
+        from ..blender import filtering
+        results["_footprint"] = filtering.texels_per_pixel(h["object"], h["scene"], h["maps"]["cos_sin_tilt"])
+    if not timed and task.get("truth_samples"):
+        for e in task["exponents"]:
+            mat = sb.add_truth(h, e)
+            truths[f"{e:g}"] = (lambda paths, m=mat: sb.render_truth(h, m, paths, task["truth_samples"]))
+    return {"scene": h["scene"], "uses": uses, "results": results, "record": {}, "truths": truths}
 
 
 def prepared(task: dict) -> dict:
@@ -120,10 +132,16 @@ def _scene_file(task: dict) -> dict:
     return {"scene": scene, "uses": uses, "results": results, "record": record}
 
 
+#: The truth's seeds: two renders whose agreement is its own noise (``reports.truth``).
+TRUTH_SEEDS = (1, 2)
+
+
 def _quality(stage: dict, task: dict, stems: dict) -> None:
     import bpy
     out, results, scene = Path(task["out"]), stage["results"], stage["scene"]
     keys = list(stage["uses"])
+    truths = stage.get("truths", {})
+    total = len(keys) + len(TRUTH_SEEDS) * len(truths)
     for done, key in enumerate(keys, 1):
         try:
             stage["uses"][key]()
@@ -134,7 +152,19 @@ def _quality(stage: dict, task: dict, stems: dict) -> None:
         except Exception as ex:  # noqa: BLE001
             results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}",
                             "trace": traceback.format_exc(limit=3)}
-        print(f"PROGRESS {done} {len(keys)}", flush=True)
+        print(f"PROGRESS {done} {total}", flush=True)
+    done = len(keys)
+    for e, render in truths.items():
+        paths = [out / f"{e}__truth_seed{s}.exr" for s in TRUTH_SEEDS]
+        try:
+            render(paths)
+            results.setdefault("_truth", {})[e] = {"paths": [str(x) for x in paths], "seeds": list(TRUTH_SEEDS),
+                                                   "samples": task["truth_samples"], "engine": "cycles",
+                                                   "shading": "OSL, classic, packed normal map (no mip-maps)"}
+        except Exception as ex:  # noqa: BLE001 - the rows stand without their truth
+            results.setdefault("_truth", {})[e] = {"error": f"{type(ex).__name__}: {ex}"}
+        done += len(TRUTH_SEEDS)
+        print(f"PROGRESS {done} {total}", flush=True)
 
 
 def _timing(stage: dict, task: dict) -> None:
@@ -158,6 +188,8 @@ def _timing(stage: dict, task: dict) -> None:
         nonlocal done
         done += 1
         print(f"PROGRESS {done} {total}", flush=True)
+    if task.get("engine") == "eevee":
+        _first_frames(stage, keys)
     errs = task.get("errors")
     errors = timing.Errors({q: e for q, e in errs["error"].items()},
                            {q: set(v) for q, v in errs["identical"].items()}) if errs else None
@@ -169,6 +201,22 @@ def _timing(stage: dict, task: dict) -> None:
         if results[key]["status"] == "ok":
             results[key]["measurements"] = [m.to_json() for m in ms[key]]
     results["_timing"] = dict(info, exponent=task["exponents"][0])
+
+
+def _first_frames(stage: dict, keys) -> None:
+    """EEVEE compiles a material's shaders on its first frame: each variant's first two frames
+    at the scene's samples, timed apart (``frames_s``), before the protocol's sweeps, which
+    time later frames only."""
+    import bpy
+    from ..harness import timing
+    for key in keys:
+        stage["uses"][key]()
+        times = []
+        for _ in range(2):
+            w0, _c = timing.clocks()
+            bpy.ops.render.render()
+            times.append(round(timing.clocks()[0] - w0, 4))
+        stage["results"][key]["frames_s"] = times
 
 
 def _tune(task: dict) -> dict:

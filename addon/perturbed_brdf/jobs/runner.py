@@ -21,8 +21,39 @@ QUICK_SINES = ("exact", "cubic")  # the exact root and the paper's headline: und
 DEFAULT_SINES = ("exact", "cubic", "heron2")
 
 
-def plan(methods, sines) -> list[dict]:
-    """The variants of every scene and exponent, reference first."""
+#: The variants that know the map was filtered (``brdf.FILTERED``), compared where the renderer
+#: filters the maps (EEVEE, OSL's file textures): exact renormalized on the map auto serves
+#: (cos_sin_tilt) and on cos_dxdy (whose filtered offset is the filtered normal), Toksvig's
+#: exponent for exact and for classic.
+FILTERED_VARIANTS = (
+    {"name": "exact/map renormalize", "method": "exact", "sine_g": "exact", "sine_dg": "map",
+     "filtered": "renormalize"},
+    {"name": "exact/map cos_dxdy renormalize", "method": "exact", "sine_g": "exact", "sine_dg": "map",
+     "layout": "cos_dxdy", "filtered": "renormalize"},
+    {"name": "exact/map cos_dxdy toksvig", "method": "exact", "sine_g": "exact", "sine_dg": "map",
+     "layout": "cos_dxdy", "filtered": "toksvig"},
+    {"name": "classic toksvig", "method": "classic", "sine_g": "exact", "sine_dg": "exact", "filtered": "toksvig"},
+)
+
+
+def plan(methods, sines, filtered: bool = False, only=None) -> list[dict]:
+    """The variants of every scene and exponent, reference first; ``filtered``: also the
+    variants that know the map was filtered; ``only``: keep these names (and the reference
+    and native), ``ValueError`` naming the choices for an unknown one."""
+    out = _plan(methods, sines)
+    out += [dict(v, role="variant") for v in FILTERED_VARIANTS
+            if filtered and (v["method"] == "classic" or v["method"] in methods)]
+    if only:
+        names = [v["name"] for v in out]
+        unknown = [n for n in only if n not in names]
+        if unknown:
+            raise ValueError(f"unknown variant {unknown[0]!r}; with these options choose from: "
+                             + ", ".join(names[2:]))
+        out = [v for v in out if v["role"] != "variant" or v["name"] in only]
+    return out
+
+
+def _plan(methods, sines) -> list[dict]:
     out = [{"name": "classic", "method": "classic", "sine_g": "exact", "sine_dg": "exact", "role": "reference"},
            {"name": "native", "method": "native", "sine_g": "", "sine_dg": "", "role": "context"}]
     for m in methods:

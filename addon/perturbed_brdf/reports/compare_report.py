@@ -16,6 +16,7 @@ from ..core import choice, imageio
 from ..harness import metrics, timing
 from ..harness.scenes import Variant
 from ..core.io_atomic import atomic_save_figure, atomic_write_text
+from . import truth
 from .machine import load_sentence, machine as _machine
 
 AMPLIFY = 10.0  # difference heat maps show |variant - reference| x this, in display units
@@ -122,6 +123,8 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
                        "role": v["role"], "status": r.get("status"), "error": r.get("error"),
                        "times_s": [round(m.value("end_to_end", "wall"), 4) for m in mm],
                        "measurements": [m.to_json() for m in mm], "timed_at_exponent": e0}
+                if tt.get("frames_s"):  # EEVEE: the first frame compiles the shaders
+                    row["frames_s"] = tt["frames_s"]
                 if r.get("path"):  # the linear EXR every metric is computed from, relative to the report
                     row["render"] = Path(os.path.relpath(r["path"], out)).as_posix()
                 if tt.get("status") == "error" and row["status"] == "ok":
@@ -141,6 +144,7 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
                     row["instructions_error"] = ic["error"]
                 return row, r.get("path")
             rows = [rec(v, k) for v, k in zip(variants, keys)]
+            truth_info = _truth(q.get("_truth", {}).get(f"{e:g}"), rows, img_dir, f"{spec.name}_n{e:g}", out)
             ref_row, ref_path = rows[0]
             ref = imageio.read_image(ref_path)[0][..., :3] if ref_row["status"] == "ok" and ref_path else None
             stem = f"{spec.name}_n{e:g}"
@@ -164,16 +168,19 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
             for r, f in zip(cand, front):
                 r["pareto"] = bool(f)
             picks = {}
-            for m in sorted({r["method"] for r, _ in rows if r["role"] == "variant"}) if auto else ():
+            view = q.get("_footprint", {})
+            for m in sorted({r["method"] for r, _ in rows if r["role"] == "variant"} - {"classic"}) if auto else ():
                 # exact is rendered both ways; auto serves it the map that stores sin dg
                 layout = choice.STORED_SIN_LAYOUT if m == "exact" else choice.LAYOUT_FOR.get(m)
                 try:
                     g, dg, _ = choice.choose_sines(m, layout, e, budget)
+                    f, _ = choice.choose_filtered(m, filters=bool(settings.get("filters")),
+                                                  max_texels_per_pixel=view.get("max_texels_per_pixel"))
                 except choice.ChoiceError:  # not a method the add-on builds (a failed variant)
                     continue
                 name = f"{m}/{dg if m == 'exact' else g}"
                 if m == "exact" and dg == choice.MAP:
-                    name = "exact/map"
+                    name = "exact/map" + ("" if f == "none" else f" {f}")
                 picks[m] = name
             for r, _ in rows:
                 r["auto"] = r["name"] in picks.values()
@@ -182,7 +189,8 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
             # variants as cheap as the cheapest within their intervals: not counted as slower
             tied = [r["name"] for r in identical if r is not cheapest and not timing.faster(
                 cheapest["timing"][f"per_sample_{clock}"], r["timing"][f"per_sample_{clock}"])] if cheapest else []
-            ex_out.append({"exponent": e, "label": f"n = {e:g}", "reference": ref_row,
+            ex_out.append({"exponent": e, "label": f"n = {e:g}", "reference": ref_row, "truth": truth_info,
+                           "footprint": view or None,
                            "variants": [r for r, _ in rows[1:]],
                            "auto": picks, "cheapest_identical": cheapest["name"] if cheapest else None,
                            "cheapest_identical_tied": tied,
@@ -201,6 +209,25 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
                         "share_8bit_differs": "share of pixels whose 8-bit display value differs",
                         "heat_map_amplification": AMPLIFY, "budget": settings.get("budget")},
             }
+
+
+def _truth(entry: dict | None, rows, img_dir: Path, stem: str, out: Path) -> dict | None:
+    """Every row's error against the truth (``row["vs_truth"]``) and the truth's record: its
+    samples, seeds, noise and whether it meets ``truth.CRITERION``; None without a truth."""
+    if not entry:
+        return None
+    if "error" in entry:
+        return {"error": entry["error"]}
+    img, noise, seed_psnr = truth.load(entry)
+    _png(img_dir / f"{stem}_truth.png", metrics.to_display(img))
+    for row, path in rows:
+        if row["status"] == "ok" and path:
+            row["vs_truth"] = truth.against(img, imageio.read_image(path)[0][..., :3])
+    info = truth.assess(noise, [r.get("vs_truth", {}).get("rmse") for r, _ in rows])
+    info.update(samples=entry["samples"], seeds=entry["seeds"], engine=entry["engine"], shading=entry["shading"],
+                seed_psnr_db=seed_psnr, image=f"images/{stem}_truth.png",
+                renders=[Path(os.path.relpath(p, out)).as_posix() for p in entry["paths"]])
+    return info
 
 
 def _label(x: dict) -> str:
@@ -240,6 +267,8 @@ def timing_lines(r: dict) -> list[str]:
     t = r.get("timing", {})
     if not t:
         return []
+    if r.get("settings", {}).get("timed") is False:
+        return ["Not timed (--no-timing): the time columns are empty."]
     per = t.get("per_scene", {})
     left = {s: info.get("undecided", []) for s, info in per.items()}
     pairs = ", ".join(f"{s}: {min(info.get('pairs', {0: 0}).values(), default=0)} to "
@@ -288,15 +317,26 @@ def headline(report: dict) -> str:
     return "\n".join(lines)
 
 
+def engine_line(st: dict) -> str:
+    """What rendered the rows: the engine, the backend and how the maps were read."""
+    if st.get("engine") == "eevee":
+        return ("EEVEE, node materials (the auto backend's choice there), shadows and ray tracing off, packed maps "
+                "mip-mapped by EEVEE; software GL (llvmpipe) on this machine: its frame times are a CPU's, not a GPU's")
+    maps = (", file maps (OpenImageIO's texture system mip-maps them by ray differentials)"
+            if st.get("maps") == "file" else ", packed maps (read texel by texel, no mip-maps)")
+    return f"Cycles OSL (CPU){maps}"
+
+
 def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str:
     """The Markdown report; ``intro`` lines after the load line, ``sections`` at the end."""
     st = r["settings"]
     lines = ["# Speed against error: angle-perturbed BRDF vs classic normal mapping", "",
              load_line(r), "", *intro,
              f"{r['machine']['cpu']}, {st['threads']} threads for timed renders; {st['resolution'][0]}x{st['resolution'][1]} px, "
-             f"{st['samples']} spp, Cycles OSL (CPU); bracketed pairs. "
+             f"{st['samples']} spp, {engine_line(st)}; bracketed pairs. "
              f"Durations: {r.get('durations', {})}.", "", *timing_lines(r), "",
-             "Errors against the classic normal-mapping render (same lamp, camera and samples): RMSE, PSNR (peak 1) "
+             f"Errors against the classic normal-mapping render {'in EEVEE ' if st.get('engine') == 'eevee' else ''}"
+             "(same lamp, camera and samples): RMSE, PSNR (peak 1) "
              "and max abs on linear RGB; mean FLIP and the share of pixels whose 8-bit value differs on the "
              "display image. `native` is Blender's Principled BSDF + Normal Map node with the real lamp "
              "(context only: a different BRDF).", "", "## Headline", "", headline(r), ""]
@@ -308,6 +348,7 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
                   f"{ic['samples'][1]} samples; the count in brackets). {ic['note']}", ""]
     for s in r["scenes"]:
         for x in s["exponents"]:
+            frames = any(v.get("frames_s") for v in [x["reference"], *x["variants"]])
             lines += [f"## {s['title']} — {_label(x)}", "",
                       f"Reference time {_fmt(x['reference'].get('median_s'), '.3f')} s. "
                       + ("Auto picks: " + ", ".join(f"{m} → `{n}` ({'on' if x['auto_on_front'].get(m) else 'off'} "
@@ -316,11 +357,15 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
                       + (f"`{x['cheapest_identical']}`" if x["cheapest_identical"] else "**none of the angle methods**")
                       + (f" (as cheap within the intervals: {', '.join(x['cheapest_identical_tied'])})"
                          if x.get("cheapest_identical_tied") else "") + ".",
+                      *truth_lines(x),
                       "", "| variant | status | time / classic (per sample) | end to end | "
                       + ("instructions / classic | " if counted else "")
-                      + "RMSE | PSNR dB | max abs | mean FLIP | 8-bit differ | front | auto |",
-                      "|---|---|---|---|" + ("---|" if counted else "") + "---|---|---|---|---|---|---|"]
-            for v in x["variants"]:
+                      + "RMSE | PSNR dB | max abs | mean FLIP | 8-bit differ | "
+                      + ("RMSE vs truth | PSNR vs truth | " if x.get("truth") else "")
+                      + ("first / next frame s | " if frames else "") + "front | auto |",
+                      "|---|---|---|---|" + ("---|" if counted else "") + "---|---|---|---|---|"
+                      + ("---|---|" if x.get("truth") else "") + ("---|" if frames else "") + "---|---|"]
+            for v in [x["reference"]] * bool(x.get("truth")) + x["variants"]:
                 ic = ""
                 if counted:
                     ic = (f"{_fmt(v.get('instructions_ratio'), '.4f')} ({v['instructions_per_sample']:.0f}) | "
@@ -328,48 +373,79 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
                 lines.append(f"| {v['name']} | {v['status']} | {ratio_cell(v)} | {ratio_cell(v, 'end_to_end')} | {ic}{_fmt(v.get('rmse'))} | "
                              f"{_fmt(v.get('psnr_db'), '.1f')} | {_fmt(v.get('max_abs'))} | {_fmt(v.get('flip_mean'))} | "
                              f"{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'} | "
-                             f"{'yes' if v.get('pareto') else ''} | {'yes' if v.get('auto') else ''} |")
+                             + (f"{_fmt(v.get('vs_truth', {}).get('rmse'))} | "
+                                f"{_fmt(v.get('vs_truth', {}).get('psnr_db'), '.1f')} | " if x.get("truth") else "")
+                             + (f"{' / '.join(f'{t:.2f}' for t in v.get('frames_s') or ()) or '—'} | " if frames else "")
+                             + f"{'yes' if v.get('pareto') else ''} | {'yes' if v.get('auto') else ''} |")
             lines.append("")
     return "\n".join([*lines, *sections])
+
+
+def truth_lines(x: dict) -> list[str]:
+    """What a block says of its truth: how it was rendered and whether it meets the criterion."""
+    t = x.get("truth")
+    if not t:
+        return []
+    if "error" in t:
+        return ["", f"The truth could not be rendered: {t['error']}."]
+    if t["margin"] is None:
+        return ["", f"Truth: {t['samples']} samples; no row rendered to compare with it."]
+    verdict = ("meets" if t["converged"] else "**does not meet**")
+    return ["", f"Truth: {t['shading']}, Cycles, {t['samples']} samples, seeds {', '.join(map(str, t['seeds']))}; "
+                f"the two seeds agree to {t['seed_psnr_db']:.1f} dB, its noise RMSE {t['noise_rmse']:.3g} is "
+                f"1/{t['margin']:.3g} of the smallest row's RMSE against it ({t['smallest_row_rmse']:.3g}): it "
+                f"{verdict} the criterion ({t['criterion']}). The first row is the reference itself against "
+                "the truth."]
 
 
 def plot(r: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    exps = sorted({x["exponent"] for s in r["scenes"] for x in s["exponents"]})
-    fig, axes = plt.subplots(1, max(1, len(exps)), figsize=(5.2 * max(1, len(exps)), 4.2), squeeze=False)
+    exps = sorted({x["exponent"] for s in r["scenes"] for x in s["exponents"]}, key=lambda e: (e is None, e))
+    # the second row: the same rows' RMSE against the truth, where there is one
+    kinds = [("RMSE against classic normal mapping (linear)", lambda v: v.get(ERROR_KEY))]
+    if any(x.get("truth") for s in r["scenes"] for x in s["exponents"]):
+        kinds.append(("RMSE against the truth (linear)", lambda v: v.get("vs_truth", {}).get("rmse")))
+    fig, axes = plt.subplots(len(kinds), max(1, len(exps)), figsize=(5.2 * max(1, len(exps)), 4.2 * len(kinds)),
+                             squeeze=False)
     cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]  # any number of scenes
     colors = {s["name"]: cycle[i % len(cycle)] for i, s in enumerate(r["scenes"])}
-    for ax, e in zip(axes[0], exps):
-        for s in r["scenes"]:
-            for x in s["exponents"]:
-                if x["exponent"] != e:
-                    continue
-                pts = [v for v in x["variants"] if v.get("ratio_to_reference") and v.get(ERROR_KEY) is not None
-                       and v["role"] == "variant"]
-                if not pts:
-                    continue
-                xs = [max(v[ERROR_KEY], 1e-7) for v in pts]
-                ys = [v["ratio_to_reference"] for v in pts]
-                lo = [y - (v.get("ratio_interval") or [y, y])[0] for y, v in zip(ys, pts)]
-                hi = [(v.get("ratio_interval") or [y, y])[1] - y for y, v in zip(ys, pts)]
-                ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", ms=3.5, color=colors[s["name"]], alpha=0.7,
-                            elinewidth=0.8, capsize=1.5, label=s["name"])
-                front = sorted([(max(v[ERROR_KEY], 1e-7), v["ratio_to_reference"]) for v in pts if v.get("pareto")])
-                if front:
-                    ax.plot(*zip(*front), "-o", color=colors[s["name"]], ms=5, mfc="none")
-        ax.axhline(1.0, color="grey", lw=0.8, ls="--")
-        ax.set_xscale("log")
-        ax.set_xlabel("RMSE against classic normal mapping (linear)")
-        ax.set_ylabel("per-sample time / classic (95 % interval)")
-        label = next(_label(x) for s in r["scenes"] for x in s["exponents"] if x["exponent"] == e)
-        ax.set_title(f"{label}\n(line and open circles: Pareto front)", fontsize=10)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
+    for (xlabel, err), row_axes in zip(kinds, axes):
+        for ax, e in zip(row_axes, exps):
+            _plot_block(ax, r, e, err, colors, xlabel)
     fig.tight_layout()
     atomic_save_figure(fig, path)
     plt.close(fig)
+
+
+def _plot_block(ax, r: dict, e, err, colors: dict, xlabel: str) -> None:
+    """One panel: every scene's variants at exponent ``e``, time against ``err(row)``."""
+    for s in r["scenes"]:
+        for x in s["exponents"]:
+            if x["exponent"] != e:
+                continue
+            pts = [v for v in x["variants"] if v.get("ratio_to_reference") and err(v) is not None
+                   and v["role"] == "variant"]
+            if not pts:
+                continue
+            xs = [max(err(v), 1e-7) for v in pts]
+            ys = [v["ratio_to_reference"] for v in pts]
+            lo = [y - (v.get("ratio_interval") or [y, y])[0] for y, v in zip(ys, pts)]
+            hi = [(v.get("ratio_interval") or [y, y])[1] - y for y, v in zip(ys, pts)]
+            ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", ms=3.5, color=colors[s["name"]], alpha=0.7,
+                        elinewidth=0.8, capsize=1.5, label=s["name"])
+            front = sorted([(max(err(v), 1e-7), v["ratio_to_reference"]) for v in pts if v.get("pareto")])
+            if front:
+                ax.plot(*zip(*front), "-o", color=colors[s["name"]], ms=5, mfc="none")
+    ax.axhline(1.0, color="grey", lw=0.8, ls="--")
+    ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("per-sample time / classic (95 % interval)")
+    label = next(_label(x) for s in r["scenes"] for x in s["exponents"] if x["exponent"] == e)
+    ax.set_title(f"{label}\n(line and open circles: Pareto front against classic)", fontsize=10)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
 
 
 def to_html(r: dict, intro: str = "", sections: str = "") -> str:
@@ -398,8 +474,13 @@ def to_html(r: dict, intro: str = "", sections: str = "") -> str:
                                                         for m, n in sorted(x["auto"].items())) + ". "
                                   if x["auto"] else "") + "Cheapest 8-bit-identical: " + (f"<code>{e(cheap)}</code>" if cheap else
                                                            "<b>none of the angle methods</b>") + ".</p>")
+            parts += [f"<p class='truth'>{e(line.replace('**', ''))}</p>" for line in truth_lines(x) if line]
             show = [v for v in x["variants"] if v.get("image") and (v.get("pareto") or v.get("auto") or v["name"] in ("native",))]
             parts.append("<div class='grid'>")
+            t = x.get("truth") or {}
+            if t.get("image"):
+                parts.append(f"<div><img src='{e(t['image'])}' alt='truth'><div class='cap'>truth ({t['samples']} "
+                             f"samples, Cycles)</div></div><div></div><div></div>")
             for v in show:
                 ref = x["reference"].get("image", "")
                 parts.append(f"<div><img src='{e(ref)}' alt='reference'><div class='cap'>classic (reference)</div></div>"
@@ -408,12 +489,14 @@ def to_html(r: dict, intro: str = "", sections: str = "") -> str:
                              f"<div><img src='{e(v.get('diff_image', ''))}' alt='difference'><div class='cap'>difference ×{AMPLIFY:g}</div></div>")
             parts.append("</div><details><summary>all variants</summary><table><tr><th>variant</th><th>status</th>"
                          "<th>time/classic</th><th>RMSE</th><th>PSNR</th><th>max abs</th><th>FLIP</th><th>8-bit differ</th>"
-                         "<th>front</th><th>auto</th></tr>")
-            for v in x["variants"]:
+                         + ("<th>RMSE vs truth</th><th>PSNR vs truth</th>" if t else "") + "<th>front</th><th>auto</th></tr>")
+            for v in [x["reference"]] * bool(t) + x["variants"]:
+                vt = v.get("vs_truth", {})
                 parts.append(f"<tr><td>{e(v['name'])}</td><td>{e(str(v['status']))}</td><td>{e(ratio_cell(v))}</td>"
                              f"<td>{_fmt(v.get('rmse'))}</td><td>{_fmt(v.get('psnr_db'), '.1f')}</td><td>{_fmt(v.get('max_abs'))}</td>"
                              f"<td>{_fmt(v.get('flip_mean'))}</td><td>{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'}</td>"
-                             f"<td>{'yes' if v.get('pareto') else ''}</td><td>{'yes' if v.get('auto') else ''}</td></tr>")
+                             + (f"<td>{_fmt(vt.get('rmse'))}</td><td>{_fmt(vt.get('psnr_db'), '.1f')}</td>" if t else "")
+                             + f"<td>{'yes' if v.get('pareto') else ''}</td><td>{'yes' if v.get('auto') else ''}</td></tr>")
             parts.append("</table></details>")
     parts.append(sections)
     parts.append("<script>document.addEventListener('DOMContentLoaded',function(){var im=document.images,ok=0,n=im.length,"

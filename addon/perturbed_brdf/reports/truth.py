@@ -1,0 +1,48 @@
+"""The ground truth of a comparison and the criterion it is trusted by.
+
+The truth is classic normal mapping in Cycles on the packed normal map, which Cycles reads
+texel by texel (bilinear, no mip-maps), at many samples per pixel: the pixel filter's jittered
+samples integrate the shading over each pixel's footprint (the same 1.5-px Blackman-Harris
+footprint EEVEE's film filter has). It is rendered with two seeds; their mean is the truth,
+and half the RMSE between them is the RMSE of its own noise (each seed's noise is sigma, the
+mean's sigma / sqrt 2, their difference's sigma sqrt 2).
+
+**Criterion**: the truth's noise is at most ``1 / TRUTH_MARGIN`` of every row's RMSE against it,
+so that noise adds at most ``sqrt(1 + 1/MARGIN^2) - 1`` (0.5 % at 10) to any row's error.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..core import imageio
+from ..harness import metrics
+
+#: The truth's samples per pixel by default: this many times the rows'. A row's own noise is
+#: then sqrt(64) * sqrt(2) = 11.3 times the truth's, above the margin even for classic itself.
+TRUTH_FACTOR = 64
+TRUTH_MARGIN = 10.0
+CRITERION = (f"the truth's noise (half the RMSE between its two seeds) is at most 1/{TRUTH_MARGIN:g} of every "
+             f"row's RMSE against it, so it adds at most {100 * (np.sqrt(1 + TRUTH_MARGIN ** -2) - 1):.1f} % "
+             "to any row's error")
+
+
+def load(entry: dict) -> tuple[np.ndarray, float, float]:
+    """(the truth image, its noise RMSE, the PSNR between the two seeds) from a worker's entry."""
+    a, b = (imageio.read_image(p)[0][..., :3].astype(np.float64) for p in entry["paths"][:2])
+    return (a + b) / 2, metrics.rmse(a, b) / 2, metrics.psnr(a, b)
+
+
+def against(truth: np.ndarray, img: np.ndarray) -> dict:
+    """A row's error against the truth (linear RGB, PSNR peak 1, like every PSNR here)."""
+    return {"rmse": metrics.rmse(truth, img), "psnr_db": metrics.psnr(truth, img),
+            "max_abs": metrics.max_abs(truth, img), "share_8bit_differs": metrics.share_8bit_differs(truth, img)}
+
+
+def assess(noise_rmse: float, row_rmses) -> dict:
+    """Whether the truth meets ``CRITERION`` against these rows' RMSEs."""
+    rows = [r for r in row_rmses if r is not None]
+    smallest = min(rows) if rows else None
+    margin = (smallest / noise_rmse if noise_rmse > 0 else float("inf")) if smallest is not None else None
+    return {"noise_rmse": noise_rmse, "smallest_row_rmse": smallest, "margin": margin,
+            "required_margin": TRUTH_MARGIN, "converged": margin is not None and margin >= TRUTH_MARGIN,
+            "criterion": CRITERION}
