@@ -272,3 +272,21 @@ def test_a_truth_with_too_few_samples_fails_its_criterion(tmp_path):
     assert x["truth"]["samples"] == 4 and not x["truth"]["converged"] and x["truth"]["margin"] < 3
     assert "**does not meet** the criterion" in (tmp_path / "report.md").read_text()
     assert all("ratio_to_reference" not in v for v in x["variants"])  # --no-timing: no times
+
+
+def test_file_maps_are_mip_mapped_by_osl_and_renormalizing_restores_classic(tmp_path):
+    """--maps file: OSL reads the maps through OpenImageIO's texture system, which mip-maps
+    them; exact on cos_dxdy renormalized is then classic on the same filtered normal map."""
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--out", str(tmp_path), "--quick",
+                        "--maps", "file", "--scene", "disk", "--methods", "exact", "--sines", "exact", "--variants",
+                        "exact/map cos_dxdy", "exact/map cos_dxdy renormalize", "--no-timing"],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
+    r = json.loads((tmp_path / "results.json").read_text())
+    assert r["settings"]["maps"] == "file" and r["settings"]["filters"]
+    x = r["scenes"][0]["exponents"][0]
+    by = {v["name"]: v for v in x["variants"]}
+    assert by["exact/map cos_dxdy renormalize"]["psnr_db"] > 90
+    assert by["exact/map cos_dxdy"]["psnr_db"] < by["exact/map cos_dxdy renormalize"]["psnr_db"] - 30
+    assert x["auto"]["exact"] == "exact/map renormalize" and x["footprint"]["max_texels_per_pixel"] > 1.5
+    assert "file maps (OpenImageIO's texture system mip-maps them" in (tmp_path / "report.md").read_text()

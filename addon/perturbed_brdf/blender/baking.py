@@ -169,6 +169,9 @@ def load_map(path: str | os.PathLike, pack: bool, layout: str | None = None) -> 
         img.reload()
     img.colorspace_settings.name = "Non-Color"
     img.alpha_mode = "CHANNEL_PACKED"
+    # a float map is data: the GPU (EEVEE) would otherwise hold it in half floats, whose 2^-11
+    # steps shift a unit normal's length by up to 1e-3, and cos^n of it by n times that
+    img.use_half_precision = False
     if layout:
         img["perturbed_brdf_layout"] = layout
     if pack:

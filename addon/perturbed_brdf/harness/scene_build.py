@@ -192,10 +192,6 @@ def use(h: dict, mat: bpy.types.Material, native: bool = False, engine: str = "c
     set_engine(scene, engine, scene.cycles.samples)
 
 
-#: The engines ``compare`` renders its rows in.
-ENGINES = ("cycles", "eevee")
-
-
 def set_engine(scene, engine: str, samples: int) -> None:
     """Render with ``engine`` at ``samples`` per pixel (Cycles keeps its samples in
     ``scene.cycles``; EEVEE in ``runtime.eevee_render``'s settings)."""

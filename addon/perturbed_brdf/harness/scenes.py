@@ -39,6 +39,10 @@ def tiles(n: int, count: int = 4) -> np.ndarray:
     return np.clip(edge / 0.08, 0, 1).astype(np.float32)
 
 
+#: The engines ``compare`` renders its rows in (``scene_build.set_engine``).
+ENGINES = ("cycles", "eevee")
+
+
 @dataclass(frozen=True)
 class Lamp:
     kind: str  # "SUN" or "POINT"

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..harness.tune import DEFAULT_BUDGET_DB as TUNE_BUDGET_DB
 from . import compare_scene
-from ..harness.scene_build import ENGINES
+from ..harness.scenes import ENGINES
 from ..reports.truth import TRUTH_FACTOR
 from .runner import (DEFAULT_METHODS, DEFAULT_SINES, QUICK_SINES, QUICK_TIME_BUDGET_S, STALL_TIMEOUT_S,  # noqa: F401
                      TIME_BUDGET_S, WORKER, Progress, finish, plan, quiet_sample, race_errors, run_worker)
@@ -88,6 +88,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="only these variants (with classic and native), e.g. 'exact/map cos_dxdy renormalize'")
     p.add_argument("--truth-samples", type=int, default=None, metavar="S",
                    help=f"samples of the truth render (default {TRUTH_FACTOR} x --samples; 0: no truth)")
+    p.add_argument("--filtered", action="store_true",
+                   help="also the variants that know the map was filtered (default: only where the maps are: "
+                        "--engine eevee or --maps file); Cycles' bilinear reads shorten normals between texels too")
     p.add_argument("--no-timing", action="store_true",
                    help="errors only: skip the timed phase (the report has no time columns)")
     p.add_argument("--quick", action="store_true", help="small and fast (what the tests run)")
@@ -185,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
                          resolution=res, samples=samples, budget=budget, quick=q,
                          stall_timeout=args.stall_timeout, instructions=args.instructions,
                          engine=args.engine, maps=args.maps, only=args.variants, truth_samples=truth,
-                         timed_phase=not args.no_timing)
+                         timed_phase=not args.no_timing, filtered=args.filtered)
     except (OSError, ValueError, RuntimeError) as e:
         print(f"compare: {e}", file=sys.stderr)
         return 2
@@ -195,7 +198,7 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
             time_budget_s: float, jobs: int, threads: int, strict: bool = False,
             resolution, samples: int, budget: float, quick: bool, stall_timeout: float = STALL_TIMEOUT_S,
             instructions: bool = False, engine: str = "cycles", maps: str = "packed", only=None,
-            truth_samples: int = 0, timed_phase: bool = True) -> dict:
+            truth_samples: int = 0, timed_phase: bool = True, filtered: bool = False) -> dict:
     from concurrent.futures import ThreadPoolExecutor
     from ..harness import scenes, timing
     from ..reports import compare_report
@@ -203,7 +206,7 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     filters = engine == "eevee" or maps == "file"  # the renderer filters the maps
-    variants = plan(methods, sines, filtered=filters, only=only)
+    variants = plan(methods, sines, filtered=filters or filtered, only=only)
     specs = [scenes.SCENES[n] for n in scene_names] + ([scenes.get("user", user_map)] if user_map else [])
     exps = {s.name: list(exponents) if exponents else list(s.exponents[:1] if quick else s.exponents) for s in specs}
     map_size = 128 if quick else None

@@ -68,6 +68,7 @@ def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution
                         ("normal", args.normal), ("instructions", args.instructions),
                         ("exponents", args.exponents), ("engine", getattr(args, "engine", "cycles") != "cycles"),
                         ("maps", getattr(args, "maps", "packed") != "packed"), ("variants", getattr(args, "variants", None)),
+                        ("filtered", getattr(args, "filtered", False)),
                         ("truth-samples", getattr(args, "truth_samples", None) is not None)):
         if given:
             why = " (each material's roughness gives its exponent)" if name == "exponents" else ""

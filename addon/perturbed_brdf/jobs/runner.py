@@ -190,7 +190,7 @@ def finish(report: dict, out: Path, strict: bool, extra: str = "") -> int:
     print(f"compare: report written to {out}/report.html (+ report.md, results.json, speed_vs_error.png) "
           f"in {report['durations']['total_s']:.0f} s" + (f"; {failed} renders failed" if failed else "") + extra)
     load = report["timing"]["load"]
-    if load["busy"]:
+    if load["busy"] and report.get("settings", {}).get("timed") is not False:
         print(f"compare: the machine was busy while timing (others used up to "
               f"{100 * load['others_share_max']:.0f} % of the CPUs)"
               + ("; --strict: timings withheld" if strict else "; timings are not ratios of shading cost"),

@@ -259,6 +259,8 @@ def ratio_cell(v: dict, key: str = "ratio") -> str:
 def load_line(r: dict) -> str:
     """The report's first line about the machine: quiet or busy while timing, and how much."""
     t = r.get("timing", {})
+    if r.get("settings", {}).get("timed") is False:
+        return "Not timed (--no-timing): errors only."
     return load_sentence(t.get("load", {}), t.get("withheld", False))
 
 
@@ -268,7 +270,7 @@ def timing_lines(r: dict) -> list[str]:
     if not t:
         return []
     if r.get("settings", {}).get("timed") is False:
-        return ["Not timed (--no-timing): the time columns are empty."]
+        return ["The time columns are empty (--no-timing)."]
     per = t.get("per_scene", {})
     left = {s: info.get("undecided", []) for s, info in per.items()}
     pairs = ", ".join(f"{s}: {min(info.get('pairs', {0: 0}).values(), default=0)} to "
