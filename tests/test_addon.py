@@ -325,7 +325,7 @@ print(json.dumps({{"install": list(r), "enabled": name in bpy.context.preference
     r = json.loads(p.stdout.strip().splitlines()[-1])
     assert r["install"] == ["FINISHED"] and r["enabled"] and r["ok"]
     assert r["file"].startswith(str(user)) and r["osl"].startswith(str(user))
-    assert r["sockets"] == 30  # the shader compiled from the installed copy (its 30 inputs)
+    assert r["sockets"] == 31  # the shader compiled from the installed copy (its 31 inputs)
     assert r["imported"] == sum(n.endswith(".py") for n in names) > 15
 
 
@@ -366,6 +366,9 @@ def test_auto_backend_picks_nodes_for_eevee_and_gpu_and_osl_for_cpu(tmp_path):
         bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
         rec = json.loads(plane.active_material["perturbed_brdf"])
         got["eevee_minified"] = [rec["filtered"], rec["footprint"]["max_texels_per_pixel"], rec["filtered_reason"]]
+        scene.render.engine = "CYCLES"  # Cycles' Linear reads average four texels: the same answer
+        bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+        got["cycles_minified"] = json.loads(plane.active_material["perturbed_brdf"])["filtered"]
         got["eevee_id"] = runtime.eevee_engine()
         print(json.dumps(got))
     """)
@@ -379,6 +382,7 @@ def test_auto_backend_picks_nodes_for_eevee_and_gpu_and_osl_for_cpu(tmp_path):
         assert r[name + "_filtered"][0] == "none" and r[name + "_filtered"][1] == pytest.approx(1.0, abs=1e-3)
     f, rho, why = r["eevee_minified"]
     assert f == "renormalize" and rho == pytest.approx(4.0, rel=1e-3) and "minified" in why
+    assert r["cycles_minified"] == "renormalize"
 
 
 # Blender 4.2 bundles no OpenImageIO: the add-on's bake must then go through Blender's own

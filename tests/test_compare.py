@@ -113,7 +113,10 @@ def test_pareto_auto_and_cheapest_identical_are_consistent(report):
                              for b in cand if b is not a) for a in cand]
             assert [bool(v.get("pareto")) for v in cand] == front
             assert any(front)
-            assert set(x["auto"]) == {"isotropic", "signed", "exact"} and x["auto"]["exact"] == "exact/map"
+            # exact: sin dg from the map; renormalized where the camera minifies it (above 1.01 texels a pixel)
+            minified = x["footprint"]["max_texels_per_pixel"] > 1.01
+            assert set(x["auto"]) == {"isotropic", "signed", "exact"}
+            assert x["auto"]["exact"] == ("exact/map renormalize" if minified else "exact/map")
             for m, n in x["auto"].items():
                 assert next(v for v in every if v["name"] == n)["auto"]
             ident = [v for v in cand if v["share_8bit_differs"] == 0]

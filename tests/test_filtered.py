@@ -178,7 +178,8 @@ def test_auto_renormalizes_only_where_a_filtering_renderer_minifies_the_map():
     f, why = choice.choose_filtered("exact", filters=True, max_texels_per_pixel=2.5)
     assert f == "renormalize" and "minified" in why["filtered"]
     assert choice.choose_filtered("exact", filters=True, max_texels_per_pixel=0.8)[0] == "none"
-    assert choice.choose_filtered("exact", filters=False, max_texels_per_pixel=9.0)[0] == "none"
+    assert choice.choose_filtered("exact", filters=False, max_texels_per_pixel=9.0)[0] == "none"  # Closest
+    assert choice.choose_filtered("exact", max_texels_per_pixel=1.005)[0] == "none"  # one texel, rounded
     assert choice.choose_filtered("exact", filters=True, max_texels_per_pixel=None)[0] == "renormalize"
     for m in ("classic", "isotropic", "signed"):
         assert choice.choose_filtered(m, filters=True, max_texels_per_pixel=4.0)[0] == "none"
@@ -190,8 +191,10 @@ def test_auto_renormalizes_only_where_a_filtering_renderer_minifies_the_map():
 def test_the_comparison_plan_adds_the_filter_aware_variants_only_where_maps_are_filtered():
     from perturbed_brdf.jobs import runner
     plain = [v["name"] for v in runner.plan(["exact"], ["exact"])]
+    auto = [v["name"] for v in runner.plan(["exact"], ["exact"], auto_row=True)]
     both = [v["name"] for v in runner.plan(["exact"], ["exact"], filtered=True)]
     assert not any("renormalize" in n or "toksvig" in n for n in plain)
+    assert set(auto) - set(plain) == {"exact/map renormalize"}  # auto's pick where a map is minified
     assert set(both) - set(plain) == {v["name"] for v in runner.FILTERED_VARIANTS}
     only = runner.plan(["exact"], ["exact"], filtered=True, only=["classic toksvig"])
     assert [v["name"] for v in only] == ["classic", "native", "classic toksvig"]

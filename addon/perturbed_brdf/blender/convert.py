@@ -158,7 +158,6 @@ def _filtered(mat, plan, settings, scene, backend: str) -> tuple[str, dict]:
             m = filtering.texels_per_pixel(ob, scene, plan.image)["max_texels_per_pixel"]
             worst = m if worst is None or (m is not None and m > worst) else worst
     return choice.choose_filtered(settings.method, getattr(settings, "filtered", choice.AUTO),
-                                  filters=filtering.filters(scene, backend, bool(settings.pack_map)),
                                   max_texels_per_pixel=worst)
 
 

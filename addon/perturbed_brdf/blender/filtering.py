@@ -1,25 +1,10 @@
-"""Whether a renderer filters a material's map, and how far the scene's camera minifies it:
-what ``core.choice.choose_filtered`` reads."""
+"""How far the scene's camera minifies a material's map: what ``core.choice.choose_filtered`` reads."""
 from __future__ import annotations
 
 import bpy
 import numpy as np
 
 from ..core import footprint
-
-
-def filters(scene: bpy.types.Scene, backend: str, packed: bool) -> bool:
-    """EEVEE (and any GPU rasterizer) mip-maps every image; Cycles reads packed and generated
-    images texel by texel (bilinear, no mip-maps) but mip-maps an OSL shader's file textures
-    through OpenImageIO, by ray differentials. ``packed``: the map is packed (or generated)."""
-    if scene.render.engine != "CYCLES":
-        return True
-    return backend == "osl" and not packed
-
-
-def is_packed(image: bpy.types.Image | None) -> bool:
-    """Whether Cycles reads ``image`` through its own image manager (packed or generated)."""
-    return image is None or image.packed_file is not None or image.source != "FILE"
 
 
 def texels_per_pixel(ob: bpy.types.Object, scene: bpy.types.Scene, image: bpy.types.Image | None) -> dict:

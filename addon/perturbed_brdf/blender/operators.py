@@ -130,9 +130,9 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
             backend, backend_why = self._backend(scene, s)
             engine_msg = self._engine_check(scene, s) if backend == "osl" else ""
             view = filtering.texels_per_pixel(ob, scene, img)
-            filtered, fwhy = choice.choose_filtered(
-                s.method, s.filtered, filters=filtering.filters(scene, backend, filtering.is_packed(img)),
-                max_texels_per_pixel=view["max_texels_per_pixel"])
+            # the material's image nodes interpolate Linear: every read averages texels
+            filtered, fwhy = choice.choose_filtered(s.method, s.filtered,
+                                                    max_texels_per_pixel=view["max_texels_per_pixel"])
         except choice.ChoiceError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}

@@ -78,18 +78,19 @@ def choose_sines(method: str, layout: str | None, exponent: float, budget: float
     return g, dg, why
 
 
-def choose_filtered(method: str, requested: str = AUTO, *, filters: bool,
+def choose_filtered(method: str, requested: str = AUTO, *, filters: bool = True,
                     max_texels_per_pixel: float | None) -> tuple[str, dict]:
     """(the ``Filtered`` choice, the reasoning) for one material: what it should know of a
-    filtered map. ``filters``: the renderer filters this map (EEVEE and any GPU engine mip-map
-    every image; Cycles mip-maps only OSL's file textures); ``max_texels_per_pixel``: the
-    largest footprint of a pixel in the camera's view (``core.footprint``; None: not known).
+    filtered map. ``filters``: the map's reads average texels (every interpolation but Closest:
+    EEVEE and OSL's file textures mip-map, Cycles' Linear reads four texels); ``max_texels_per_pixel``:
+    the largest footprint of a pixel in the camera's view (``core.footprint``; None: not known).
 
-    Auto asks for nothing where nothing is filtered or the map is never minified (at most one
-    texel a pixel: the filtered offset is a texel's own, or bilinear between two neighbours);
-    otherwise exact renormalizes the filtered offset (``AUTO_FILTERED``). The other methods are
-    left as they are: classic renormalizes its normal anyway, isotropic and signed read no
-    direction to renormalize."""
+    Auto asks for nothing where the reads average nothing or the map is never minified (at most
+    one texel a pixel: neighbouring texels are alike where a map is magnified); otherwise exact
+    renormalizes the filtered offset (``AUTO_FILTERED``): measured on the built-in scenes, never
+    further from the truth than without (within 0.01 dB) in Cycles, closer in 5 of 6 in EEVEE.
+    The other methods are left as they are: classic renormalizes its normal anyway, isotropic and
+    signed read no direction to renormalize."""
     allowed = tuple(f for f in brdf.FILTERED if method in brdf.FILTERED_METHODS[f])
     why: dict = {"filters": filters, "max_texels_per_pixel": max_texels_per_pixel}
     if requested != AUTO:
@@ -104,13 +105,14 @@ def choose_filtered(method: str, requested: str = AUTO, *, filters: bool,
                            else f"the {method} method reads no tilt to renormalize")
         return "none", why
     if not filters:
-        why["filtered"] = "the renderer reads this map unfiltered (no mip-maps)"
+        why["filtered"] = "the map is read texel by texel (Closest): nothing is averaged"
         return "none", why
     if max_texels_per_pixel is not None and max_texels_per_pixel <= footprint.MINIFIED_ABOVE:
         why["filtered"] = (f"never minified in the camera's view (at most {max_texels_per_pixel:.2g} "
                            "texels a pixel)")
         return "none", why
-    why["filtered"] = ("minified in the camera's view" if max_texels_per_pixel is not None else
+    why["filtered"] = ("minified in the camera's view, where a filter's average of texels is shorter than one"
+                       if max_texels_per_pixel is not None else
                        "no camera view to measure: the filtered offset is assumed")
     if max_texels_per_pixel is not None:
         why["filtered"] += f" (up to {max_texels_per_pixel:.3g} texels a pixel)"

@@ -92,6 +92,7 @@ def convert_all(scene, variants: list[dict], folder: Path) -> dict:
         if v["method"] != "classic":
             s.layout = v.get("layout") or choice.layout_for(v["method"], v["sine_dg"])
         s.sine_g, s.sine_dg = v["sine_g"], v["sine_dg"]
+        s.filtered = v.get("filtered", "none")  # each twin is its variant, not auto's choice
         made = {}
         try:
             for m in plans:

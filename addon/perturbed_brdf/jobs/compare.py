@@ -205,8 +205,8 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    filters = engine == "eevee" or maps == "file"  # the renderer filters the maps
-    variants = plan(methods, sines, filtered=filters or filtered, only=only)
+    filters = engine == "eevee" or maps == "file"  # the renderer mip-maps the maps
+    variants = plan(methods, sines, filtered=filters or filtered, only=only, auto_row=True)
     specs = [scenes.SCENES[n] for n in scene_names] + ([scenes.get("user", user_map)] if user_map else [])
     exps = {s.name: list(exponents) if exponents else list(s.exponents[:1] if quick else s.exponents) for s in specs}
     map_size = 128 if quick else None

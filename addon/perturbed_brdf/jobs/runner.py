@@ -22,9 +22,10 @@ DEFAULT_SINES = ("exact", "cubic", "heron2")
 
 
 #: The variants that know the map was filtered (``brdf.FILTERED``), compared where the renderer
-#: filters the maps (EEVEE, OSL's file textures): exact renormalized on the map auto serves
-#: (cos_sin_tilt) and on cos_dxdy (whose filtered offset is the filtered normal), Toksvig's
-#: exponent for exact and for classic.
+#: mip-maps the maps (EEVEE, OSL's file textures) or with ``--filtered``: exact renormalized on
+#: the map auto serves (cos_sin_tilt: always compared, auto's pick where a map is minified) and
+#: on cos_dxdy (whose filtered offset is the filtered normal), Toksvig's exponent for exact and
+#: for classic.
 FILTERED_VARIANTS = (
     {"name": "exact/map renormalize", "method": "exact", "sine_g": "exact", "sine_dg": "map",
      "filtered": "renormalize"},
@@ -36,13 +37,15 @@ FILTERED_VARIANTS = (
 )
 
 
-def plan(methods, sines, filtered: bool = False, only=None) -> list[dict]:
+def plan(methods, sines, filtered: bool = False, only=None, auto_row: bool = False) -> list[dict]:
     """The variants of every scene and exponent, reference first; ``filtered``: also the
-    variants that know the map was filtered; ``only``: keep these names (and the reference
-    and native), ``ValueError`` naming the choices for an unknown one."""
+    variants that know the map was filtered; ``auto_row``: at least the first of them, auto's
+    pick where a map is minified; ``only``: keep these names (and the reference and native),
+    ``ValueError`` naming the choices for an unknown one."""
     out = _plan(methods, sines)
     out += [dict(v, role="variant") for v in FILTERED_VARIANTS
-            if filtered and (v["method"] == "classic" or v["method"] in methods)]
+            if (filtered or (auto_row and v is FILTERED_VARIANTS[0]))
+            and (v["method"] == "classic" or v["method"] in methods)]
     if only:
         names = [v["name"] for v in out]
         unknown = [n for n in only if n not in names]

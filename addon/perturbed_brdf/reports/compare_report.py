@@ -174,8 +174,7 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
                 layout = choice.STORED_SIN_LAYOUT if m == "exact" else choice.LAYOUT_FOR.get(m)
                 try:
                     g, dg, _ = choice.choose_sines(m, layout, e, budget)
-                    f, _ = choice.choose_filtered(m, filters=bool(settings.get("filters")),
-                                                  max_texels_per_pixel=view.get("max_texels_per_pixel"))
+                    f, _ = choice.choose_filtered(m, max_texels_per_pixel=view.get("max_texels_per_pixel"))
                 except choice.ChoiceError:  # not a method the add-on builds (a failed variant)
                     continue
                 name = f"{m}/{dg if m == 'exact' else g}"
