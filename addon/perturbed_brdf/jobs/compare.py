@@ -3,7 +3,10 @@ normal mapping, speed against error. The project's main job (``./run report``).
 
 Two phases, each render in a worker process (bpy holds one scene per process; a crash is a
 result, not the end): quality renders in parallel (``--jobs``, one thread each), then timed
-renders one scene at a time with a fixed thread count, so the time ratios mean something.
+renders one scene at a time with a fixed thread count, so the time ratios mean something. The
+quality phase also renders the truth (``reports.truth``: classic in Cycles on the packed map at
+many samples, two seeds); ``--engine eevee`` renders the rows in EEVEE, ``--maps file`` leaves
+the maps to OSL's mip-mapping texture system.
 """
 from __future__ import annotations
 
