@@ -2,8 +2,8 @@
 
 The truth is classic normal mapping in Cycles on the packed normal map, which Cycles reads
 texel by texel (bilinear, no mip-maps), at many samples per pixel: the pixel filter's jittered
-samples integrate the shading over each pixel's footprint (the same 1.5-px Blackman-Harris
-footprint EEVEE's film filter has). It is rendered with two seeds; their mean is the truth,
+samples integrate the shading over each pixel's footprint (Cycles' 1.5-px Blackman-Harris
+filter; EEVEE's film filter is 1.5 px wide too). It is rendered with two seeds; their mean is the truth,
 and half the RMSE between them is the RMSE of its own noise (each seed's noise is sigma, the
 mean's sigma / sqrt 2, their difference's sigma sqrt 2).
 
