@@ -200,3 +200,12 @@ def test_the_comparison_plan_adds_the_filter_aware_variants_only_where_maps_are_
     assert [v["name"] for v in only] == ["classic", "native", "classic toksvig"]
     with pytest.raises(ValueError, match="unknown variant 'exact/map toksvig'"):
         runner.plan(["exact"], ["exact"], filtered=True, only=["exact/map toksvig"])
+
+
+def test_a_large_mesh_is_judged_by_an_even_sample_of_its_triangles():
+    P, uv = _square(-4.0, 0.5)
+    many = footprint.MAX_TRIANGLES + 1000
+    rho = footprint.texels_per_pixel(np.repeat(P, many // 2, 0), np.repeat(uv, many // 2, 0), _perspective(1.5),
+                                     (200, 200), (512, 512))
+    assert rho.size <= footprint.MAX_TRIANGLES * 10
+    assert np.allclose(rho, 512 * (2 * 4.0 / (200 * 1.5)), rtol=1e-6)  # the same square's footprint

@@ -15,6 +15,9 @@ MINIFIED_ABOVE = 1.01
 #: Barycentric sample points per triangle: the vertices, edge thirds and the interior of a
 #: 3-step grid (10 points), so that a large perspective triangle is not judged by its centre.
 _STEPS = 3
+#: At most this many triangles are sampled (evenly by index): Create Material runs this on the
+#: user's mesh, and ten points of a million triangles would hold gigabytes of float64 arrays.
+MAX_TRIANGLES = 20000
 
 
 def _barycentric_grid(steps: int = _STEPS) -> np.ndarray:
@@ -30,9 +33,13 @@ def texels_per_pixel(tri_world, tri_uv, view_proj, resolution, map_size) -> np.n
     matrix from world to clip space (camera projection times the camera's inverse world matrix),
     ``resolution`` (W, H) pixels, ``map_size`` (width, height) texels. A point is visible when it
     lies in front of the camera and inside the frame; back faces count (a sheet seen from behind).
+    A mesh of more than ``MAX_TRIANGLES`` is judged by an even sample of that many.
     """
     P = np.asarray(tri_world, np.float64)
     U = np.asarray(tri_uv, np.float64) * np.asarray(map_size, np.float64)  # texel units
+    if len(P) > MAX_TRIANGLES:
+        keep = np.linspace(0, len(P) - 1, MAX_TRIANGLES).astype(np.int64)
+        P, U = P[keep], U[keep]
     M = np.asarray(view_proj, np.float64)
     W, H = (float(x) for x in resolution)
     if P.size == 0:
