@@ -186,6 +186,7 @@ def test_the_pair_loop_races_stops_and_records_what_happened():
 BUSY = "import time\nt = time.time() + 120\nwhile time.time() < t:\n    pass\n"
 
 
+@pytest.mark.alone  # measures the machine's load: no other test beside it
 def test_load_meter_sees_another_process_and_not_its_own_work():
     meter = timing.LoadMeter()
     x = 0.0
@@ -210,6 +211,7 @@ def test_load_meter_sees_another_process_and_not_its_own_work():
     assert timing.busy([loaded])["busy"] and loaded["own_cpu_s"] < 0.2
 
 
+@pytest.mark.alone  # measures the machine's load: no other test beside it
 def test_the_protocol_under_load_flags_the_run(tmp_path):
     """A reduced comparison timed quietly and beside a busy process on one core: the loaded
     run's report says so (first line, JSON, --strict exit 3), and the quiet one's load record
@@ -238,3 +240,17 @@ def test_the_protocol_under_load_flags_the_run(tmp_path):
                    for x in info["load_per_round"])
     assert processes(lo) - processes(q) > 0.2, (processes(lo), processes(q))
     assert pq.returncode in (0, 3)  # 3 only if this machine itself was busy: then it said so
+
+
+def test_the_timed_budget_is_split_by_what_a_scenes_renders_cost():
+    from perturbed_brdf.jobs.runner import budget_split
+    q = {"disk": {"20/classic": {"render_s": 1.0}, "20/exact/map": {"render_s": 1.0}, "20/native": {"render_s": 9.0},
+                  "200/classic": {"render_s": 5.0}, "_footprint": {}},
+         "sphere": {"50/classic": {"render_s": 3.0}, "50/exact/map": {"render_s": 3.0}}}
+    exps = {"disk": [20.0, 200.0], "sphere": [50.0]}
+    # the first exponent's rows only (timing runs there), native not timed: costs 2 and 6
+    assert budget_split(80.0, q, exps) == pytest.approx({"disk": 20.0, "sphere": 60.0})
+    q["sphere"]["50/classic"].pop("render_s")  # a cost unknown: shares by what is known ...
+    assert budget_split(80.0, q, exps) == pytest.approx({"disk": 32.0, "sphere": 48.0})
+    q["sphere"] = {"50/classic": {"status": "error"}}  # ... and none known: equal shares
+    assert budget_split(80.0, q, exps) == pytest.approx({"disk": 40.0, "sphere": 40.0})

@@ -31,7 +31,8 @@ def _report(args: argparse.Namespace) -> int:
     from .jobs import compare
     p = argparse.ArgumentParser()
     compare.add_arguments(p)
-    cargs = p.parse_args(["--out", args.out] + (["--quick"] if args.quick else []))
+    cargs = p.parse_args(["--out", args.out] + (["--quick"] if args.quick else [])
+                         + (["--no-cache"] if args.no_cache else []))
     return compare.run(cargs)
 
 
@@ -77,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="the main job (what ./run report runs): compare with its defaults")
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--quick", action="store_true", help="the quick comparison")
+    p.add_argument("--no-cache", action="store_true", help="render the truth afresh (see compare --no-cache)")
     p.set_defaults(func=_report)
     return ap
 

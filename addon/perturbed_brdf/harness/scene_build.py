@@ -212,16 +212,16 @@ def add_truth(h: dict, exponent: float) -> bpy.types.Material:
                        normal=h["normal_packed"])
 
 
-def render_truth(h: dict, mat: bpy.types.Material, paths, samples: int) -> None:
-    """``mat`` in Cycles at ``samples`` per pixel, once per path with seeds 1, 2, ...: two
-    seeds' agreement is the truth's own noise. The scene's engine and samples are restored."""
+def render_truth(h: dict, mat: bpy.types.Material, renders, samples: int) -> None:
+    """``mat`` in Cycles at ``samples`` per pixel, once per ``(seed, path)`` of ``renders``:
+    two seeds' agreement is the truth's own noise. The scene's engine and samples are restored."""
     scene = h["scene"]
     engine, before, seed = scene.render.engine, scene.cycles.samples, scene.cycles.seed
     try:
         use(h, mat, False, "cycles")
         scene.cycles.samples = samples
-        for i, path in enumerate(paths, 1):
-            scene.cycles.seed = i
+        for s, path in renders:
+            scene.cycles.seed = s
             scene.render.filepath = str(path)
             bpy.ops.render.render(write_still=True)
     finally:

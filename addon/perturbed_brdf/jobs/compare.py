@@ -20,9 +20,10 @@ from pathlib import Path
 from ..harness.tune import DEFAULT_BUDGET_DB as TUNE_BUDGET_DB
 from . import compare_scene
 from ..harness.scenes import ENGINES
-from ..reports.truth import TRUTH_FACTOR
+from ..reports.truth import FIRST_FACTOR, TRUTH_FACTOR
 from .runner import (DEFAULT_METHODS, DEFAULT_SINES, QUICK_SINES, QUICK_TIME_BUDGET_S, STALL_TIMEOUT_S,  # noqa: F401
-                     TIME_BUDGET_S, WORKER, Progress, finish, plan, quiet_sample, race_errors, run_worker)
+                     TIME_BUDGET_S, WORKER, Progress, budget_split, finish, plan, quiet_sample, race_errors,
+                     run_worker)
 
 _worker = run_worker  # the name the tests have used
 
@@ -90,7 +91,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--variants", nargs="+", metavar="NAME",
                    help="only these variants (with classic and native), e.g. 'exact/map cos_dxdy renormalize'")
     p.add_argument("--truth-samples", type=int, default=None, metavar="S",
-                   help=f"samples of the truth render (default {TRUTH_FACTOR} x --samples; 0: no truth)")
+                   help=f"the most samples of the truth (default {TRUTH_FACTOR} x --samples; 0: no truth). It is "
+                        f"rendered in rounds, {FIRST_FACTOR} x --samples first, more only while its criterion "
+                        f"needs them, and cached")
+    p.add_argument("--no-cache", action="store_true",
+                   help="render the truth afresh, neither reading nor writing the cache (in the user's cache "
+                        "folder, or $PERTURBED_BRDF_CACHE)")
     p.add_argument("--filtered", action="store_true",
                    help="also the variants that know the map was filtered (default: only where the maps are: "
                         "--engine eevee or --maps file); Cycles' bilinear reads shorten normals between texels too")
@@ -155,6 +161,9 @@ def run(args: argparse.Namespace) -> int:
     if truth < 0:
         print("compare: --truth-samples must be at least 0", file=sys.stderr)
         return 2
+    if args.no_cache:  # the workers inherit it
+        from ..harness import cache
+        os.environ[cache.ENV_OFF] = "1"
     for name, v in (("repeats", 1 if repeats is None else repeats), ("time-budget", budget_s), ("jobs", args.jobs), ("threads", args.threads), ("samples", samples),
                     ("stall-timeout", args.stall_timeout)):
         if v < 1:
@@ -238,8 +247,10 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
         n_sweeps = len(specs) * (2 * len(variants) - 1) * (repeats or timing.MIN_PAIRS)
         pg = Progress(n_sweeps, "timed", "sweeps", budget_s=time_budget_s)
         timed = {s.name: {} for s in specs}
+        shares = budget_split(time_budget_s, quality, exps)
         for s in specs if timed_phase else ():  # one at a time, raced on the errors just measured
-            t = dict(task(s, "timing", threads), errors=race_errors(s, exps[s.name], variants, quality[s.name]))
+            t = dict(task(s, "timing", threads), errors=race_errors(s, exps[s.name], variants, quality[s.name]),
+                     time_budget_s=shares[s.name])
             timed[s.name] = run_worker(t, pg, stall_timeout=stall_timeout)
         pg.close()
         t_timed = time.perf_counter()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 import traceback
 from pathlib import Path
 
@@ -82,7 +83,8 @@ def _builtin(task: dict) -> dict:
     if not timed and task.get("truth_samples"):
         for e in task["exponents"]:
             mat = sb.add_truth(h, e)
-            truths[f"{e:g}"] = (lambda paths, m=mat: sb.render_truth(h, m, paths, task["truth_samples"]))
+            truths[f"{e:g}"] = {"render": (lambda renders, m, mat=mat: sb.render_truth(h, mat, renders, m)),
+                                "key": (lambda mat=mat, e=e: _truth_key(h["scene"], mat, task, e))}
     return {"scene": h["scene"], "uses": uses, "results": results, "record": {}, "truths": truths}
 
 
@@ -132,8 +134,14 @@ def _scene_file(task: dict) -> dict:
     return {"scene": scene, "uses": uses, "results": results, "record": record}
 
 
-#: The truth's seeds: two renders whose agreement is its own noise (``reports.truth``).
-TRUTH_SEEDS = (1, 2)
+def _truth_key(scene, mat, task: dict, exponent: float) -> dict | None:
+    """What the truth's image depends on (``harness.digest``), or None where it is not cached."""
+    from ..harness import cache, digest
+    if not cache.enabled():
+        return None
+    user = task.get("user_map") if task["scene"] == "user" else None  # the one scene built from it
+    return {"scene": digest.scene_parts(scene, mat), **cache.source_parts(), "exponent": exponent,
+            "spec": task["scene"], "user_map": user, "user_map_bytes": Path(user["path"]).read_bytes() if user else None}
 
 
 def _quality(stage: dict, task: dict, stems: dict) -> None:
@@ -141,30 +149,37 @@ def _quality(stage: dict, task: dict, stems: dict) -> None:
     out, results, scene = Path(task["out"]), stage["results"], stage["scene"]
     keys = list(stage["uses"])
     truths = stage.get("truths", {})
-    total = len(keys) + len(TRUTH_SEEDS) * len(truths)
+    total = len(keys) + 2 * len(truths)
     for done, key in enumerate(keys, 1):
         try:
             stage["uses"][key]()
             path = out / f"{stems[key]}.exr"
             scene.render.filepath = str(path)
+            t0 = time.perf_counter()
             bpy.ops.render.render(write_still=True)
-            results[key]["path"] = str(path)
+            results[key].update(path=str(path), render_s=round(time.perf_counter() - t0, 4))
         except Exception as ex:  # noqa: BLE001
             results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}",
                             "trace": traceback.format_exc(limit=3)}
         print(f"PROGRESS {done} {total}", flush=True)
     done = len(keys)
-    for e, render in truths.items():
-        paths = [out / f"{e}__truth_seed{s}.exr" for s in TRUTH_SEEDS]
-        try:
-            render(paths)
-            results.setdefault("_truth", {})[e] = {"paths": [str(x) for x in paths], "seeds": list(TRUTH_SEEDS),
-                                                   "samples": task["truth_samples"], "engine": "cycles",
-                                                   "shading": "OSL, classic, packed normal map (no mip-maps)"}
-        except Exception as ex:  # noqa: BLE001 - the rows stand without their truth
-            results.setdefault("_truth", {})[e] = {"error": f"{type(ex).__name__}: {ex}"}
-        done += len(TRUTH_SEEDS)
+    for e, t in truths.items():
+        _truth(t, e, task, results, [Path(results[k]["path"]) for k in keys
+                                     if k.startswith(f"{e}/") and results[k].get("path")])
+        done += 2
         print(f"PROGRESS {done} {total}", flush=True)
+
+
+def _truth(t: dict, e: str, task: dict, results: dict, rows: list[Path]) -> None:
+    """One exponent's truth, in rounds against its rows (``jobs.truth_rounds``), into ``results``."""
+    from . import truth_rounds
+    try:
+        entry = truth_rounds.render(t["render"], t["key"](), rows, Path(task["out"]), f"{e}__truth",
+                                    task["samples"], task["truth_samples"])
+        results.setdefault("_truth", {})[e] = dict(entry, engine="cycles",
+                                                   shading="OSL, classic, packed normal map (no mip-maps)")
+    except Exception as ex:  # noqa: BLE001 - the rows stand without their truth
+        results.setdefault("_truth", {})[e] = {"error": f"{type(ex).__name__}: {ex}"}
 
 
 def _timing(stage: dict, task: dict) -> None:

@@ -178,6 +178,22 @@ def race_errors(spec, exps, variants, quality: dict) -> dict:
     return out
 
 
+def budget_split(total_s: float, quality: dict, exps: dict) -> dict:
+    """The timed phase's budget per scene, in proportion to what a sweep of its variants costs
+    (the sum of its rows' quality renders at the first exponent): every scene then gets about as
+    many pairs as the others, the slow sphere included. Equal shares where a cost is unknown."""
+    from ..harness.scenes import Variant
+    cost = {}
+    for name, q in quality.items():
+        first = f"{exps[name][0]:g}/"
+        cost[name] = sum(r.get("render_s", 0.0) for k, r in q.items()
+                         if k.startswith(first) and isinstance(r, dict) and not k.endswith("/native"))
+    if not cost or min(cost.values()) <= 0:
+        return {name: total_s / max(1, len(quality)) for name in quality}
+    whole = sum(cost.values())
+    return {name: total_s * c / whole for name, c in cost.items()}
+
+
 def quiet_sample(seconds: float = 1.0) -> dict:
     """What other processes use of the machine just before the timed phase (we are idle)."""
     from ..harness import timing

@@ -9,8 +9,16 @@ mean's sigma / sqrt 2, their difference's sigma sqrt 2).
 
 **Criterion**: the truth's noise is at most ``1 / TRUTH_MARGIN`` of every row's RMSE against it,
 so that noise adds at most ``sqrt(1 + 1/MARGIN^2) - 1`` (0.5 % at 10) to any row's error.
+
+**Rounds** (``next_samples``): the truth is rendered with ``FIRST_FACTOR`` times the rows' samples
+first, then samples are added, with new seeds, only while the margin falls short of
+``TRUTH_MARGIN * SAFETY``, up to a cap (``TRUTH_FACTOR`` times the rows' samples by default). Each
+seed stream's rounds are averaged weighted by their samples, so the two streams stay
+independent and half their RMSE stays the truth's noise.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -21,6 +29,11 @@ from ..harness import metrics
 #: then sqrt(64) * sqrt(2) = 11.3 times the truth's, above the margin even for classic itself.
 TRUTH_FACTOR = 64
 TRUTH_MARGIN = 10.0
+#: The first round's samples, times the rows'.
+FIRST_FACTOR = 4
+#: Rounds stop when the margin is this many times the criterion's: the margin is measured on the
+#: rows of this run, and a later run's rows may sit a little closer to the truth.
+SAFETY = 1.5
 CRITERION = (f"the truth's noise (half the RMSE between its two seeds) is at most 1/{TRUTH_MARGIN:g} of every "
              f"row's RMSE against it, so it adds at most {100 * (np.sqrt(1 + TRUTH_MARGIN ** -2) - 1):.1f} % "
              "to any row's error")
@@ -46,3 +59,20 @@ def assess(noise_rmse: float, row_rmses) -> dict:
     return {"noise_rmse": noise_rmse, "smallest_row_rmse": smallest, "margin": margin,
             "required_margin": TRUTH_MARGIN, "converged": margin is not None and margin >= TRUTH_MARGIN,
             "criterion": CRITERION}
+
+
+def next_samples(samples: int, margin: float | None, cap: int) -> int | None:
+    """The truth's total samples after its next round, or None when it is done: the margin holds
+    with ``SAFETY``, there is no row to hold it against, or the cap is reached. A margin grows at
+    least as the square root of the samples (faster where Cycles' stratified samples converge
+    faster than independent ones), so the next total is what that law asks, at least twice this one."""
+    target = TRUTH_MARGIN * SAFETY
+    if margin is None or margin >= target or samples >= cap:
+        return None
+    want = math.ceil(samples * (target / max(margin, 1e-6)) ** 2)
+    return int(min(cap, max(2 * samples, want)))
+
+
+def seeds_of_round(r: int) -> tuple[int, int]:
+    """The two seed streams' seeds in round ``r`` (0-based): 1, 2 first, then 3, 4, ..."""
+    return 2 * r + 1, 2 * r + 2
