@@ -54,3 +54,62 @@ def call_in_blender(function: str, *args, timeout: float = 600):
     """, timeout=timeout)
     line = next(x for x in reversed(out.splitlines()) if x.startswith("CALL-RESULT "))
     return json.loads(line[len("CALL-RESULT "):])
+
+
+# --- What runs where, and in parallel -------------------------------------------------------
+# The suite runs on every supported Blender, but a test whose code never starts a bpy process
+# (the numpy core, the reports' arithmetic) cannot differ between them: on the older versions it
+# is deselected (``suite_plan.touches_bpy`` reads each test's code, and the fixtures and module
+# functions it uses, for a bpy process). On the newest every test runs, and a test classified as
+# never starting one fails if it does (``_no_python_processes``): the classification is checked
+# on every run. Tests marked ``alone`` (they measure the machine's load) run while no other test
+# does, under pytest-xdist too (``suite_plan.Turnstile``).
+import os as _os
+import tempfile as _tempfile
+
+import pytest as _pytest
+
+import suite_plan as _plan
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "alone: measures the machine's load; runs while no other test does")
+    if not hasattr(config, "workerinput"):  # the controller (or a plain run): the workers inherit these
+        from perturbed_brdf.harness import cache
+        if not _os.environ.get(cache.ENV):  # one fresh truth cache per suite run, shared by its workers
+            _os.environ[cache.ENV] = _tempfile.mkdtemp(prefix="pb_test_cache_")
+        _os.environ.setdefault(_plan.LOCK_ENV, _tempfile.mkdtemp(prefix="pb_test_lock_"))
+
+
+def pytest_collection_modifyitems(config, items):
+    _plan.order(items)
+    if NEWEST:
+        return
+    keep = [i for i in items if _plan.touches_bpy(i)]
+    gone = [i for i in items if not _plan.touches_bpy(i)]
+    if gone:
+        config.hook.pytest_deselected(items=gone)
+        items[:] = keep
+        config._pb_version_independent = len(gone)
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    n = getattr(config, "_pb_version_independent", 0)
+    if n:
+        terminalreporter.write_line(f"{n} version-independent tests (no bpy process) run on the newest Blender only")
+
+
+@_pytest.fixture(autouse=True)
+def _no_python_processes(request, monkeypatch):
+    """A test classified as never starting a bpy process fails if it starts a Python process."""
+    if not _plan.touches_bpy(request.node):
+        monkeypatch.setattr("subprocess.Popen", _plan.refusing_popen(request.node.nodeid))
+    yield
+
+
+@_pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """The turnstile around a test's whole protocol: the module fixtures its setup makes (a
+    comparison, a built scene) are work beside an ``alone`` test too."""
+    with _plan.Turnstile(alone=item.get_closest_marker("alone") is not None):
+        yield
