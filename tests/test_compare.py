@@ -121,8 +121,19 @@ def test_pareto_auto_and_cheapest_identical_are_consistent(report):
                 assert next(v for v in every if v["name"] == n)["auto"]
             ident = [v for v in cand if v["share_8bit_differs"] == 0]
             if ident:
-                cheapest = min(ident, key=lambda v: v["ratio_to_reference"])
-                assert x["cheapest_identical"] == cheapest["name"]
+                # by intervals at a family-wise 1 % (Bonferroni over the others), recomputed with scipy's t
+                clock = r["timing"]["primary_clock"]
+
+                def widened(v):
+                    iv = v["timing"][f"per_sample_{clock}"]
+                    se = math.log(iv["high"] / iv["ratio"]) / stats.t.ppf(0.975, iv["pooled_df"])
+                    h = stats.t.ppf(1 - 0.01 / max(1, len(ident) - 1), iv["pooled_df"]) * se
+                    return iv["ratio"] * math.exp(-h), iv["ratio"] * math.exp(h)
+                unbeaten = [a for a in ident if not any(widened(b)[1] < widened(a)[0] for b in ident if b is not a)]
+                counted = all(v.get("instructions_per_sample") for v in unbeaten)
+                cheapest = (unbeaten[0] if len(unbeaten) == 1 or not counted else
+                            min(unbeaten, key=lambda v: v["instructions_per_sample"]))
+                assert x["cheapest_identical"] == cheapest["name"] and x["cheapest_identical_rule"]
                 assert set(x["cheapest_identical_tied"]) == {v["name"] for v in ident if v is not cheapest
                                                              and not beats(cheapest, v)}
             else:

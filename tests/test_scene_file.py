@@ -116,8 +116,9 @@ def test_the_tuned_file_reopened_gives_the_recorded_error(scene):
     assert t["status"] == "ok" and t["budget_db"] == 30
     rows = {v["name"]: v for v in r["scenes"][0]["exponents"][0]["variants"]}
     # the choice follows the rule, recomputed from the report's own rows
+    clock = r["timing"]["primary_clock"]
     expect = tune.choose({n: r["per_material"][n] for n in ("isotropic/exact", "isotropic/cubic")},
-                         {n: rows[n].get("ratio_to_reference") for n in rows}, 30, list(rows))
+                         {n: (rows[n].get("timing") or {}).get(f"per_sample_{clock}") for n in rows}, 30, list(rows))
     assert {m: c["variant"] for m, c in t["choice"].items()} == {m: c["variant"] for m, c in expect.items()}
     tuned = out / "tuned.blend"
     assert tuned.is_file() and tuned != scene["blend"]
@@ -189,15 +190,32 @@ def test_a_glb_and_a_blend_of_one_scene_give_the_same_rows(scene, tmp_path):
 
 
 def test_the_tune_rule_cheapest_within_the_budget_classic_otherwise():
+    def iv(ratio, half=0.03):  # an interval as the protocol gives it (95 %, pooled over 20 df)
+        return {"ratio": ratio, "low": ratio * math.exp(-half), "high": ratio * math.exp(half),
+                "half_width_rel": half, "pooled_df": 20}
     per = {"a": {"M": {"pixels": 10, "psnr_db": 50.0}, "N": {"pixels": 10, "psnr_db": 20.0},
                  "Hidden": {"pixels": 0}},
            "b": {"M": {"pixels": 10, "psnr_db": 41.0}, "N": {"pixels": 10, "psnr_db": None},
                  "Hidden": {"pixels": 0}}}
-    got = tune.choose(per, {"a": 0.95, "b": 0.90}, 40.0, ["classic", "a", "b"])
-    assert got["M"]["variant"] == "b"  # both within 40 dB: the cheaper
+    got = tune.choose(per, {"a": iv(0.95), "b": iv(0.80)}, 40.0, ["classic", "a", "b"])
+    assert got["M"]["variant"] == "b"  # both within 40 dB: the cheaper beyond doubt
     assert got["N"]["variant"] == "b"  # identical (None) is within any budget
     assert got["Hidden"]["variant"] == "b" and "no pixel" in got["Hidden"]["why"]
-    got = tune.choose(per, {"a": 0.95, "b": 1.10}, 40.0, ["classic", "a", "b"])
+    got = tune.choose(per, {"a": iv(0.80), "b": iv(1.10)}, 40.0, ["classic", "a", "b"])
     assert got["M"]["variant"] == "a" and got["N"]["variant"] == "classic"  # b is slower than classic
+    got = tune.choose(per, {"a": iv(0.95, 0.08), "b": iv(0.93, 0.08)}, 40.0, ["classic", "a", "b"])
+    assert got["M"]["variant"] == "classic" and got["M"]["rule"].startswith("tie")  # within the intervals
     got = tune.choose(per, {"a": None, "b": None}, 60.0, ["classic", "a", "b"])
     assert got["M"]["variant"] == "classic" and "no variant within 60 dB" in got["M"]["why"]
+
+
+@pytest.mark.skipif(not NEWEST, reason="a second whole comparison, version-independent: the newest Blender only")
+def test_a_second_tuned_run_gives_the_same_choices(scene, tmp_path):
+    """Answers that hold: the same command run again chooses the same variant per material (the
+    timings differ from run to run; the choice is made by intervals, ties to classic)."""
+    again, _ = _compare(scene["blend"], tmp_path / "again", "--tune", "--budget", "30")
+    first = {m: c["variant"] for m, c in scene["report"]["tuned"]["choice"].items()}
+    assert {m: c["variant"] for m, c in again["tuned"]["choice"].items()} == first
+    assert all(c.get("rule") for c in again["tuned"]["choice"].values())
+    record = json.loads(call_in_blender("scene_file_cases.tuned_record", str(tmp_path / "again" / "tuned.blend")))
+    assert {m: r["variant"] for m, r in record.items()} == first and all(r["rule"] for r in record.values())

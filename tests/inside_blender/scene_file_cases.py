@@ -148,3 +148,11 @@ def build_unconvertible(blend: str) -> None:
     sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
     scene.collection.objects.link(sun)
     bpy.ops.wm.save_as_mainfile(filepath=blend)
+
+
+def tuned_record(path: str) -> str:
+    """The tuned file's own record of its choices (the scene property compare --tune writes)."""
+    import bpy
+    from perturbed_brdf.jobs.compare_worker import TUNE_RECORD
+    bpy.ops.wm.open_mainfile(filepath=path)
+    return bpy.context.scene[TUNE_RECORD]

@@ -329,88 +329,98 @@ class Errors:
     identical: dict[str, set[str]] = field(default_factory=dict)  # question -> keys
 
 
-def run_pairs(keys: list[str], measure_one, reference_of, *, budget_s: float | None = None,
-              pairs: int | None = None, errors: Errors | None = None, on_step=None,
-              min_pairs: int = MIN_PAIRS) -> tuple[dict[str, list[Sweep]], dict]:
-    """Measure every key in bracketed pairs with its reference; returns the sweeps and what
-    happened.
+class Race:
+    """The state of one timed race: every key's sweeps in bracketed pairs with its reference,
+    the failed keys, the load per round and the resweeps (``run_pairs`` drives it)."""
 
-    ``measure_one(key, warm_up)`` returns a Sweep (an exception marks the key failed, recorded,
-    and it is skipped from then on; ``warm_up`` is true on the key's first sweep);
-    ``reference_of(key)`` names its reference (a key that is its own reference is one).
-    With ``pairs`` every variant gets exactly that many; otherwise ``min_pairs``, then racing
-    (``undecided``; with no ``errors``, every key still wider than the target) until none is left,
-    ``MAX_PAIRS``, or another round would overrun ``budget_s``. ``on_step()`` follows each sweep.
-    """
-    ms: dict[str, list[Sweep]] = {k: [] for k in keys}
-    failed: dict[str, str] = {}
-    groups: dict[str, list[str]] = {}
-    for k in keys:
-        r = reference_of(k)
-        if r not in ms:
-            raise ValueError(f"{k}'s reference {r!r} is not measured")
-        if r != k:
-            groups.setdefault(r, []).append(k)
-    meter = LoadMeter()
-    per_round: list[dict] = []
-    resweeps = 0
-    t0 = time.perf_counter()
+    def __init__(self, keys: list[str], measure_one, reference_of, errors: Errors | None, on_step=None,
+                 deadline_s: float | None = None):
+        self.keys, self.measure_one, self.errors, self.on_step = keys, measure_one, errors, on_step
+        #: a hard budget: no pair is begun that would end past it, the minimum pairs included
+        self.deadline_s, self.exhausted = deadline_s, False
+        self.ms: dict[str, list[Sweep]] = {k: [] for k in keys}
+        self.failed: dict[str, str] = {}
+        self.groups: dict[str, list[str]] = {}
+        for k in keys:
+            r = reference_of(k)
+            if r not in self.ms:
+                raise ValueError(f"{k}'s reference {r!r} is not measured")
+            if r != k:
+                self.groups.setdefault(r, []).append(k)
+        self.meter, self.per_round, self.resweeps = LoadMeter(), [], 0
+        self.t0 = time.perf_counter()
 
-    def one(key) -> Sweep | None:
-        nonlocal resweeps
-        if key in failed:
+    def one(self, key) -> Sweep | None:
+        """One resolved sweep of ``key`` (swept again while its slope is not positive), or None
+        once it has failed (the failure is recorded)."""
+        if key in self.failed:
             return None
         try:
             for tries in range(1, MAX_RESWEEPS + 2):
-                s = measure_one(key, not ms[key] and tries == 1)
+                s = self.measure_one(key, not self.ms[key] and tries == 1)
                 if s.resolved():
                     s.tries = tries
                     return s
-                resweeps += 1
+                self.resweeps += 1
             raise RuntimeError(f"per-sample cost not resolved: the slope was not positive in {tries} sweeps "
                                "(renders too short for the clocks; raise the samples or the resolution)")
         except Exception as ex:  # noqa: BLE001 - one variant's failure is a result
-            failed[key] = f"{type(ex).__name__}: {ex}"
+            self.failed[key] = f"{type(ex).__name__}: {ex}"
             return None
         finally:
-            if on_step:
-                on_step()
+            if self.on_step:
+                self.on_step()
 
-    def round_(todo: dict[str, list[str]], rnd: int) -> None:
-        meter.start()
+    def round(self, todo: dict[str, list[str]], rnd: int) -> None:
+        """One round: per reference, R V R V' R ... over ``todo``'s variants, rotated by ``rnd``
+        so that each variant runs early and late."""
+        ms = self.ms
+        self.meter.start()
         for ref, vs in todo.items():
-            if ref in failed or not vs:
+            if ref in self.failed or not vs:
                 continue
-            s = one(ref)  # a round opens with its own reference sweep
+            s = self.one(ref)  # a round opens with its own reference sweep
             if s is None:
                 continue
             ms[ref].append(s)
-            k = rnd * max(1, len(vs) // 3) % len(vs)  # rotated: each variant runs early and late
+            k = rnd * max(1, len(vs) // 3) % len(vs)
             for key in vs[k:] + vs[:k]:
-                s = one(key)
-                r = one(ref)
+                if self.out_of_time():
+                    self.exhausted = True
+                    break
+                s = self.one(key)
+                r = self.one(ref)
                 if r is None:
                     break
                 ms[ref].append(r)
                 if s is not None:
                     s.before, s.after = len(ms[ref]) - 2, len(ms[ref]) - 1
                     ms[key].append(s)
-        per_round.append(meter.stop())
+        self.per_round.append(self.meter.stop())
 
-    def intervals() -> dict[str, dict]:
+    def out_of_time(self) -> bool:
+        """Whether a pair (two sweeps, at this race's pace) would end past the hard budget."""
+        if self.deadline_s is None:
+            return False
+        elapsed = time.perf_counter() - self.t0
+        return elapsed + 2 * elapsed / max(1, sum(len(v) for v in self.ms.values())) > self.deadline_s
+
+    def intervals(self) -> dict[str, dict]:
         out = {}
-        for ref, vs in groups.items():
-            if ref in failed:
+        for ref, vs in self.groups.items():
+            if ref in self.failed:
                 continue
-            rs = ratios({k: ms[k] for k in [ref, *vs] if k not in failed}, ref)
+            rs = ratios({k: self.ms[k] for k in [ref, *vs] if k not in self.failed}, ref)
             out.update({k: rs[k] for k in vs if k in rs})
         return out
 
-    def left(ivs) -> dict[str, int]:
-        """The keys still racing, with their priority (``undecided``)."""
+    def left(self, ivs) -> dict[str, int]:
+        """The keys still racing, with their priority (``undecided``; with no errors, every key
+        wider than the target)."""
         def width(k):
             return min((ivs[k][f"per_sample_{c}"] or {"half_width_rel": float("inf")})["half_width_rel"]
                        for c in CLOCKS)
+        errors = self.errors
         if errors is None or not errors.error:
             out = {k: 0 for k in ivs if width(k) > TARGET_HALF_WIDTH}
         else:
@@ -421,20 +431,51 @@ def run_pairs(keys: list[str], measure_one, reference_of, *, budget_s: float | N
                 for k, pr in undecided(per, err, errors.identical.get(q, set())).items():
                     out[k] = min(pr, out.get(k, pr))
             out.update({k: 0 for k in ivs if width(k) == float("inf")})  # no interval yet: never settled
-        return {k: p for k, p in out.items() if len(ms[k]) < MAX_PAIRS}
+        return {k: p for k, p in out.items() if len(self.ms[k]) < MAX_PAIRS}
 
+    def todo(self, rnd: int, target_pairs: int, racing: dict[str, int]) -> dict[str, list[str]]:
+        """The variants of round ``rnd``: all of them for the first ``target_pairs``, then the
+        racing ones, priority 0 every round and 1 every second round."""
+        if rnd < target_pairs:
+            return {r: [k for k in vs if k not in self.failed] for r, vs in self.groups.items()}
+        due = {k for k, pr in racing.items() if pr == 0 or (rnd - target_pairs) % 2 == 0}
+        todo = {r: [k for k in vs if k in due] for r, vs in self.groups.items()}
+        return {r: vs for r, vs in todo.items() if vs}
+
+    def over_budget(self, budget_s: float | None, racing) -> bool:
+        """Whether another round of ``racing`` would overrun the budget, at this race's pace."""
+        if budget_s is None:
+            return False
+        elapsed = time.perf_counter() - self.t0
+        per_sweep = elapsed / max(1, sum(len(v) for v in self.ms.values()))
+        return elapsed + per_sweep * (2 * len(racing) + len(self.groups)) > budget_s
+
+
+def run_pairs(keys: list[str], measure_one, reference_of, *, budget_s: float | None = None,
+              pairs: int | None = None, errors: Errors | None = None, on_step=None,
+              min_pairs: int = MIN_PAIRS, hard_budget: bool = False) -> tuple[dict[str, list[Sweep]], dict]:
+    """Measure every key in bracketed pairs with its reference; returns the sweeps and what
+    happened.
+
+    ``measure_one(key, warm_up)`` returns a Sweep (an exception marks the key failed, recorded,
+    and it is skipped from then on; ``warm_up`` is true on the key's first sweep);
+    ``reference_of(key)`` names its reference (a key that is its own reference is one).
+    With ``pairs`` every variant gets exactly that many; otherwise ``min_pairs``, then racing
+    (``Race.left``) until none is left, ``MAX_PAIRS``, or another round would overrun
+    ``budget_s``. ``hard_budget``: ``budget_s`` is a hard limit (``--quick`` in EEVEE, whose
+    frames cost seconds): no pair begins that would end past it, so a variant may get fewer than
+    ``min_pairs``, or none. ``on_step()`` follows each sweep.
+    """
+    race = Race(keys, measure_one, reference_of, errors, on_step,
+                deadline_s=budget_s if hard_budget and pairs is None else None)
     rnd, stopped, racing = 0, "", {}
     target_pairs = pairs if pairs is not None else min_pairs
     while True:
-        if rnd < target_pairs:
-            todo = {r: [k for k in vs if k not in failed] for r, vs in groups.items()}
-        else:  # racing: priority 0 every round, 1 every second round
-            due = {k for k, pr in racing.items() if pr == 0 or (rnd - target_pairs) % 2 == 0}
-            todo = {r: [k for k in vs if k in due] for r, vs in groups.items()}
-            todo = {r: vs for r, vs in todo.items() if vs}
-        round_(todo, rnd)
+        race.round(race.todo(rnd, target_pairs, racing), rnd)
         rnd += 1
-        elapsed = time.perf_counter() - t0
+        if race.exhausted:
+            stopped = "hard time budget"
+            break
         if pairs is not None:
             if rnd >= pairs:
                 stopped = "fixed pairs"
@@ -442,18 +483,19 @@ def run_pairs(keys: list[str], measure_one, reference_of, *, budget_s: float | N
             continue
         if rnd < min_pairs:
             continue
-        racing = left(intervals())
+        racing = race.left(race.intervals())
         if not racing:
             stopped = "decided"
             break
-        per_sweep = elapsed / max(1, sum(len(v) for v in ms.values()))
-        if budget_s is not None and elapsed + per_sweep * (2 * len(racing) + len(groups)) > budget_s:
+        if race.over_budget(budget_s, racing):
             stopped = "time budget"
             break
-    ivs = intervals()
-    info = {"rounds": rnd, "stopped": stopped, "undecided": sorted(left(ivs)) if pairs is None else [],
-            "failed": failed, "resweeps": resweeps, "pairs": {k: len(ms[k]) for k in keys if k not in groups},
-            "seconds": round(time.perf_counter() - t0, 2), "load_per_round": per_round,
-            "load": busy(per_round), "target_half_width": TARGET_HALF_WIDTH, "order": ORDER,
-            "min_pairs": min_pairs, "max_pairs": MAX_PAIRS}
-    return ms, info
+    ivs = race.intervals()
+    info = {"rounds": rnd, "stopped": stopped, "undecided": sorted(race.left(ivs)) if pairs is None else [],
+            "failed": race.failed, "resweeps": race.resweeps,
+            "pairs": {k: len(race.ms[k]) for k in keys if k not in race.groups},
+            "seconds": round(time.perf_counter() - race.t0, 2), "load_per_round": race.per_round,
+            "load": busy(race.per_round), "target_half_width": TARGET_HALF_WIDTH, "order": ORDER,
+            "min_pairs": min_pairs, "max_pairs": MAX_PAIRS, "hard_budget": race.deadline_s is not None,
+            "budget_s": budget_s}
+    return race.ms, info

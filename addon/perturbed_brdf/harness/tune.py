@@ -2,13 +2,17 @@
 
 "Model only what a scene needs", measured on the scene it is for: a variant is within the
 budget on a material when its PSNR against classic on that material's own pixels
-(``harness.attribution``) is at least the budget; of those, the one with the lowest per-sample
-time ratio to classic (the whole scene's, measured by the timing protocol) is chosen. Classic
-itself is always within the budget, so every material gets a choice.
+(``harness.attribution``) is at least the budget. Of those, a variant replaces classic only when
+its per-sample time interval says it is cheaper beyond doubt (``harness.decide``: family-wise,
+so that equal costs keep classic in all but 1 % of runs); among several such, the one no other
+beats beyond doubt, and a tie goes to the fewest instructions where counted, else the plan's
+order. Every choice records the rule that decided it.
 """
 from __future__ import annotations
 
 import math
+
+from . import decide
 
 #: The default budget: 40 dB, an RMSE of 1 % of display white on the material's pixels.
 DEFAULT_BUDGET_DB = 40.0
@@ -21,31 +25,37 @@ def _psnr(m: dict) -> float:
     return math.inf if p is None else p
 
 
-def choose(per_material: dict[str, dict[str, dict]], ratios: dict[str, float | None], budget_db: float,
-           order: list[str]) -> dict[str, dict]:
-    """Material -> {"variant", "psnr_db", "ratio", "why"}. ``per_material``: variant ->
-    material -> ``attribution.per_material`` row; ``ratios``: variant -> its time ratio to
-    classic (None when not timed: ranked after every timed one); ``order``: the variants in the
-    plan's order, which breaks ties."""
-    def cost(v):
-        r = 1.0 if v == REFERENCE else ratios.get(v)
-        return (math.inf if r is None else r, order.index(v) if v in order else len(order))
+def choose(per_material: dict[str, dict[str, dict]], intervals: dict[str, dict | None], budget_db: float,
+           order: list[str], instructions: dict[str, float] | None = None) -> dict[str, dict]:
+    """Material -> {"variant", "psnr_db", "ratio", "interval", "why", "rule"}. ``per_material``:
+    variant -> material -> ``attribution.per_material`` row; ``intervals``: variant -> its
+    per-sample time ratio to classic with its 95 % interval (``timing.pooled_intervals``; None
+    when not timed: never chosen over classic); ``order``: the variants in the plan's order."""
     materials = sorted({m for rows in per_material.values() for m in rows})
+    ranked = [v for v in order if v in per_material] + [v for v in per_material if v not in order]
     out = {}
     for mat in materials:
         seen = {v: rows[mat] for v, rows in per_material.items() if mat in rows}
         if all(r.get("pixels", 0) == 0 for r in seen.values()):
-            pick = min(seen, key=cost)
-            out[mat] = {"variant": pick, "psnr_db": None, "ratio": ratios.get(pick),
-                        "why": "no pixel of it in view: nothing to measure, the cheapest variant"}
-            continue
-        within = [v for v, r in seen.items() if _psnr(r) >= budget_db] + [REFERENCE]
-        pick = min(dict.fromkeys(within), key=cost)
-        p = None if pick == REFERENCE else seen[pick].get("psnr_db")
-        others = len(within) - 1
-        out[mat] = {"variant": pick, "psnr_db": p, "ratio": 1.0 if pick == REFERENCE else ratios.get(pick),
-                    "why": (f"the cheapest of {others} variant(s) within {budget_db:g} dB, and classic"
-                            if pick != REFERENCE else
-                            f"no variant within {budget_db:g} dB on its pixels: the reference" if not others else
-                            f"classic is cheaper than the {others} variant(s) within {budget_db:g} dB")}
+            within = [v for v in ranked if v in seen]
+            what = "no pixel of it in view: nothing to measure"
+        else:
+            within = [v for v in ranked if v in seen and _psnr(seen[v]) >= budget_db]
+            what = None
+        pick, rule = decide.cheapest(within, intervals, reference=REFERENCE, instructions=instructions)
+        iv = intervals.get(pick) if pick != REFERENCE else None
+        wide = decide.same_cost_within([intervals.get(v) for v in within])
+        p = None if pick == REFERENCE or what else seen[pick].get("psnr_db")
+        if what:
+            why = f"{what}; {rule}"
+        elif not within:
+            why = f"no variant within {budget_db:g} dB on its pixels: the reference"
+            rule = "no variant within the budget"
+        elif pick == REFERENCE:
+            why = (f"{len(within)} variant(s) within {budget_db:g} dB, none cheaper than classic beyond doubt"
+                   + (f" (the same cost within ±{100 * wide:.0f} %)" if wide is not None else " (not timed)"))
+        else:
+            why = f"the cheapest of {len(within)} variant(s) within {budget_db:g} dB: {rule}"
+        out[mat] = {"variant": pick, "psnr_db": p, "ratio": iv["ratio"] if iv else (1.0 if pick == REFERENCE else None),
+                    "interval": [iv["low"], iv["high"]] if iv else None, "why": why, "rule": rule}
     return out

@@ -15,6 +15,7 @@ import os
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..harness.tune import DEFAULT_BUDGET_DB as TUNE_BUDGET_DB
@@ -193,35 +194,76 @@ def run(args: argparse.Namespace) -> int:
             print(f"compare: {path} not found", file=sys.stderr)
             return 2
         user = {"path": str(path.resolve()), "kind": "height" if args.height else "normal", "strength": args.strength}
+    st = Settings(scene_names=list(args.scenes), user_map=user, methods=list(args.methods), sines=list(sines),
+                  exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
+                  threads=args.threads, strict=args.strict, resolution=tuple(res), samples=samples, budget=budget,
+                  quick=q, stall_timeout=args.stall_timeout, instructions=args.instructions, engine=args.engine,
+                  maps=args.maps, only=args.variants, truth_samples=truth, timed_phase=not args.no_timing,
+                  filtered=args.filtered)
     try:
-        report = compare(Path(args.out), scene_names=args.scenes, user_map=user, methods=args.methods, sines=sines,
-                         exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
-                         threads=args.threads, strict=args.strict,
-                         resolution=res, samples=samples, budget=budget, quick=q,
-                         stall_timeout=args.stall_timeout, instructions=args.instructions,
-                         engine=args.engine, maps=args.maps, only=args.variants, truth_samples=truth,
-                         timed_phase=not args.no_timing, filtered=args.filtered)
+        report = compare(Path(args.out), st)
     except (OSError, ValueError, RuntimeError) as e:
         print(f"compare: {e}", file=sys.stderr)
         return 2
     return finish(report, Path(args.out), args.strict)
 
-def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents, repeats: int | None,
-            time_budget_s: float, jobs: int, threads: int, strict: bool = False,
-            resolution, samples: int, budget: float, quick: bool, stall_timeout: float = STALL_TIMEOUT_S,
-            instructions: bool = False, engine: str = "cycles", maps: str = "packed", only=None,
-            truth_samples: int = 0, timed_phase: bool = True, filtered: bool = False) -> dict:
+
+@dataclass(frozen=True)
+class Settings:
+    """One comparison's settings, from the command line (``run``) to the workers' tasks and the
+    report's record."""
+    scene_names: list
+    methods: list
+    sines: list
+    resolution: tuple
+    samples: int
+    budget: float
+    quick: bool
+    time_budget_s: float
+    jobs: int
+    threads: int
+    user_map: dict | None = None
+    exponents: list | None = None
+    repeats: int | None = None
+    strict: bool = False
+    stall_timeout: float = STALL_TIMEOUT_S
+    instructions: bool = False
+    engine: str = "cycles"
+    maps: str = "packed"
+    only: list | None = None
+    truth_samples: int = 0
+    timed_phase: bool = True
+    filtered: bool = False
+
+    @property
+    def filters(self) -> bool:
+        """Whether the renderer mip-maps the maps (EEVEE, OSL's file textures)."""
+        return self.engine == "eevee" or self.maps == "file"
+
+    def record(self) -> dict:
+        """The settings as the report records them."""
+        from ..harness import timing
+        return {"resolution": list(self.resolution), "samples": self.samples, "repeats": self.repeats,
+                "time_budget_s": self.time_budget_s, "threads": self.threads, "jobs": self.jobs,
+                "quick": self.quick, "methods": list(self.methods), "sines": list(self.sines),
+                "budget": self.budget, "statistic": timing.STATISTIC, "order": timing.ORDER,
+                "shading_system": "OSL" if self.engine == "cycles" else "nodes (EEVEE)",
+                "engine": self.engine, "maps": self.maps, "filters": self.filters,
+                "truth_samples": self.truth_samples, "timed": self.timed_phase, "device": "CPU"}
+
+
+def compare(out: Path, st: Settings) -> dict:
+    """The comparison's two phases and its report (see the module's docstring)."""
     from concurrent.futures import ThreadPoolExecutor
     from ..harness import scenes, timing
     from ..reports import compare_report
 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    filters = engine == "eevee" or maps == "file"  # the renderer mip-maps the maps
-    variants = plan(methods, sines, filtered=filters or filtered, only=only, auto_row=True)
-    specs = [scenes.SCENES[n] for n in scene_names] + ([scenes.get("user", user_map)] if user_map else [])
-    exps = {s.name: list(exponents) if exponents else list(s.exponents[:1] if quick else s.exponents) for s in specs}
-    map_size = 128 if quick else None
+    variants = plan(st.methods, st.sines, filtered=st.filters or st.filtered, only=st.only, auto_row=True)
+    specs = [scenes.SCENES[n] for n in st.scene_names] + ([scenes.get("user", st.user_map)] if st.user_map else [])
+    exps = {s.name: list(st.exponents) if st.exponents else list(s.exponents[:1] if st.quick else s.exponents)
+            for s in specs}
     with tempfile.TemporaryDirectory(prefix="pb_compare_") as tmp:
         tmp = Path(tmp)
         renders = out / "renders"
@@ -229,45 +271,41 @@ def compare(out: Path, *, scene_names, user_map=None, methods, sines, exponents,
 
         def task(spec, mode, thr):
             return {"scene": spec.name, "mode": mode, "exponents": exps[spec.name], "variants": variants,
-                    "out": str(renders / spec.name), "work": str(tmp / spec.name), "resolution": list(resolution),
-                    "samples": samples, "threads": thr, "repeats": repeats, "map_size": map_size,
-                    "time_budget_s": time_budget_s / max(1, len(specs)),
-                    "result": str(tmp / f"{spec.name}_{mode}.json"), "user_map": user_map,
-                    "engine": engine, "maps": maps, "truth_samples": truth_samples if mode == "quality" else 0}
+                    "out": str(renders / spec.name), "work": str(tmp / spec.name), "resolution": list(st.resolution),
+                    "samples": st.samples, "threads": thr, "repeats": st.repeats,
+                    "map_size": 128 if st.quick else None, "time_budget_s": st.time_budget_s / max(1, len(specs)),
+                    "result": str(tmp / f"{spec.name}_{mode}.json"), "user_map": st.user_map,
+                    "engine": st.engine, "maps": st.maps, "truth_samples": st.truth_samples if mode == "quality" else 0,
+                    # EEVEE's frames cost seconds: --quick keeps to its budget there, pairs or none
+                    "hard_budget": st.quick and st.engine == "eevee"}
         for s in specs:
             (renders / s.name).mkdir(exist_ok=True)
-        n_quality = sum(len(exps[s.name]) * (len(variants) + (2 if truth_samples else 0)) for s in specs)
+        n_quality = sum(len(exps[s.name]) * (len(variants) + (2 if st.truth_samples else 0)) for s in specs)
         pg = Progress(n_quality, "quality renders")
-        with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
+        with ThreadPoolExecutor(max_workers=max(1, st.jobs)) as ex:
             quality = dict(zip([s.name for s in specs],
-                               ex.map(lambda s: run_worker(task(s, "quality", 1), pg, stall_timeout=stall_timeout), specs)))
+                               ex.map(lambda s: run_worker(task(s, "quality", 1), pg, stall_timeout=st.stall_timeout),
+                                      specs)))
         pg.close()
         t1 = time.perf_counter()
         load_before = quiet_sample()
-        n_sweeps = len(specs) * (2 * len(variants) - 1) * (repeats or timing.MIN_PAIRS)
-        pg = Progress(n_sweeps, "timed", "sweeps", budget_s=time_budget_s)
+        n_sweeps = len(specs) * (2 * len(variants) - 1) * (st.repeats or timing.MIN_PAIRS)
+        pg = Progress(n_sweeps, "timed", "sweeps", budget_s=st.time_budget_s)
         timed = {s.name: {} for s in specs}
-        shares = budget_split(time_budget_s, quality, exps)
-        for s in specs if timed_phase else ():  # one at a time, raced on the errors just measured
-            t = dict(task(s, "timing", threads), errors=race_errors(s, exps[s.name], variants, quality[s.name]),
+        shares = budget_split(st.time_budget_s, quality, exps)
+        for s in specs if st.timed_phase else ():  # one at a time, raced on the errors just measured
+            t = dict(task(s, "timing", st.threads), errors=race_errors(s, exps[s.name], variants, quality[s.name]),
                      time_budget_s=shares[s.name])
-            timed[s.name] = run_worker(t, pg, stall_timeout=stall_timeout)
+            timed[s.name] = run_worker(t, pg, stall_timeout=st.stall_timeout)
         pg.close()
         t_timed = time.perf_counter()
-        counts = count_instructions(specs, exps, variants, tmp / "count", user_map) if instructions else None
+        counts = count_instructions(specs, exps, variants, tmp / "count", st.user_map) if st.instructions else None
         t2 = time.perf_counter()
-    report = compare_report.build(out, specs, exps, variants, quality, timed, budget=budget, load_before=load_before,
-                                  strict=strict, instructions=counts,
-                                  settings={"resolution": list(resolution), "samples": samples, "repeats": repeats,
-                                            "time_budget_s": time_budget_s, "threads": threads, "jobs": jobs,
-                                            "quick": quick, "methods": list(methods), "sines": list(sines),
-                                            "budget": budget, "statistic": timing.STATISTIC,
-                                            "order": timing.ORDER,
-                                            "shading_system": "OSL" if engine == "cycles" else "nodes (EEVEE)",
-                                            "engine": engine, "maps": maps, "filters": filters,
-                                            "truth_samples": truth_samples, "timed": timed_phase, "device": "CPU"})
+    report = compare_report.build(out, specs, exps, variants, quality, timed, budget=st.budget,
+                                  load_before=load_before, strict=st.strict, instructions=counts,
+                                  settings=st.record())
     report["durations"] = {"quality_s": round(t1 - t0, 1), "timing_s": round(t_timed - t1, 1),
-                           **({"instructions_s": round(t2 - t_timed, 1)} if instructions else {}),
+                           **({"instructions_s": round(t2 - t_timed, 1)} if st.instructions else {}),
                            "report_s": round(time.perf_counter() - t2, 1), "total_s": round(time.perf_counter() - t0, 1)}
     compare_report.write(out, report)
     return report

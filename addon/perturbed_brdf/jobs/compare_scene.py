@@ -154,12 +154,15 @@ def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeat
         scene_report.add_scene(report, record, {"name": src.name, "path": str(src), "sha256": digest}, quality)
         if tune:
             rows = {v["name"]: v for v in report["scenes"][0]["exponents"][0]["variants"]}
-            ratios = {n: r.get("ratio_to_reference") for n, r in rows.items()}
+            clock = report["timing"]["primary_clock"]
+            intervals = {n: (r.get("timing") or {}).get(f"per_sample_{clock}") for n, r in rows.items()}
             per = {n: m for n, m in report["per_material"].items() if rows[n]["role"] == "variant"}
-            choice = tuning.choose(per, ratios, budget_db, [v["name"] for v in variants])
+            choice = tuning.choose(per, intervals, budget_db, [v["name"] for v in variants])
             pg = Progress(1, "tuned render")
             tuned = run_worker(dict(base, mode="tune", scene_file=base["variants_file"], twins=record["twins"],
                                     choice={m: c["variant"] for m, c in choice.items()},
+                                    rules={m: {"variant": c["variant"], "rule": c["rule"], "why": c["why"]}
+                                           for m, c in choice.items()},
                                     tuned_file=str(out / "tuned.blend"), result=str(tmp / "tune.json")),
                                pg, stall_timeout=stall_timeout)
             pg.close()

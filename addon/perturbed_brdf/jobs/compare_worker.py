@@ -203,13 +203,18 @@ def _timing(stage: dict, task: dict) -> None:
         nonlocal done
         done += 1
         print(f"PROGRESS {done} {total}", flush=True)
-    if task.get("engine") == "eevee":
-        _first_frames(stage, keys)
+    hard = bool(task.get("hard_budget")) and pairs is None and task.get("time_budget_s") is not None
+    budget = task.get("time_budget_s")
+    if task.get("engine") == "eevee":  # under a hard budget, at most a third of it
+        t0 = time.perf_counter()
+        _first_frames(stage, keys, budget / 3 if hard else None)
+        if hard:
+            budget = max(0.0, budget - (time.perf_counter() - t0))
     errs = task.get("errors")
     errors = timing.Errors({q: e for q, e in errs["error"].items()},
                            {q: set(v) for q, v in errs["identical"].items()}) if errs else None
-    ms, info = timing.run_pairs(keys, measure_one, lambda k: ref, budget_s=task.get("time_budget_s"),
-                                pairs=pairs, errors=errors, on_step=step)
+    ms, info = timing.run_pairs(keys, measure_one, lambda k: ref, budget_s=budget,
+                                pairs=pairs, errors=errors, on_step=step, hard_budget=hard)
     for key, why in info.pop("failed").items():
         results[key] = {"status": "error", "error": why}
     for key in keys:
@@ -218,13 +223,17 @@ def _timing(stage: dict, task: dict) -> None:
     results["_timing"] = dict(info, exponent=task["exponents"][0])
 
 
-def _first_frames(stage: dict, keys) -> None:
+def _first_frames(stage: dict, keys, budget_s: float | None = None) -> None:
     """EEVEE compiles a material's shaders on its first frame: each variant's first two frames
     at the scene's samples, timed apart (``frames_s``), before the protocol's sweeps, which
-    time later frames only."""
+    time later frames only. With ``budget_s``, the reference (the first key) and then the
+    variants while the budget lasts."""
     import bpy
     from ..harness import timing
-    for key in keys:
+    t0 = timing.clocks()[0]
+    for i, key in enumerate(keys):
+        if budget_s is not None and i and timing.clocks()[0] - t0 > budget_s:
+            break
         stage["uses"][key]()
         times = []
         for _ in range(2):
@@ -232,6 +241,10 @@ def _first_frames(stage: dict, keys) -> None:
             bpy.ops.render.render()
             times.append(round(timing.clocks()[0] - w0, 4))
         stage["results"][key]["frames_s"] = times
+
+
+#: The scene property of a tuned file that records each material's choice and its rule (JSON).
+TUNE_RECORD = "perturbed_brdf_tuned"
 
 
 def _tune(task: dict) -> dict:
@@ -244,6 +257,8 @@ def _tune(task: dict) -> dict:
     sf.ensure_registered()
     chosen = {m: task["twins"][v][m] for m, v in task["choice"].items() if v in task["twins"]}
     sf.keep_only(scene, chosen)
+    # the tuned file's own record of what was chosen per material and the rule that decided it
+    scene[TUNE_RECORD] = json.dumps(task.get("rules", {}), sort_keys=True)
     bpy.context.preferences.filepaths.save_version = 0
     with atomic_path(Path(task["tuned_file"])) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=True)

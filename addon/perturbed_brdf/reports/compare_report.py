@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import choice, imageio
-from ..harness import metrics, timing
+from ..harness import decide, metrics, timing
 from ..harness.scenes import Variant
 from ..core.io_atomic import atomic_save_figure, atomic_write_text
 from . import truth
@@ -107,94 +107,21 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
     scenes_out = []
     for spec in specs:
         q, t = quality[spec.name], timed[spec.name]
-        ms = _measurements(t)
-        e0 = timed_exponent(t, exps[spec.name])
-        rs = all_ratios[spec.name]
+        timing_of = {"ms": _measurements(t), "e0": timed_exponent(t, exps[spec.name]), "t": t,
+                     "ratios": all_ratios[spec.name], "clock": clock, "withheld": withheld,
+                     "counted": (instructions or {}).get(spec.name, {})}
         ex_out = []
         for e in exps[spec.name]:
-            keys = [Variant(e, v["name"]).key for v in variants]
-
-            def rec(v, key):
-                r = dict(q.get(key, {"status": "error", "error": "not rendered"}))
-                tkey = Variant(e0, v["name"]).key  # timed at one exponent: the same shader's cost
-                tt = t.get(tkey, {})
-                mm = ms.get(tkey, [])
-                row = {"name": v["name"], "method": v["method"], "sine_g": v["sine_g"], "sine_dg": v["sine_dg"],
-                       "role": v["role"], "status": r.get("status"), "error": r.get("error"),
-                       "times_s": [round(m.value("end_to_end", "wall"), 4) for m in mm],
-                       "measurements": [m.to_json() for m in mm], "timed_at_exponent": e0}
-                if tt.get("frames_s"):  # EEVEE: the first frame compiles the shaders
-                    row["frames_s"] = tt["frames_s"]
-                if r.get("path"):  # the linear EXR every metric is computed from, relative to the report
-                    row["render"] = Path(os.path.relpath(r["path"], out)).as_posix()
-                if tt.get("status") == "error" and row["status"] == "ok":
-                    row["status"], row["error"] = "error", tt.get("error")
-                row["median_s"] = statistics.median(row["times_s"]) if row["times_s"] else None
-                per = [m.value("per_sample", clock) for m in mm]
-                row[f"per_sample_{clock}_median_s"] = statistics.median(per) if per else None
-                if row["status"] == "ok" and mm:
-                    _timing_fields(row, rs.get(v["name"], {}), clock, withheld)
-                counted = (instructions or {}).get(spec.name, {})
-                ic, ref_ic = counted.get(v["name"], {}), counted.get("classic", {})
-                if "per_sample" in ic:
-                    row["instructions_per_sample"] = ic["per_sample"]
-                    if ref_ic.get("per_sample"):
-                        row["instructions_ratio"] = ic["per_sample"] / ref_ic["per_sample"]
-                elif "error" in ic:
-                    row["instructions_error"] = ic["error"]
-                return row, r.get("path")
-            rows = [rec(v, k) for v, k in zip(variants, keys)]
-            truth_info = _truth(q.get("_truth", {}).get(f"{e:g}"), rows, img_dir, f"{spec.name}_n{e:g}", out)
-            ref_row, ref_path = rows[0]
-            ref = imageio.read_image(ref_path)[0][..., :3] if ref_row["status"] == "ok" and ref_path else None
+            rows = [_row(v, q.get(Variant(e, v["name"]).key, {"status": "error", "error": "not rendered"}), timing_of,
+                         out) for v in variants]
             stem = f"{spec.name}_n{e:g}"
-            if ref is not None:
-                _png(img_dir / f"{stem}_reference.png", metrics.to_display(ref))
-                ref_row["image"] = f"images/{stem}_reference.png"
-            for row, path in rows:
-                if row is ref_row or row["status"] != "ok" or ref is None or not path:
-                    continue
-                img = imageio.read_image(path)[0][..., :3]
-                m = metrics.all_metrics(ref, img)
-                row.update(m)
-                safe = row["name"].replace("/", "_")
-                _png(img_dir / f"{stem}_{safe}.png", metrics.to_display(img))
-                d = np.abs(metrics.to_display(img) - metrics.to_display(ref)).max(-1) * AMPLIFY
-                _png(img_dir / f"{stem}_{safe}_diff.png", _heat(d))
-                row["image"], row["diff_image"] = f"images/{stem}_{safe}.png", f"images/{stem}_{safe}_diff.png"
-            cand = [r for r, _ in rows if r["role"] == "variant" and r["status"] == "ok"
-                    and r.get("ratio_to_reference") is not None and ERROR_KEY in r]
-            front = timing.pareto_front([(r["timing"][f"per_sample_{clock}"], r[ERROR_KEY]) for r in cand])
-            for r, f in zip(cand, front):
-                r["pareto"] = bool(f)
-            picks = {}
+            truth_info = _truth(q.get("_truth", {}).get(f"{e:g}"), rows, img_dir, stem, out)
+            _errors_and_images(rows, img_dir, stem)
             view = q.get("_footprint", {})
-            for m in sorted({r["method"] for r, _ in rows if r["role"] == "variant"} - {"classic"}) if auto else ():
-                # exact is rendered both ways; auto serves it the map that stores sin dg
-                layout = choice.STORED_SIN_LAYOUT if m == "exact" else choice.LAYOUT_FOR.get(m)
-                try:
-                    g, dg, _ = choice.choose_sines(m, layout, e, budget)
-                    f, _ = choice.choose_filtered(m, max_texels_per_pixel=view.get("max_texels_per_pixel"))
-                except choice.ChoiceError:  # not a method the add-on builds (a failed variant)
-                    continue
-                name = f"{m}/{dg if m == 'exact' else g}"
-                if m == "exact" and dg == choice.MAP:
-                    name = "exact/map" + ("" if f == "none" else f" {f}")
-                picks[m] = name
-            for r, _ in rows:
-                r["auto"] = r["name"] in picks.values()
-            identical = [r for r in cand if r["share_8bit_differs"] == 0.0]
-            cheapest = min(identical, key=lambda r: r["ratio_to_reference"]) if identical else None
-            # variants as cheap as the cheapest within their intervals: not counted as slower
-            tied = [r["name"] for r in identical if r is not cheapest and not timing.faster(
-                cheapest["timing"][f"per_sample_{clock}"], r["timing"][f"per_sample_{clock}"])] if cheapest else []
-            ex_out.append({"exponent": e, "label": f"n = {e:g}", "reference": ref_row, "truth": truth_info,
-                           "footprint": view or None,
-                           "variants": [r for r, _ in rows[1:]],
-                           "auto": picks, "cheapest_identical": cheapest["name"] if cheapest else None,
-                           "cheapest_identical_tied": tied,
-                           "auto_on_front": {m: any(r.get("pareto") for r in cand if r["name"] == n)
-                                             for m, n in picks.items()}})
+            picks = _auto_picks(rows, e, budget, view) if auto else {}
+            ex_out.append({"exponent": e, "label": f"n = {e:g}", "reference": rows[0][0], "truth": truth_info,
+                           "footprint": view or None, "variants": [r for r, _ in rows[1:]],
+                           **_marks(rows, picks, clock)})
         scenes_out.append({"name": spec.name, "title": spec.title, "notes": spec.notes, "exponents": ex_out})
     if instructions:
         from ..harness import instructions as counting
@@ -208,6 +135,102 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
                         "share_8bit_differs": "share of pixels whose 8-bit display value differs",
                         "heat_map_amplification": AMPLIFY, "budget": settings.get("budget")},
             }
+
+
+def _row(v: dict, r: dict, tm: dict, out: Path) -> tuple[dict, str | None]:
+    """One variant's row (status, times, ratio, instruction count) and its render's path; ``tm``:
+    its scene's timing (timed at one exponent: the same shader's cost at every one)."""
+    r = dict(r)
+    tkey = Variant(tm["e0"], v["name"]).key
+    tt, mm, clock = tm["t"].get(tkey, {}), tm["ms"].get(tkey, []), tm["clock"]
+    row = {"name": v["name"], "method": v["method"], "sine_g": v["sine_g"], "sine_dg": v["sine_dg"],
+           "role": v["role"], "status": r.get("status"), "error": r.get("error"),
+           "times_s": [round(m.value("end_to_end", "wall"), 4) for m in mm],
+           "measurements": [m.to_json() for m in mm], "timed_at_exponent": tm["e0"]}
+    if tt.get("frames_s"):  # EEVEE: the first frame compiles the shaders
+        row["frames_s"] = tt["frames_s"]
+    if r.get("path"):  # the linear EXR every metric is computed from, relative to the report
+        row["render"] = Path(os.path.relpath(r["path"], out)).as_posix()
+    if tt.get("status") == "error" and row["status"] == "ok":
+        row["status"], row["error"] = "error", tt.get("error")
+    row["median_s"] = statistics.median(row["times_s"]) if row["times_s"] else None
+    per = [m.value("per_sample", clock) for m in mm]
+    row[f"per_sample_{clock}_median_s"] = statistics.median(per) if per else None
+    if row["status"] == "ok" and mm:
+        _timing_fields(row, tm["ratios"].get(v["name"], {}), clock, tm["withheld"])
+    ic, ref_ic = tm["counted"].get(v["name"], {}), tm["counted"].get("classic", {})
+    if "per_sample" in ic:
+        row["instructions_per_sample"] = ic["per_sample"]
+        if ref_ic.get("per_sample"):
+            row["instructions_ratio"] = ic["per_sample"] / ref_ic["per_sample"]
+    elif "error" in ic:
+        row["instructions_error"] = ic["error"]
+    return row, r.get("path")
+
+
+def _errors_and_images(rows, img_dir: Path, stem: str) -> None:
+    """Every row's error against the reference (the first row), its display image and its
+    amplified difference image."""
+    ref_row, ref_path = rows[0]
+    ref = imageio.read_image(ref_path)[0][..., :3] if ref_row["status"] == "ok" and ref_path else None
+    if ref is None:
+        return
+    _png(img_dir / f"{stem}_reference.png", metrics.to_display(ref))
+    ref_row["image"] = f"images/{stem}_reference.png"
+    for row, path in rows[1:]:
+        if row["status"] != "ok" or not path:
+            continue
+        img = imageio.read_image(path)[0][..., :3]
+        row.update(metrics.all_metrics(ref, img))
+        safe = row["name"].replace("/", "_")
+        _png(img_dir / f"{stem}_{safe}.png", metrics.to_display(img))
+        d = np.abs(metrics.to_display(img) - metrics.to_display(ref)).max(-1) * AMPLIFY
+        _png(img_dir / f"{stem}_{safe}_diff.png", _heat(d))
+        row["image"], row["diff_image"] = f"images/{stem}_{safe}.png", f"images/{stem}_{safe}_diff.png"
+
+
+def _auto_picks(rows, exponent: float, budget: float, view: dict) -> dict[str, str]:
+    """Method -> the variant the add-on's auto choice builds at this exponent and footprint."""
+    picks = {}
+    for m in sorted({r["method"] for r, _ in rows if r["role"] == "variant"} - {"classic"}):
+        # exact is rendered both ways; auto serves it the map that stores sin dg
+        layout = choice.STORED_SIN_LAYOUT if m == "exact" else choice.LAYOUT_FOR.get(m)
+        try:
+            g, dg, _ = choice.choose_sines(m, layout, exponent, budget)
+            f, _ = choice.choose_filtered(m, max_texels_per_pixel=view.get("max_texels_per_pixel"))
+        except choice.ChoiceError:  # not a method the add-on builds (a failed variant)
+            continue
+        name = f"{m}/{dg if m == 'exact' else g}"
+        if m == "exact" and dg == choice.MAP:
+            name = "exact/map" + ("" if f == "none" else f" {f}")
+        picks[m] = name
+    return picks
+
+
+def _marks(rows, picks: dict, clock: str) -> dict:
+    """The Pareto front (by intervals), auto's marks and the cheapest 8-bit-identical variant
+    with those tied with it: the block's fields (the rows get ``pareto`` and ``auto``)."""
+    cand = [r for r, _ in rows if r["role"] == "variant" and r["status"] == "ok"
+            and r.get("ratio_to_reference") is not None and ERROR_KEY in r]
+    front = timing.pareto_front([(r["timing"][f"per_sample_{clock}"], r[ERROR_KEY]) for r in cand])
+    for r, f in zip(cand, front):
+        r["pareto"] = bool(f)
+    for r, _ in rows:
+        r["auto"] = r["name"] in picks.values()
+    identical = [r for r in cand if r["share_8bit_differs"] == 0.0]
+    cheapest, rule = None, None
+    if identical:  # by intervals (harness.decide): a tie to the fewest instructions, else the plan's order
+        by = {r["name"]: r for r in identical}
+        counted = {n: r.get("instructions_per_sample") for n, r in by.items()}
+        name, rule = decide.cheapest(list(by), {n: r["timing"][f"per_sample_{clock}"] for n, r in by.items()},
+                                     instructions=counted if all(counted.values()) else None)
+        cheapest = by[name]
+    # variants as cheap as the cheapest within their intervals: not counted as slower
+    tied = [r["name"] for r in identical if r is not cheapest and not timing.faster(
+        cheapest["timing"][f"per_sample_{clock}"], r["timing"][f"per_sample_{clock}"])] if cheapest else []
+    return {"auto": picks, "cheapest_identical": cheapest["name"] if cheapest else None,
+            "cheapest_identical_tied": tied, "cheapest_identical_rule": rule,
+            "auto_on_front": {m: any(r.get("pareto") for r in cand if r["name"] == n) for m, n in picks.items()}}
 
 
 def _truth(entry: dict | None, rows, img_dir: Path, stem: str, out: Path) -> dict | None:
@@ -287,6 +310,15 @@ def timing_lines(r: dict) -> list[str]:
              "timed at the scene's first exponent (the exponent is a shader parameter; it does not change the "
              "instructions executed). results.json has every figure on both clocks.",
              "", f"Pairs per scene: {pairs}."]
+    hard = {s: info for s, info in per.items() if info.get("hard_budget")}
+    if hard:  # --quick in EEVEE: the budget is a hard limit, so it says what it could resolve
+        lines.append("With --quick in EEVEE the timed budget is a hard limit (frames cost seconds there): "
+                     + "; ".join(f"{s}: {info.get('budget_s') or 0:.0f} s timed "
+                                 f"{sum(1 for n in info.get('pairs', {}).values() if n >= 2)} of "
+                                 f"{len(info.get('pairs', {}))} variants with two pairs or more, "
+                                 f"{sum(1 for n in info.get('pairs', {}).values() if n == 0)} not at all"
+                                 for s, info in hard.items())
+                     + ". Without --quick the full protocol runs.")
     n_left = sum(len(v) for v in left.values())
     if n_left:
         lines.append(f"Still open, with intervals wider than ±{100 * t['target_half_width']:.0f} %, when the time "

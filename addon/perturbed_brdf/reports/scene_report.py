@@ -128,11 +128,18 @@ def section_lines(r: dict) -> list[str]:
     lines.append("")
     t = r.get("tuned")
     if t:
-        lines += [f"## Tuned: the cheapest variant per material within {t['budget_db']:g} dB", ""]
-        lines += ["| material | variant | PSNR dB on its pixels | time / classic | why |", "|---|---|---|---|---|"]
+        lines += [f"## Tuned: the cheapest variant per material within {t['budget_db']:g} dB", "",
+                  "A variant replaces classic only where its per-sample time interval says it is cheaper "
+                  "beyond doubt (at a family-wise 1 %: equal costs keep classic); the rule that decided is "
+                  "in the last column and in the tuned file's record.", ""]
+        lines += ["| material | variant | PSNR dB on its pixels | time / classic | why | rule |",
+                  "|---|---|---|---|---|---|"]
         for m, c in t["choice"].items():
             ratio = "—" if c.get("ratio") is None else f"{c['ratio']:.3f}"
-            lines.append(f"| {m} | {c['variant']} | {_db(c['psnr_db'])} | {ratio} | {c['why']} |")
+            if c.get("interval"):
+                ratio += f" [{c['interval'][0]:.2f}, {c['interval'][1]:.2f}]"
+            lines.append(f"| {m} | {c['variant']} | {_db(c['psnr_db'])} | {ratio} | {c['why']} | "
+                         f"{c.get('rule', '')} |")
         if t["status"] != "ok":
             lines += ["", f"The tuned render failed: {t.get('error')}"]
         else:
