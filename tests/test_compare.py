@@ -252,17 +252,19 @@ def _psnr(a, b):
 
 
 def test_every_row_is_measured_against_a_truth_that_meets_its_criterion(report):
-    """The truth: classic in Cycles on the packed map, two seed streams rendered in rounds from 4 x
-    the rows' samples up to at most 64 x; every row's error against their mean recomputed here,
-    and the stated criterion met with the rounds' safety factor."""
+    """The truth: classic in Cycles on the packed map, two seeds rendered in rounds from 4 x the
+    rows' samples up to at most 64 x (the last round is the truth); every row's error against
+    their mean recomputed here, and the stated criterion met with the rounds' safety factor."""
     out, r = report
     for s in r["scenes"]:
         for x in s["exponents"]:
             t = x["truth"]
             rows_samples = r["settings"]["samples"]
-            assert t["rounds"][0] == 4 * rows_samples and sum(t["rounds"]) == t["samples"] <= 64 * rows_samples
-            assert t["seeds"] == list(range(1, 2 * len(t["rounds"]) + 1))
-            assert t["margin"] >= 15 or t["samples"] == 64 * rows_samples  # stopped by the safety factor or the cap
+            assert t["rounds"][0] == 4 * rows_samples and t["rounds"][-1] == t["samples"] <= 64 * rows_samples
+            assert t["rounds"] == sorted(set(t["rounds"])) and t["seeds"] == [2 * len(t["rounds"]) - 1,
+                                                                             2 * len(t["rounds"])]
+            # stopped by the safety factor (1.1 x the criterion's 10) or the cap
+            assert t["margin"] >= 11 or t["samples"] == 64 * rows_samples
             a, b = (imageio.read_image(out / p)[0][..., :3].astype(np.float64) for p in t["renders"])
             truth = (a + b) / 2
             noise = _psnr(a, b)[0] / 2

@@ -54,36 +54,38 @@ def _read(p):
     return imageio.read_image(p)[0][..., :3].astype(np.float64)
 
 
-def test_rounds_stop_once_the_margin_holds_with_the_safety_factor_and_streams_are_weighted(tmp_path, cache_dir):
+def test_rounds_stop_once_the_margin_holds_with_the_safety_factor_and_the_last_round_is_the_truth(tmp_path,
+                                                                                                cache_dir):
     rows, fake = _rows(tmp_path, 4), FakeRenderer()
     out = tmp_path / "out"
     out.mkdir()
     e = truth_rounds.render(fake, {"scene": "a"}, rows, out, "t", samples=4, cap=4096)
-    # first round 4 x the rows' samples with seeds 1, 2; more rounds with the next seeds
+    # first round 4 x the rows' samples with seeds 1, 2; more rounds with the next seeds, each larger
     assert fake.calls[0] == (16, [1, 2]) and [c[1] for c in fake.calls] == [[2 * r + 1, 2 * r + 2]
                                                                            for r in range(len(fake.calls))]
-    assert e["rounds"] == [c[0] for c in fake.calls] and e["samples"] == sum(e["rounds"]) < 4096
-    assert len(e["rounds"]) >= 2 and not e["cached"] and e["rendered_rounds"] == len(e["rounds"])
+    assert e["rounds"] == [c[0] for c in fake.calls] and e["rounds"] == sorted(e["rounds"]) and len(e["rounds"]) >= 2
+    assert e["samples"] == e["rounds"][-1] < 4096 and e["rendered_samples"] == sum(e["rounds"])
+    assert e["seeds"] == [2 * len(e["rounds"]) - 1, 2 * len(e["rounds"])] and not e["cached"]
     a, b = (_read(p) for p in e["paths"])
-    # each stream is its rounds' images weighted by their samples (the fake's noise, redrawn here)
-    for stream, first_seed in ((a, 1), (b, 2)):
-        want = sum(m * (TRUE + np.random.default_rng(first_seed + 2 * r).normal(0, SIGMA / math.sqrt(m), SHAPE))
-                   for r, m in enumerate(e["rounds"])) / e["samples"]
-        assert np.abs(stream - want).max() < 1e-6
-    # the criterion's margin, recomputed: held with the safety factor (the cap was not reached)
-    def margin(x, y):
+    # the truth's two images are the last round's renders (the fake's noise, redrawn here)
+    for img, seed in zip((a, b), e["seeds"]):
+        want = TRUE + np.random.default_rng(seed).normal(0, SIGMA / math.sqrt(e["samples"]), SHAPE)
+        assert np.abs(img - want).max() < 1e-6
+
+    def margin(x, y):  # the criterion's margin, recomputed
         noise = math.sqrt(np.mean((x - y) ** 2)) / 2
         return min(math.sqrt(np.mean(((x + y) / 2 - _read(r)) ** 2)) for r in rows) / noise
-    assert margin(a, b) >= truth.TRUTH_MARGIN * truth.SAFETY
-    # the noise fell as the samples grew: the truth's noise is that of sum(rounds) samples
-    assert math.sqrt(np.mean((a - b) ** 2)) / 2 == pytest.approx(SIGMA / math.sqrt(2 * e["samples"]), rel=0.05)
+    assert margin(a, b) >= truth.TRUTH_MARGIN * truth.SAFETY  # held with the safety factor (the cap was not reached)
+    # ... and did not hold at the round before (each round was needed)
+    prev = e["history"][-2]
+    assert prev[1] < truth.TRUTH_MARGIN * truth.SAFETY and [h[0] for h in e["history"]] == e["rounds"]
     assert not list(out.glob("*round*"))  # the rounds' own renders are gone
 
 
 def test_a_cap_is_never_exceeded_and_a_short_truth_says_so(tmp_path, cache_dir):
     rows, fake = _rows(tmp_path, 4), FakeRenderer()
     e = truth_rounds.render(fake, None, rows, tmp_path, "t", samples=4, cap=4)
-    assert e["rounds"] == [4] and fake.calls == [(4, [1, 2])] and e["key"] is None
+    assert e["rounds"] == [4] and fake.calls == [(4, [1, 2])] and e["key"] is None and e["samples"] == 4
     assert not cache_dir.exists()  # no key: nothing stored
 
 
@@ -113,6 +115,7 @@ def test_a_cached_truth_too_short_for_closer_rows_is_continued_not_rerendered(tm
     closer, more = _rows(tmp_path, 64), FakeRenderer()  # rows with less noise need a longer truth
     e2 = truth_rounds.render(more, {"scene": "a"}, closer, tmp_path / "2", "t", 4, 4096)
     assert e2["cached"] and e2["rounds"][:len(e1["rounds"])] == e1["rounds"] and e2["samples"] > e1["samples"]
+    assert e2["rendered_samples"] == sum(e2["rounds"][len(e1["rounds"]):])
     assert [c[1] for c in more.calls][0] == list(truth.seeds_of_round(len(e1["rounds"])))  # the next seeds
     e3 = truth_rounds.render(FakeRenderer(), {"scene": "a"}, closer, tmp_path / "2", "t", 4, 4096)
     assert e3["samples"] == e2["samples"] and e3["rendered_rounds"] == 0  # the longer truth replaced it
@@ -142,13 +145,18 @@ def test_a_damaged_entry_is_a_miss_and_an_unwritable_cache_fails_nothing(tmp_pat
     assert truth_rounds.render(FakeRenderer(), {"scene": "a"}, rows, tmp_path, "t", 4, 64)["samples"] == e["samples"]
 
 
-def test_next_samples_follows_the_square_root_law_at_least_doubling_within_the_cap():
+def test_next_samples_fits_the_margins_growth_from_1_5_to_4_times_within_the_cap():
     target = truth.TRUTH_MARGIN * truth.SAFETY
-    assert truth.next_samples(64, target, 1024) is None and truth.next_samples(64, None, 1024) is None
-    assert truth.next_samples(1024, 1.0, 1024) is None
-    assert truth.next_samples(64, target / 3, 4096) == 64 * 9  # margin x3 needs samples x9
-    assert truth.next_samples(64, target * 0.9, 4096) == 128  # at least twice
-    assert truth.next_samples(64, 1.0, 1024) == 1024  # never past the cap
+    assert truth.next_samples([(64, target)], 1024) is None and truth.next_samples([(64, None)], 1024) is None
+    assert truth.next_samples([(1024, 1.0)], 1024) is None
+    # after one round the square-root law: margin x1.5 needs samples x2.25 (+10 %)
+    assert truth.next_samples([(64, target / 1.5)], 4096) == math.ceil(1.1 * 64 * 2.25)
+    assert truth.next_samples([(64, target * 0.95)], 4096) == 96  # at least 1.5 times
+    assert truth.next_samples([(64, 1.0)], 4096) == 256 and truth.next_samples([(64, 1.0)], 200) == 200
+    # margins that grew as the samples themselves (power 1): the next round asks for that power
+    assert truth.next_samples([(64, target / 8), (256, target / 2)], 4096) == math.ceil(1.1 * 256 * 2)
+    # a power outside [1/2, 3/2] is clamped: margins that did not grow ask the square-root law
+    assert truth.next_samples([(64, target / 2), (128, target / 2)], 4096) == 512
 
 
 def test_the_source_key_changes_with_any_shader_or_building_file(tmp_path):

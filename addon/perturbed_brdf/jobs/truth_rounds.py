@@ -1,5 +1,8 @@
 """The truth rendered in rounds against this run's rows, and kept in the cache (``harness.cache``).
 
+Each round renders both seeds afresh at its total (``reports.truth.next_samples``); the last
+round is the truth.
+
 Runs inside a quality worker, after the rows are rendered: ``render`` one truth. A cached entry
 whose key matches (``harness.digest``: the scene as built, the material, the maps' bytes, the
 code and shader, the Blender version, the schedule) is the starting point: when its margin
@@ -38,41 +41,46 @@ def schedule(samples: int, cap: int) -> dict:
 
 def render(render_round: Callable[[list, int], None], key_parts: dict | None, rows: list[Path], out: Path,
            stem: str, samples: int, cap: int) -> dict:
-    """The truth's entry for the report: its two seed streams written as ``out/<stem>_a.exr``
-    and ``_b.exr``, their samples, seeds, rounds, and whether it came from the cache.
+    """The truth's entry for the report: the last round's two seeds' renders written as
+    ``out/<stem>_a.exr`` and ``_b.exr``, their samples and seeds, every round's samples, and
+    whether it came from the cache.
     ``render_round(renders, m)`` renders each ``(seed, path)`` at ``m`` samples; ``key_parts``
     None: no cache."""
     plan = schedule(samples, cap)
     key = cache.key(dict(key_parts, schedule=plan)) if key_parts is not None else None
     hit = cache.load(KIND, key) if key else None
-    streams, n, rounds = None, 0, []
+    streams, n, rounds, history = None, 0, [], []
     if hit:
         folder, rec = hit
-        streams, n, rounds = [_read(folder / f"{s}.exr") for s in _STREAMS], rec["samples"], list(rec["rounds"])
+        streams, n = [_read(folder / f"{s}.exr") for s in _STREAMS], rec["samples"]
+        rounds, history = list(rec["rounds"]), [tuple(h) for h in rec.get("history", [])]
     cached_rounds = len(rounds)
     row_imgs = [_read(p) for p in rows]
     while True:
         if n:
-            total = truth.next_samples(n, _margin(streams, row_imgs), cap)
-            if total is None:
+            history = [h for h in history if h[0] < n] + [(n, _margin(streams, row_imgs))]
+            m = truth.next_samples(history, cap)
+            if m is None:
                 break
-            m = total - n
         else:
             m = plan["first"]
+        # a round renders afresh at its total: one stratified render converges faster than
+        # independent ones averaged (Cycles' sample patterns), so nothing is carried over
         seeds = truth.seeds_of_round(len(rounds))
         paths = [out / f"{stem}_round{len(rounds)}_seed{s}.exr" for s in seeds]
         render_round(list(zip(seeds, paths)), m)
-        new = [_read(p) for p in paths]
+        streams = [_read(p) for p in paths]
         for p in paths:
             p.unlink()
-        streams = new if not n else [(n * a + m * b) / (n + m) for a, b in zip(streams, new)]
-        n += m
+        n = m
         rounds.append(m)
     written = [out / f"{stem}_{s}.exr" for s in _STREAMS]
     for img, p in zip(streams, written):
         imageio.write_image(p, img.astype(np.float32))
     if key and len(rounds) > cached_rounds:
-        cache.store(KIND, key, {f"{s}.exr": p for s, p in zip(_STREAMS, written)}, {"samples": n, "rounds": rounds})
+        cache.store(KIND, key, {f"{s}.exr": p for s, p in zip(_STREAMS, written)},
+                    {"samples": n, "rounds": rounds, "history": history})
     return {"paths": [str(p) for p in written], "samples": n, "rounds": rounds,
-            "seeds": [s for r in range(len(rounds)) for s in truth.seeds_of_round(r)],
+            "seeds": list(truth.seeds_of_round(len(rounds) - 1)),
+            "rendered_samples": sum(rounds[cached_rounds:]), "history": history,
             "cached": bool(hit), "rendered_rounds": len(rounds) - cached_rounds, "key": key}

@@ -248,6 +248,7 @@ def _truth(entry: dict | None, rows, img_dir: Path, stem: str, out: Path) -> dic
     info = truth.assess(noise, [r.get("vs_truth", {}).get("rmse") for r, _ in rows])
     info.update(samples=entry["samples"], seeds=entry["seeds"], rounds=entry.get("rounds", [entry["samples"]]),
                 cached=entry.get("cached", False), rendered_rounds=entry.get("rendered_rounds"),
+                margins_by_round=[[n, m] for n, m in entry.get("history", [])],
                 engine=entry["engine"], shading=entry["shading"],
                 seed_psnr_db=seed_psnr, image=f"images/{stem}_truth.png",
                 renders=[Path(os.path.relpath(p, out)).as_posix() for p in entry["paths"]])
@@ -426,11 +427,11 @@ def truth_lines(x: dict) -> list[str]:
     if t["margin"] is None:
         return ["", f"Truth: {t['samples']} samples; no row rendered to compare with it."]
     verdict = ("meets" if t["converged"] else "**does not meet**")
-    rounds = " + ".join(map(str, t["rounds"]))
+    rounds = ", ".join(map(str, t["rounds"]))
     made = ("from the cache" if not t.get("rendered_rounds") else
-            f"{t['rendered_rounds']} of its rounds added to the cached truth" if t["cached"] else "rendered in this run")
-    return ["", f"Truth: {t['shading']}, Cycles, {t['samples']} samples a seed stream in rounds of {rounds} "
-                f"({made}), seeds {', '.join(map(str, t['seeds']))}; "
+            f"{t['rendered_rounds']} round(s) added to the cached truth" if t["cached"] else "rendered in this run")
+    return ["", f"Truth: {t['shading']}, Cycles, {t['samples']} samples (rounds of {rounds} samples; {made}), "
+                f"seeds {', '.join(map(str, t['seeds']))}; "
                 f"the two seeds agree to {t['seed_psnr_db']:.1f} dB, its noise RMSE {t['noise_rmse']:.3g} is "
                 f"1/{t['margin']:.3g} of the smallest row's RMSE against it ({t['smallest_row_rmse']:.3g}): it "
                 f"{verdict} the criterion ({t['criterion']}). The first row is the reference itself against "

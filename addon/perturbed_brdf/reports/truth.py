@@ -13,8 +13,8 @@ so that noise adds at most ``sqrt(1 + 1/MARGIN^2) - 1`` (0.5 % at 10) to any row
 **Rounds** (``next_samples``): the truth is rendered with ``FIRST_FACTOR`` times the rows' samples
 first, then samples are added, with new seeds, only while the margin falls short of
 ``TRUTH_MARGIN * SAFETY``, up to a cap (``TRUTH_FACTOR`` times the rows' samples by default). Each
-seed stream's rounds are averaged weighted by their samples, so the two streams stay
-independent and half their RMSE stays the truth's noise.
+round renders its two seeds afresh at its total (a stratified render converges faster than
+independent ones averaged), and the last round is the truth.
 """
 from __future__ import annotations
 
@@ -31,9 +31,10 @@ TRUTH_FACTOR = 64
 TRUTH_MARGIN = 10.0
 #: The first round's samples, times the rows'.
 FIRST_FACTOR = 4
-#: Rounds stop when the margin is this many times the criterion's: the margin is measured on the
-#: rows of this run, and a later run's rows may sit a little closer to the truth.
-SAFETY = 1.5
+#: Rounds stop when the margin is this many times the criterion's. The criterion is checked
+#: against each run's own rows (a cached truth too, which gets more rounds where it falls
+#: short), so the factor only spares a near miss a round next time.
+SAFETY = 1.1
 CRITERION = (f"the truth's noise (half the RMSE between its two seeds) is at most 1/{TRUTH_MARGIN:g} of every "
              f"row's RMSE against it, so it adds at most {100 * (np.sqrt(1 + TRUTH_MARGIN ** -2) - 1):.1f} % "
              "to any row's error")
@@ -61,18 +62,26 @@ def assess(noise_rmse: float, row_rmses) -> dict:
             "criterion": CRITERION}
 
 
-def next_samples(samples: int, margin: float | None, cap: int) -> int | None:
-    """The truth's total samples after its next round, or None when it is done: the margin holds
-    with ``SAFETY``, there is no row to hold it against, or the cap is reached. A margin grows at
-    least as the square root of the samples (faster where Cycles' stratified samples converge
-    faster than independent ones), so the next total is what that law asks, at least twice this one."""
+def next_samples(history: list[tuple[int, float | None]], cap: int) -> int | None:
+    """The samples of the truth's next round, or None when it is done: the margin holds
+    with ``SAFETY``, there is no row to hold it against, or the cap is reached. ``history``:
+    (samples, margin) of each round so far. A margin grows as a power of the samples:
+    the square root for independent samples, faster where Cycles' stratified samples converge
+    faster; the power is fitted to the last two rounds (between 1/2 and 3/2; 1/2 after the
+    first), and the next round has what it asks with 10 % to spare, 1.5 to 4 times this one's."""
+    samples, margin = history[-1]
     target = TRUTH_MARGIN * SAFETY
     if margin is None or margin >= target or samples >= cap:
         return None
-    want = math.ceil(samples * (target / max(margin, 1e-6)) ** 2)
-    return int(min(cap, max(2 * samples, want)))
+    power = 0.5
+    if len(history) > 1 and history[-2][1]:
+        (n0, m0), (n1, m1) = history[-2], history[-1]
+        if n1 > n0 and m1 > 0 and m0 > 0:
+            power = min(1.5, max(0.5, math.log(m1 / m0) / math.log(n1 / n0)))
+    want = math.ceil(1.1 * samples * (target / max(margin, 1e-6)) ** (1 / power))
+    return int(min(cap, 4 * samples, max(math.ceil(1.5 * samples), want)))
 
 
 def seeds_of_round(r: int) -> tuple[int, int]:
-    """The two seed streams' seeds in round ``r`` (0-based): 1, 2 first, then 3, 4, ..."""
+    """The two seeds in round ``r`` (0-based): 1, 2 first, then 3, 4, ..."""
     return 2 * r + 1, 2 * r + 2
