@@ -314,10 +314,10 @@ def timing_lines(r: dict) -> list[str]:
     hard = {s: info for s, info in per.items() if info.get("hard_budget")}
     if hard:  # --quick in EEVEE: the budget is a hard limit, so it says what it could resolve
         lines.append("With --quick in EEVEE the timed budget is a hard limit (frames cost seconds there): "
-                     + "; ".join(f"{s}: {info.get('budget_s') or 0:.0f} s timed "
-                                 f"{sum(1 for n in info.get('pairs', {}).values() if n >= 2)} of "
-                                 f"{len(info.get('pairs', {}))} variants with two pairs or more, "
-                                 f"{sum(1 for n in info.get('pairs', {}).values() if n == 0)} not at all"
+                     + "; ".join(f"{s}: {info.get('budget_s') or 0:.1f} s left for pairs after the first frames, "
+                                 f"{sum(1 for n in info.get('pairs', {}).values() if n)} of "
+                                 f"{len(info.get('pairs', {}))} variants timed, "
+                                 f"{sum(1 for n in info.get('pairs', {}).values() if n >= 2)} with two pairs or more"
                                  for s, info in hard.items())
                      + ". Without --quick the full protocol runs.")
     n_left = sum(len(v) for v in left.values())
