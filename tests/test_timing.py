@@ -254,3 +254,22 @@ def test_the_timed_budget_is_split_by_what_a_scenes_renders_cost():
     assert budget_split(80.0, q, exps) == pytest.approx({"disk": 32.0, "sphere": 48.0})
     q["sphere"] = {"50/classic": {"status": "error"}}  # ... and none known: equal shares
     assert budget_split(80.0, q, exps) == pytest.approx({"disk": 40.0, "sphere": 40.0})
+
+
+def test_a_hard_budget_begins_no_pair_past_it_and_says_so():
+    """--quick in EEVEE: the budget is a hard limit, the minimum pairs included; without it
+    every variant gets its two pairs whatever the budget."""
+    rng = np.random.default_rng(7)
+    keys = ["ref", *(f"v{i}" for i in range(6))]
+
+    def measure(key, warm_up):
+        time.sleep(0.02)  # a sweep's cost, on the clock the race reads
+        return _sweep(0.07, 0.01, noise=0.02, rng=rng)
+    ms, info = timing.run_pairs(keys, measure, lambda k: "ref", budget_s=0.2, hard_budget=True)
+    assert info["stopped"] == "hard time budget" and info["hard_budget"]
+    hard_s = info["seconds"]
+    assert hard_s <= 0.2 + 0.15  # at most the pair under way, with room for a busy machine's sleep
+    assert min(info["pairs"].values()) < timing.MIN_PAIRS  # it cut into the minimum
+    ms, info = timing.run_pairs(keys, measure, lambda k: "ref", budget_s=0.2)
+    assert min(info["pairs"].values()) >= timing.MIN_PAIRS and not info["hard_budget"]
+    assert info["seconds"] > 0.2 + 0.15  # two pairs each cost more than the budget: the contrast is real
