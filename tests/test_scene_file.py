@@ -209,7 +209,6 @@ def test_the_tune_rule_cheapest_within_the_budget_classic_otherwise():
     assert got["M"]["variant"] == "classic" and "no variant within 60 dB" in got["M"]["why"]
 
 
-@pytest.mark.skipif(not NEWEST, reason="a second whole comparison, version-independent: the newest Blender only")
 def test_a_second_tuned_run_gives_the_same_choices(scene, tmp_path):
     """Answers that hold: the same command run again chooses the same variant per material (the
     timings differ from run to run; the choice is made by intervals, ties to classic)."""

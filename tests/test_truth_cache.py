@@ -37,10 +37,10 @@ def test_a_second_run_renders_no_truth_and_a_changed_map_renders_it_again(tmp_pa
     c = tmp_path / "cache"
     first, md1 = _run(tmp_path / "1", c, height)
     assert all(not t["cached"] and t["rendered_rounds"] == len(t["rounds"]) for t in first.values()), first
-    assert "(rendered in this run)" in md1
+    assert "; rendered in this run)" in md1
     again, md2 = _run(tmp_path / "2", c, height)
     assert all(t["cached"] and t["rendered_rounds"] == 0 for t in again.values()), again
-    assert "(from the cache)" in md2 and "(rendered in this run)" not in md2
+    assert "; from the cache)" in md2 and "rendered in this run" not in md2
     for name in first:
         assert again[name]["samples"] == first[name]["samples"]
         for a, b in zip(_pixels(tmp_path / "1", first[name]), _pixels(tmp_path / "2", again[name])):
@@ -52,7 +52,7 @@ def test_a_second_run_renders_no_truth_and_a_changed_map_renders_it_again(tmp_pa
     changed, _ = _run(tmp_path / "3", c, height)
     assert changed["disk"]["cached"] and not changed["user"]["cached"], changed
     fresh, md4 = _run(tmp_path / "4", c, height, "--no-cache")
-    assert all(not t["cached"] for t in fresh.values()) and "(from the cache)" not in md4
+    assert all(not t["cached"] for t in fresh.values()) and "from the cache" not in md4
 
 
 def test_the_key_sees_the_shader_the_maps_the_lamp_and_the_camera_and_not_the_run():
