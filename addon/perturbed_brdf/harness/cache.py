@@ -17,7 +17,8 @@ from pathlib import Path
 
 #: Where the cache lives when set (the tests point it at a folder of their own).
 ENV = "PERTURBED_BRDF_CACHE"
-#: Set to 0 to bypass the cache everywhere (``compare --no-cache`` sets it for its workers).
+#: Set to anything but empty or 0 to bypass the cache everywhere (``compare --no-cache`` sets it
+#: to 1 for its workers).
 ENV_OFF = "PERTURBED_BRDF_NO_CACHE"
 
 

@@ -182,7 +182,6 @@ def budget_split(total_s: float, quality: dict, exps: dict) -> dict:
     """The timed phase's budget per scene, in proportion to what a sweep of its variants costs
     (the sum of its rows' quality renders at the first exponent): every scene then gets about as
     many pairs as the others, the slow sphere included. Equal shares where a cost is unknown."""
-    from ..harness.scenes import Variant
     cost = {}
     for name, q in quality.items():
         first = f"{exps[name][0]:g}/"
