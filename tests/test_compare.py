@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from conftest import BPY_VERSION_STR, ROOT
+from conftest import BPY_VERSION_STR, NEWEST, ROOT
 from perturbed_brdf.core import imageio
 from perturbed_brdf.harness import scenes, timing
 from perturbed_brdf.harness.scenes import Variant
@@ -23,11 +23,17 @@ def srgb8(linear):
     return np.round(v * 255)
 
 
+# The timing phase (half of a quick compare) is harness code that renders what the rows render:
+# the same on every Blender, so the older ones compare without it and its checks run on the newest.
+TIMED = NEWEST
+timed_only = pytest.mark.skipif(not TIMED, reason="the timing phase is version-independent: the newest Blender only")
+
+
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare")
-    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--out", str(out), "--quick"],
-                       capture_output=True, text=True, timeout=600, cwd=ROOT)
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--out", str(out), "--quick",
+                        *([] if TIMED else ["--no-timing"])], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
     return out, json.loads((out / "results.json").read_text())
 
@@ -40,9 +46,19 @@ def test_report_files_and_structure(report):
     assert r["settings"]["quick"] and r["machine"]["cpu"] and r["versions"]["bpy"] == BPY_VERSION_STR
     for s in r["scenes"]:
         for x in s["exponents"]:
-            assert x["reference"]["status"] == "ok" and x["reference"]["median_s"] > 0
             names = [v["name"] for v in x["variants"]]
             assert "native" in names and "exact/map" in names and "isotropic/cubic" in names
+            for v in x["variants"]:
+                assert v["status"] == "ok", v
+                assert (out / v["image"]).is_file() and (out / v["diff_image"]).is_file()
+
+
+@timed_only
+def test_every_ratio_and_interval_is_recomputed_from_the_measurements(report):
+    out, r = report
+    for s in r["scenes"]:
+        for x in s["exponents"]:
+            assert x["reference"]["status"] == "ok" and x["reference"]["median_s"] > 0
             info = r["timing"]["per_scene"][s["name"]]
             clock = r["timing"]["primary_clock"]
             ref_ms = x["reference"]["measurements"]
@@ -58,7 +74,6 @@ def test_report_files_and_structure(report):
             df = sum(len(lg) - 1 for lg in every.values())
             sd = math.sqrt(sum(((np.array(lg) - np.mean(lg)) ** 2).sum() for lg in every.values()) / df)
             for v in x["variants"]:
-                assert v["status"] == "ok", v
                 n = len(v["measurements"])
                 assert n == info["pairs"][Variant(v["timed_at_exponent"], v["name"]).key] >= timing.MIN_PAIRS
                 assert len(v["times_s"]) == n and all(m["counts"] == [1, 4, 16] for m in v["measurements"])
@@ -68,7 +83,6 @@ def test_report_files_and_structure(report):
                 low, high = v["ratio_interval"]
                 assert low == pytest.approx(math.exp(lg.mean() - half), rel=1e-3)
                 assert high == pytest.approx(math.exp(lg.mean() + half), rel=1e-3)
-                assert (out / v["image"]).is_file() and (out / v["diff_image"]).is_file()
     assert r["timing"]["load"]["measured"] and r["timing"]["load_before"]["wall_s"] > 0.5
     md = (out / "report.md").read_text()
     assert md.splitlines()[2].startswith(("The machine was quiet", "**The machine was busy"))
@@ -98,6 +112,7 @@ def test_metrics_recomputed_from_the_saved_renders_match(report):
         assert exact["rmse"] < min(v["rmse"] for v in iso)
 
 
+@timed_only
 def test_pareto_auto_and_cheapest_identical_are_consistent(report):
     _, r = report
     for s in r["scenes"]:
@@ -140,6 +155,7 @@ def test_pareto_auto_and_cheapest_identical_are_consistent(report):
                 assert x["cheapest_identical"] is None
 
 
+@timed_only
 def test_page_loads_in_headless_chromium_with_every_image(report, tmp_path):
     out, _ = report
     shot = tmp_path / "page.png"
@@ -154,7 +170,7 @@ def test_user_map_adds_a_scene_and_bad_arguments_are_refused(tmp_path):
     y, x = np.mgrid[0:64, 0:64] / 64
     imageio.write_image(h, (0.5 + 0.4 * np.sin(12 * x) * np.sin(9 * y)).astype(np.float32), fmt="png16")
     cmd = [sys.executable, "-m", "perturbed_brdf.cli", "compare", "--quick", "--scene", "disk", "--methods", "exact",
-           "--sines", "exact", "--out", str(tmp_path / "r")]
+           "--sines", "exact", "--no-timing", "--out", str(tmp_path / "r")]  # rows, not times, are asked here
     p = subprocess.run(cmd + ["--height", str(h)], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
     r = json.loads((tmp_path / "r" / "results.json").read_text())

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_bpy
+from conftest import NEWEST, ROOT, run_bpy
 from perturbed_brdf.core import bake, brdf, codegen, osl_source, sines
 
 SHADER = ROOT / "osl" / osl_source.SHADER_NAME
@@ -164,6 +164,8 @@ def test_the_comparison_has_power():
     assert r["isotropic"] > 1e-2 and r["flipped_b"] > 1e-2
 
 
+@pytest.mark.skipif(not NEWEST, reason="the bench's timing and arithmetic are version-independent (verify-osl "
+                    "checks the shaders on every Blender): the newest only")
 def test_bench_osl_quick_report_is_consistent(tmp_path):
     p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "bench-osl", "--out", str(tmp_path), "--quick",
                         "--sines", "exact", "heron2", "--formats", "exr", "png8", "--stress", "5"],

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from conftest import ROOT
+from conftest import NEWEST, ROOT
 from perturbed_brdf.harness import timing
 
 
@@ -212,6 +212,7 @@ def test_load_meter_sees_another_process_and_not_its_own_work():
 
 
 @pytest.mark.alone  # measures the machine's load: no other test beside it
+@pytest.mark.skipif(not NEWEST, reason="the timing protocol is version-independent: the newest Blender only")
 def test_the_protocol_under_load_flags_the_run(tmp_path):
     """A reduced comparison timed quietly and beside a busy process on one core: the loaded
     run's report says so (first line, JSON, --strict exit 3), and the quiet one's load record
