@@ -38,7 +38,7 @@ def scene(tmp_path_factory):
     run_bpy("from inside_blender import scene_file_cases", f"scene_file_cases.build({str(blend)!r}, {str(glb)!r})",
             "runtime.leave_after_gltf_export()")  # Blender 4.2 would crash at exit after the export
     digest = hashlib.sha256(blend.read_bytes()).hexdigest()
-    r, p = _compare(blend, d / "report", "--tune", "--budget", "30")
+    r, p = _compare(blend, d / "report", "--tune")  # the default budget: display-referred
     return {"dir": d, "blend": blend, "glb": glb, "digest": digest, "report": r, "out": d / "report", "stderr": p.stderr}
 
 
@@ -110,15 +110,55 @@ def test_per_material_errors_match_masks_from_ray_casting(scene):
     assert max(spread) > 3.0
 
 
+def _levels(path):
+    """An 8-bit PNG's levels (rows, cols, 3) as ints, read here with OpenImageIO."""
+    return np.rint(imageio.read_image(path)[0][..., :3] * 255).astype(int)
+
+
+def test_display_errors_are_of_the_image_the_file_shows(scene):
+    """The display budget's numbers: each row's display image is its linear render through the
+    file's own view (the example's AgX), as Blender saves it by another path (the EXR loaded as
+    an image); each material's p99 and share over one level recomputed from the saved images
+    on masks made with scipy's erosion."""
+    r, out, d = scene["report"], scene["out"], scene["dir"]
+    x = r["scenes"][0]["exponents"][0]
+    f = r["scene_file"]
+    assert f["prepared"]["view"]["view_transform"] == "AgX" and r["settings"]["budget_space"] == "display"
+    shown = {}
+    for row in [x["reference"], *x["variants"]]:
+        exr = out / row["render"]
+        shown[row["name"]] = _levels(exr.with_suffix(".display.png"))
+    exr = out / x["reference"]["render"]
+    got = call_in_blender("scene_file_cases.display_of", str(scene["blend"]), str(exr), str(d / "agx.png"))
+    assert got["view_transform"] == "AgX"
+    assert np.abs(shown["classic"] - _levels(d / "agx.png")).max() <= 1
+    # the power: AgX is not the Standard view the linear metrics assume
+    lin = _read(exr)
+    standard = np.round(255 * np.where(np.clip(lin, 0, 1) <= 0.0031308, 12.92 * np.clip(lin, 0, 1),
+                                       1.055 * np.clip(lin, 0, 1) ** (1 / 2.4) - 0.055))
+    assert np.abs(shown["classic"] - standard).max() > 20
+    ids = np.rint(imageio.read_image(f["material_ids"])[0][..., 0]).astype(int)
+    names = {n: int(k) for k, n in f["material_names"].items()}
+    for v, rows in r["per_material"].items():
+        off = np.abs(shown[v] - shown["classic"]).max(axis=-1)
+        for m, row in rows.items():
+            mask = ndimage.binary_erosion(ids == names[m], structure=np.ones((3, 3)), border_value=0)
+            lv = np.sort(off[mask])
+            assert row["display"]["levels_p99"] == lv[math.ceil(0.99 * (len(lv) - 1))], (v, m)
+            assert row["display"]["levels_max"] == lv[-1]
+            assert row["display"]["share_over_1_level"] == pytest.approx(np.mean(lv > 1), abs=1e-12)
+
+
 def test_the_tuned_file_reopened_gives_the_recorded_error(scene):
     r, d, out = scene["report"], scene["dir"], scene["out"]
     t = r["tuned"]
-    assert t["status"] == "ok" and t["budget_db"] == 30
+    assert t["status"] == "ok" and t["budget"] == tune.DEFAULT_BUDGET_LEVELS and t["budget_space"] == "display"
     rows = {v["name"]: v for v in r["scenes"][0]["exponents"][0]["variants"]}
     # the choice follows the rule, recomputed from the report's own rows
     clock = r["timing"]["primary_clock"]
     expect = tune.choose({n: r["per_material"][n] for n in ("isotropic/exact", "isotropic/cubic")},
-                         {n: (rows[n].get("timing") or {}).get(f"per_sample_{clock}") for n in rows}, 30, list(rows))
+                         {n: (rows[n].get("timing") or {}).get(f"per_sample_{clock}") for n in rows},
+                         tune.DEFAULT_BUDGET_LEVELS, list(rows), space="display")
     assert {m: c["variant"] for m, c in t["choice"].items()} == {m: c["variant"] for m, c in expect.items()}
     tuned = out / "tuned.blend"
     assert tuned.is_file() and tuned != scene["blend"]
@@ -157,7 +197,9 @@ def test_bad_scene_file_arguments_are_refused_in_one_line(tmp_path, scene):
         return p.stderr
     assert "not a scene file" in refused("--scene-file", str(ROOT / "README.md"))
     assert "not found" in refused("--scene-file", str(tmp_path / "none.blend"))
-    assert "PSNR in dB" in refused("--scene-file", str(scene["blend"]), "--budget", "0.002")
+    assert "PSNR in dB" in refused("--scene-file", str(scene["blend"]), "--budget-space", "linear", "--budget", "0.002")
+    assert "8-bit levels" in refused("--scene-file", str(scene["blend"]), "--budget", "-1")
+    assert "needs --scene-file" in refused("--budget-space", "display")
     assert "does not apply" in refused("--scene-file", str(scene["blend"]), "--exponents", "50")
     assert "needs --scene-file" in refused("--tune")
     own = tmp_path / "own"
@@ -209,10 +251,42 @@ def test_the_tune_rule_cheapest_within_the_budget_classic_otherwise():
     assert got["M"]["variant"] == "classic" and "no variant within 60 dB" in got["M"]["why"]
 
 
+def test_a_display_budget_judges_the_image_a_person_sees():
+    """A glossy highlight far above 1 sinks the linear PSNR though the display clips it: the
+    display budget takes the variant there and the linear one keeps classic; a variant more
+    levels off than the budget at the 99th percentile is out; a row without display images is
+    never within a display budget."""
+    iv = {"ratio": 0.8, "low": 0.76, "high": 0.84, "half_width_rel": 0.05, "pooled_df": 20}
+    per = {"a": {"Gloss": {"pixels": 100, "psnr_db": 6.5, "display": {"levels_p99": 1}},
+                 "Dull": {"pixels": 100, "psnr_db": 45.0, "display": {"levels_p99": 3}},
+                 "Unseen": {"pixels": 100, "psnr_db": 45.0}}}
+    shown = tune.choose(per, {"a": iv}, 2.0, ["classic", "a"], space="display")
+    assert {m: c["variant"] for m, c in shown.items()} == {"Gloss": "a", "Dull": "classic", "Unseen": "classic"}
+    assert shown["Gloss"]["levels_p99"] == 1 and "8-bit levels" in shown["Dull"]["why"]
+    linear = tune.choose(per, {"a": iv}, 40.0, ["classic", "a"], space="linear")
+    assert {m: c["variant"] for m, c in linear.items()} == {"Gloss": "classic", "Dull": "a", "Unseen": "a"}
+    assert "40 dB" in linear["Gloss"]["why"]
+
+
+def test_display_errors_count_levels_as_a_person_sees_them():
+    from perturbed_brdf.harness import metrics
+    ref = np.zeros((10, 10, 3), np.uint8)
+    img = ref.copy()
+    img[0, 0] = (0, 7, 2)  # the largest channel counts: 7 levels
+    img[0, 1, 2] = 3
+    img[0, 2, 0] = 1  # one level: not "more than one"
+    lv = metrics.levels_off(ref, img)
+    assert lv[0, 0] == 7 and lv[0, 1] == 3 and lv[0, 2] == 1 and lv.sum() == 11
+    e = metrics.display_errors(lv)
+    # 100 pixels: the 99th percentile falls at 98.01 of the sorted indices 0..99, rounded up: the 7
+    assert e == {"levels_p99": 7, "levels_max": 7, "share_over_1_level": 0.02}
+    assert metrics.display_errors(lv[1:]) == {"levels_p99": 0, "levels_max": 0, "share_over_1_level": 0.0}
+
+
 def test_a_second_tuned_run_gives_the_same_choices(scene, tmp_path):
     """Answers that hold: the same command run again chooses the same variant per material (the
     timings differ from run to run; the choice is made by intervals, ties to classic)."""
-    again, _ = _compare(scene["blend"], tmp_path / "again", "--tune", "--budget", "30")
+    again, _ = _compare(scene["blend"], tmp_path / "again", "--tune")
     first = {m: c["variant"] for m, c in scene["report"]["tuned"]["choice"].items()}
     assert {m: c["variant"] for m, c in again["tuned"]["choice"].items()} == first
     assert all(c.get("rule") for c in again["tuned"]["choice"].values())

@@ -156,3 +156,15 @@ def tuned_record(path: str) -> str:
     from perturbed_brdf.jobs.compare_worker import TUNE_RECORD
     bpy.ops.wm.open_mainfile(filepath=path)
     return bpy.context.scene[TUNE_RECORD]
+
+
+def display_of(blend: str, exr: str, out: str) -> dict:
+    """The linear render ``exr`` as the file ``blend`` shows it, by another of Blender's paths:
+    loaded as an image (scene-linear) and saved with the file's own view settings, 8-bit PNG."""
+    scene = _open(blend)
+    img = bpy.data.images.load(exr)
+    s = scene.render.image_settings
+    s.file_format, s.color_mode, s.color_depth = "PNG", "RGB", "8"
+    scene.render.dither_intensity = 0.0
+    img.save_render(filepath=out, scene=scene)
+    return {"view_transform": scene.view_settings.view_transform, "look": scene.view_settings.look}

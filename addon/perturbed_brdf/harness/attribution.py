@@ -32,6 +32,13 @@ def read_ids(path: Path) -> np.ndarray:
     return np.where(flat, k, 0).astype(np.int32)
 
 
+def read_levels(path: Path) -> np.ndarray:
+    """An 8-bit display image (``harness.scene_file.save_display``) as levels (rows, cols, 3), file
+    row order."""
+    from ..core import imageio
+    return np.rint(imageio.read_image(path)[0][..., :3] * 255.0).astype(np.int16)
+
+
 def interior(ids: np.ndarray) -> np.ndarray:
     """``ids`` where the pixel and its eight neighbours agree, 0 elsewhere (and on the border)."""
     h, w = ids.shape
@@ -46,11 +53,14 @@ def interior(ids: np.ndarray) -> np.ndarray:
 
 
 def per_material(ref: np.ndarray, img: np.ndarray, ids: np.ndarray, names: dict[int, str],
-                 only: set[str] | None = None) -> dict[str, dict]:
+                 only: set[str] | None = None, display: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, dict]:
     """Every material's error of ``img`` against ``ref`` (rows, cols, 3) on its interior pixels
     (``interior``): pixels, PSNR (peak 1), RMSE, max abs and the share of 8-bit display values
-    that differ (PSNR None: identical). ``only``: the materials to give (the converted ones)."""
+    that differ (PSNR None: identical). ``only``: the materials to give (the converted ones).
+    ``display``: the two images as the file shows them (``read_levels``), for the errors a person
+    sees (``metrics.display_errors``)."""
     inner = interior(ids)
+    levels = metrics.levels_off(*display) if display is not None else None
     out = {}
     for k, name in sorted(names.items()):
         if only is not None and name not in only:
@@ -64,4 +74,6 @@ def per_material(ref: np.ndarray, img: np.ndarray, ids: np.ndarray, names: dict[
         p = metrics.psnr(a, b)
         out[name] = {"pixels": n, "psnr_db": None if math.isinf(p) else p, "rmse": metrics.rmse(a, b),
                      "max_abs": metrics.max_abs(a, b), "share_8bit_differs": metrics.share_8bit_differs(a, b)}
+        if levels is not None:
+            out[name]["display"] = metrics.display_errors(levels[mask])
     return out

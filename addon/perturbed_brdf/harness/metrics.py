@@ -53,6 +53,27 @@ def flip_mean(ref: np.ndarray, img: np.ndarray) -> tuple[float, np.ndarray]:
     return float(mean), emap
 
 
+def levels_off(ref8: np.ndarray, img8: np.ndarray) -> np.ndarray:
+    """Per pixel, the largest channel difference of two 8-bit display images, in levels (int)."""
+    d = np.abs(np.asarray(img8, np.int16) - np.asarray(ref8, np.int16))
+    return d.max(axis=-1) if d.ndim == 3 else d
+
+
+#: The display-referred statistic a budget is checked against: this percentile of ``levels_off``
+#: over a material's pixels (an attained level: numpy's "higher" method).
+DISPLAY_PERCENTILE = 99
+
+
+def display_errors(levels: np.ndarray) -> dict:
+    """What a person sees of an error, from ``levels_off`` on some pixels: its 99th percentile
+    and maximum in 8-bit levels, and the share of pixels more than one level off."""
+    lv = np.asarray(levels).ravel()
+    if lv.size == 0:
+        return {}
+    return {"levels_p99": int(np.percentile(lv, DISPLAY_PERCENTILE, method="higher")), "levels_max": int(lv.max()),
+            "share_over_1_level": float(np.mean(lv > 1))}
+
+
 def all_metrics(ref: np.ndarray, img: np.ndarray) -> dict:
     f, _ = flip_mean(ref, img)
     p = psnr(ref, img)

@@ -184,13 +184,43 @@ def prepare(scene, *, camera: str | None = None, frame: int | None = None, resol
     active = bpy.context.view_layer
     for vl in scene.view_layers:
         vl.use = vl == active
+    view = file_view(scene)
     scene.view_settings.view_transform = "Standard"
     s = r.image_settings
     runtime.single_layer_image(s)
     s.file_format, s.color_depth, s.exr_codec, s.color_mode = "OPEN_EXR", "32", "ZIP", "RGB"
     return {"camera": cam.name, "frame": scene.frame_current, "resolution": list(resolution), "engine": engine,
             "samples": samples, "view_layer": active.name, "bounces": int(c.max_bounces),
-            "shading_system": "OSL" if c.shading_system else "SVM"}
+            "shading_system": "OSL" if c.shading_system else "SVM", "view": view}
+
+
+#: The colour settings that make the image a person sees of a render (curves stay as saved).
+VIEW_KEYS = ("view_transform", "look", "exposure", "gamma")
+
+
+def file_view(scene) -> dict:
+    """How the file shows its renders: its display device and view settings (``VIEW_KEYS``)."""
+    vs = scene.view_settings
+    return {"display_device": scene.display_settings.display_device, **{k: getattr(vs, k) for k in VIEW_KEYS},
+            "curves": bool(vs.use_curve_mapping)}
+
+
+def save_display(scene, view: dict, path: Path) -> None:
+    """The last render as the file shows it, by Blender's own colour management: ``view``
+    (``file_view``) applied to the Render Result, saved as an 8-bit PNG. The linear settings
+    the comparison renders with are restored."""
+    vs, s = scene.view_settings, scene.render.image_settings
+    saved = {k: getattr(vs, k) for k in VIEW_KEYS}
+    fmt = (s.file_format, s.color_mode, s.color_depth)
+    try:
+        for k in VIEW_KEYS:  # the transform before its look: a look belongs to a transform
+            setattr(vs, k, view[k])
+        s.file_format, s.color_mode, s.color_depth = "PNG", "RGB", "8"
+        bpy.data.images["Render Result"].save_render(filepath=str(path), scene=scene)
+    finally:
+        s.file_format, s.color_mode, s.color_depth = fmt
+        for k in VIEW_KEYS:
+            setattr(vs, k, saved[k])
 
 
 

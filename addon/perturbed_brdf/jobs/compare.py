@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..harness.tune import DEFAULT_BUDGET_DB as TUNE_BUDGET_DB
+from ..harness.tune import DEFAULT_BUDGET_DB as TUNE_BUDGET_DB, DEFAULT_BUDGET_LEVELS as TUNE_BUDGET_LEVELS, SPACES
 from . import compare_scene
 from ..harness.scenes import ENGINES
 from ..reports.truth import FIRST_FACTOR, TRUTH_FACTOR
@@ -71,8 +71,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "file's own, --quick 128 px wide)")
     p.add_argument("--samples", type=int, default=None, help="samples per pixel (default 16; --quick 4)")
     p.add_argument("--budget", type=float, default=None,
-                   help="the auto choice's error budget: max abs error on the built-in scenes (default 0.5/255); "
-                        f"with --scene-file --tune a PSNR in dB against classic (default {TUNE_BUDGET_DB:g})")
+                   help="the error budget: on the built-in scenes auto's max abs error (default 0.5/255); with "
+                        "--scene-file --tune in --budget-space's unit: 8-bit levels at the 99th percentile "
+                        f"(display, default {TUNE_BUDGET_LEVELS:g}) or a PSNR in dB (linear, default {TUNE_BUDGET_DB:g})")
     p.add_argument("--height", metavar="FILE", help="also compare on your height map (a plane under a sun)")
     p.add_argument("--normal", metavar="FILE", help="also compare on your tangent-space normal map (OpenGL)")
     p.add_argument("--strength", type=float, default=8.0, help="bake strength for --height (default 8)")
@@ -110,8 +111,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--camera", metavar="NAME", help="the camera to render (default: the scene's)")
     f.add_argument("--frame", type=int, metavar="N", help="the frame to render (default: the file's current one)")
     f.add_argument("--tune", action="store_true",
-                   help="per material the cheapest variant within --budget dB of classic on its own pixels; "
+                   help="per material the cheapest variant within --budget of classic on its own pixels; "
                         "renders the tuned scene and writes DIR/tuned.blend (never the input)")
+    f.add_argument("--budget-space", choices=SPACES, default=None,
+                   help="where --budget is measured: display (default), the image as the file shows it, after "
+                        "its view transform and look, in 8-bit levels; linear, the render's values, PSNR in dB "
+                        "(a glossy highlight far above 1 then dominates what the display clips)")
 
 
 def count_instructions(specs, exps, variants, work: Path, user_map=None) -> dict:
@@ -175,9 +180,9 @@ def run(args: argparse.Namespace) -> int:
             budget_s = compare_scene.TIME_BUDGET_S
         return compare_scene.run(args, sines=sines, repeats=repeats, budget_s=budget_s, resolution=res,
                                  samples=samples)
-    for name in ("camera", "frame", "tune"):
+    for name in ("camera", "frame", "tune", "budget_space"):
         if getattr(args, name) not in (None, False):
-            print(f"compare: --{name} needs --scene-file", file=sys.stderr)
+            print(f"compare: --{name.replace('_', '-')} needs --scene-file", file=sys.stderr)
             return 2
     if args.engine == "eevee" and args.instructions:
         print("compare: --instructions counts Cycles' renders; not with --engine eevee", file=sys.stderr)

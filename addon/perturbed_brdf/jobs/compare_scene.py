@@ -73,10 +73,14 @@ def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution
         if given:
             why = " (each material's roughness gives its exponent)" if name == "exponents" else ""
             return _refuse(f"--{name} does not apply with --scene-file{why}")
-    budget = tune.DEFAULT_BUDGET_DB if args.budget is None else args.budget
-    if budget < 1.0:
-        return _refuse(f"--budget with --scene-file is a PSNR in dB against classic (for example "
+    space = args.budget_space or "display"
+    budget = tune.default_budget(space) if args.budget is None else args.budget
+    if space == "linear" and budget < 1.0:
+        return _refuse(f"--budget in the linear space is a PSNR in dB against classic (for example "
                        f"{tune.DEFAULT_BUDGET_DB:g}), not {budget:g}")
+    if space == "display" and not 0 <= budget < 255:
+        return _refuse(f"--budget in the display space is in 8-bit levels, 0 to 254 (for example "
+                       f"{tune.DEFAULT_BUDGET_LEVELS:g}), not {budget:g}")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         return _refuse(f"{out}: exists and is not a folder")
@@ -86,7 +90,7 @@ def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution
         report = compare_scene(out, src, camera=args.camera, frame=args.frame, methods=args.methods, sines=sines,
                                repeats=repeats, time_budget_s=budget_s, threads=args.threads, strict=args.strict,
                                resolution=resolution, samples=samples, quick=args.quick, tune=args.tune,
-                               budget_db=budget, stall_timeout=args.stall_timeout)
+                               budget=budget, budget_space=space, stall_timeout=args.stall_timeout)
     except (OSError, ValueError, RuntimeError) as e:
         return _refuse(str(e))
     extra = f"; tuned scene: {out / 'tuned.blend'}" if report.get("tuned", {}).get("status") == "ok" else ""
@@ -101,7 +105,7 @@ def _failure(result: dict) -> str:
 
 def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeats, time_budget_s: float,
                   threads: int, strict: bool, resolution, samples: int, quick: bool, tune: bool,
-                  budget_db: float, stall_timeout: float) -> dict:
+                  budget: float, budget_space: str, stall_timeout: float) -> dict:
     """The report on ``src`` (see the module's docstring); raises ``ValueError`` with one line
     when the file cannot be compared (no camera, nothing to convert)."""
     from ..harness import timing, tune as tuning
@@ -146,10 +150,10 @@ def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeat
         t2 = time.perf_counter()
         settings = {"resolution": record["prepared"]["resolution"], "samples": samples, "repeats": repeats,
                     "time_budget_s": time_budget_s, "threads": threads, "jobs": 1, "quick": quick,
-                    "methods": list(methods), "sines": list(sines), "budget": budget_db,
+                    "methods": list(methods), "sines": list(sines), "budget": budget, "budget_space": budget_space,
                     "statistic": timing.STATISTIC, "order": timing.ORDER, "shading_system": "OSL", "device": "CPU"}
         report = compare_report.build(out, [spec], {spec.name: [e]}, variants, {spec.name: quality},
-                                      {spec.name: timed}, budget=budget_db, load_before=load_before, strict=strict,
+                                      {spec.name: timed}, budget=budget, load_before=load_before, strict=strict,
                                       settings=settings, auto=False)
         scene_report.add_scene(report, record, {"name": src.name, "path": str(src), "sha256": digest}, quality)
         if tune:
@@ -157,11 +161,12 @@ def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeat
             clock = report["timing"]["primary_clock"]
             intervals = {n: (r.get("timing") or {}).get(f"per_sample_{clock}") for n, r in rows.items()}
             per = {n: m for n, m in report["per_material"].items() if rows[n]["role"] == "variant"}
-            choice = tuning.choose(per, intervals, budget_db, [v["name"] for v in variants])
+            choice = tuning.choose(per, intervals, budget, [v["name"] for v in variants], space=budget_space)
             pg = Progress(1, "tuned render")
             tuned = run_worker(dict(base, mode="tune", scene_file=base["variants_file"], twins=record["twins"],
                                     choice={m: c["variant"] for m, c in choice.items()},
-                                    rules={m: {"variant": c["variant"], "rule": c["rule"], "why": c["why"]}
+                                    rules={m: {"variant": c["variant"], "rule": c["rule"], "why": c["why"],
+                                               "budget": tuning.budget_words(budget_space, budget)}
                                            for m, c in choice.items()},
                                     tuned_file=str(out / "tuned.blend"), result=str(tmp / "tune.json")),
                                pg, stall_timeout=stall_timeout)

@@ -131,7 +131,9 @@ def _scene_file(task: dict) -> dict:
         elif v in twins:
             uses[x.key] = (lambda t=twins[v]: use(t, True))
             results[x.key] = {"status": "ok"}
-    return {"scene": scene, "uses": uses, "results": results, "record": record}
+    view = record["prepared"]["view"]
+    return {"scene": scene, "uses": uses, "results": results, "record": record,
+            "display": lambda path: sf.save_display(scene, view, path)}
 
 
 def _truth_key(scene, mat, task: dict, exponent: float) -> dict | None:
@@ -158,6 +160,9 @@ def _quality(stage: dict, task: dict, stems: dict) -> None:
             t0 = time.perf_counter()
             bpy.ops.render.render(write_still=True)
             results[key].update(path=str(path), render_s=round(time.perf_counter() - t0, 4))
+            if stage.get("display"):  # a scene file: also the image its own view shows
+                stage["display"](out / f"{stems[key]}.display.png")
+                results[key]["display"] = str(out / f"{stems[key]}.display.png")
         except Exception as ex:  # noqa: BLE001
             results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}",
                             "trace": traceback.format_exc(limit=3)}
@@ -262,13 +267,15 @@ def _tune(task: dict) -> dict:
     bpy.context.preferences.filepaths.save_version = 0
     with atomic_path(Path(task["tuned_file"])) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=True)
-    sf.prepare(scene, **prepared(task))
+    view = sf.prepare(scene, **prepared(task))["view"]
     scene.cycles.shading_system = True
     path = Path(task["out"]) / "tuned.exr"
     scene.render.filepath = str(path)
     bpy.ops.render.render(write_still=True)
+    sf.save_display(scene, view, path.with_suffix(".display.png"))
     print("PROGRESS 1 1", flush=True)
-    return {"status": "ok", "path": str(path), "tuned_file": task["tuned_file"], "materials": chosen}
+    return {"status": "ok", "path": str(path), "display": str(path.with_suffix(".display.png")),
+            "tuned_file": task["tuned_file"], "materials": chosen}
 
 
 def main(task_file: str) -> int:

@@ -20,8 +20,14 @@ def _image(path):
     return imageio.read_image(path)[0][..., :3]
 
 
-def _path(quality: dict, name: str) -> str | None:
-    return quality.get(Variant(EXPONENT, name).key, {}).get("path")
+def _path(quality: dict, name: str, kind: str = "path") -> str | None:
+    """A row's linear render (``kind="path"``) or its image as the file shows it ("display")."""
+    return quality.get(Variant(EXPONENT, name).key, {}).get(kind)
+
+
+def _display(ref: str | None, img: str | None):
+    """The two display images' levels, or None where either is missing."""
+    return (attribution.read_levels(Path(ref)), attribution.read_levels(Path(img))) if ref and img else None
 
 
 def add_scene(report: dict, record: dict, scene_file: dict, quality: dict) -> None:
@@ -34,13 +40,16 @@ def add_scene(report: dict, record: dict, scene_file: dict, quality: dict) -> No
     names = {int(k): n for k, n in record["material_names"].items()}
     converted = set(record["converted"])
     ref_path = _path(quality, x["reference"]["name"])
+    ref_display = _path(quality, x["reference"]["name"], "display")
     rows = {}
     if ref_path:
         ref = _image(ref_path)
         for v in x["variants"]:
             p = _path(quality, v["name"])
             if v["status"] == "ok" and p:
-                rows[v["name"]] = attribution.per_material(ref, _image(p), ids, names, converted)
+                rows[v["name"]] = attribution.per_material(
+                    ref, _image(p), ids, names, converted,
+                    display=_display(ref_display, _path(quality, v["name"], "display")))
     inner = attribution.interior(ids)  # once, not once a material
     counts = {n: int((inner == k).sum()) for k, n in names.items()}
     report["scene_file"] = dict(scene_file, converted=record["converted"], left=record["left"],
@@ -53,7 +62,8 @@ def add_scene(report: dict, record: dict, scene_file: dict, quality: dict) -> No
 def add_tuned(report: dict, choice: dict, result: dict, quality: dict, out: Path) -> None:
     """Add the tuned scene: each material's choice and the tuned render against classic and
     native (the whole image and every converted material's pixels)."""
-    t = {"budget_db": report["settings"]["budget"], "choice": choice, "status": result.get("status")}
+    st = report["settings"]
+    t = {"budget": st["budget"], "budget_space": st["budget_space"], "choice": choice, "status": result.get("status")}
     if result.get("status") != "ok":
         t["error"] = result.get("error")
         report["tuned"] = t
@@ -67,9 +77,10 @@ def add_tuned(report: dict, choice: dict, result: dict, quality: dict, out: Path
         if not p:
             continue
         ref = _image(p)
+        shown = _display(_path(quality, against, "display"), result.get("display"))
         t[f"against_{against}"] = dict(metrics.all_metrics(ref, tuned),
                                        per_material=attribution.per_material(ref, tuned, ids, names,
-                                                                             set(rec["converted"])))
+                                                                             set(rec["converted"]), display=shown))
     t["tuned_file"], t["image"] = result["tuned_file"], "images/tuned.png"
     cr._png(out / "images" / "tuned.png", metrics.to_display(tuned))
     report["tuned"] = t
@@ -77,6 +88,29 @@ def add_tuned(report: dict, choice: dict, result: dict, quality: dict, out: Path
 
 def _db(x) -> str:
     return "identical" if x is None else f"{x:.1f}"
+
+
+#: What each budget space measures, in the report's words (``harness.tune``).
+SPACE_WORDS = {"display": "the image as the file shows it: its view transform and look applied by Blender, "
+                          "clipped, in 8-bit levels; a variant is within the budget on a material when 99 % of its "
+                          "pixels are at most that many levels off classic",
+               "linear": "the render's scene-linear values, PSNR with peak 1; a highlight far above 1 weighs "
+                         "what the display clips"}
+
+
+def _levels(x: dict) -> str:
+    d = x.get("display")
+    return f"{d['levels_p99']} / {d['share_over_1_level']:.1%}" if d else "— / —"
+
+
+def _view_line(r: dict) -> str:
+    v = r["scene_file"]["prepared"].get("view")
+    if not v:
+        return "The display errors are not measured (no display images)."
+    look = "" if v["look"] in ("None", "") else f", look {v['look']}"
+    return (f"Display errors are of the image as the file shows it: {v['display_device']}, view "
+            f"{v['view_transform']}{look}, exposure {v['exposure']:g}, gamma {v['gamma']:g}"
+            + (", with curves" if v.get("curves") else "") + ", 8-bit.")
 
 
 def intro_lines(r: dict) -> list[str]:
@@ -116,41 +150,46 @@ def section_lines(r: dict) -> list[str]:
     lines = ["## Error per material (against classic, on each material's pixels)", ""]
     if not mats:
         return [*lines, "No converted material shows in the image.", ""]
-    lines += ["| variant | " + " | ".join(f"{m}: PSNR dB / max / 8-bit" for m in mats) + " |",
+    lines += [_view_line(r), "",
+              "| variant | " + " | ".join(f"{m}: PSNR dB / max / p99 levels / >1 level" for m in mats) + " |",
               "|---|" + "---|" * len(mats)]
     for v, rows in pm.items():
         cells = []
         for m in mats:
             x = rows.get(m, {})
             cells.append("no pixels" if not x.get("pixels") else
-                         f"{_db(x['psnr_db'])} / {x['max_abs']:.3g} / {x['share_8bit_differs']:.1%}")
+                         f"{_db(x['psnr_db'])} / {x['max_abs']:.3g} / {_levels(x)}")
         lines.append(f"| {v} | " + " | ".join(cells) + " |")
     lines.append("")
     t = r.get("tuned")
     if t:
-        lines += [f"## Tuned: the cheapest variant per material within {t['budget_db']:g} dB", "",
-                  "A variant replaces classic only where its per-sample time interval says it is cheaper "
-                  "beyond doubt (at a family-wise 1 %: equal costs keep classic); the rule that decided is "
-                  "in the last column and in the tuned file's record.", ""]
-        lines += ["| material | variant | PSNR dB on its pixels | time / classic | why | rule |",
-                  "|---|---|---|---|---|---|"]
+        from ..harness import tune
+        lines += [f"## Tuned: the cheapest variant per material within {tune.budget_words(t['budget_space'], t['budget'])}",
+                  "", f"Budget space: **{t['budget_space']}** ({SPACE_WORDS[t['budget_space']]}). A variant replaces "
+                  "classic only where its per-sample time interval says it is cheaper beyond doubt (at a family-wise "
+                  "1 %: equal costs keep classic); the rule that decided is in the last column and in the tuned "
+                  "file's record.", ""]
+        lines += ["| material | variant | PSNR dB | p99 levels | time / classic | why | rule |",
+                  "|---|---|---|---|---|---|---|"]
         for m, c in t["choice"].items():
             ratio = "—" if c.get("ratio") is None else f"{c['ratio']:.3f}"
             if c.get("interval"):
                 ratio += f" [{c['interval'][0]:.2f}, {c['interval'][1]:.2f}]"
-            lines.append(f"| {m} | {c['variant']} | {_db(c['psnr_db'])} | {ratio} | {c['why']} | "
+            lv = "—" if c.get("levels_p99") is None else str(c["levels_p99"])
+            lines.append(f"| {m} | {c['variant']} | {_db(c['psnr_db'])} | {lv} | {ratio} | {c['why']} | "
                          f"{c.get('rule', '')} |")
         if t["status"] != "ok":
             lines += ["", f"The tuned render failed: {t.get('error')}"]
         else:
             lines += ["", f"The tuned scene (all the choices together), rendered once and saved as "
                           f"`{Path(t['tuned_file']).name}`:", "",
-                      "| against | PSNR dB | max abs | 8-bit px differ | per material (PSNR dB) |", "|---|---|---|---|---|"]
+                      "| against | PSNR dB | max abs | 8-bit px differ | per material (PSNR dB / p99 levels) |",
+                      "|---|---|---|---|---|"]
             for against in ("classic", "native"):
                 a = t.get(f"against_{against}")
                 if a:
-                    per = ", ".join(f"{m} {_db(x.get('psnr_db'))}" for m, x in a["per_material"].items()
-                                    if x.get("pixels"))
+                    per = ", ".join(f"{m} {_db(x.get('psnr_db'))} / {x.get('display', {}).get('levels_p99', '—')}"
+                                    for m, x in a["per_material"].items() if x.get("pixels"))
                     lines.append(f"| {against} | {_db(a['psnr_db'])} | {a['max_abs']:.3g} | "
                                  f"{a['share_8bit_differs']:.1%} | {per} |")
         lines.append("")
