@@ -147,7 +147,7 @@ def two_uv_maps_and_a_rename(out: str) -> dict:
     """A plane whose second UV map (the active one) is rotated, the first one rendering: classic
     on OSL, on nodes and through Blender's own Normal Map node; then the render map renamed."""
     import numpy as np
-    from perturbed_brdf.blender import material
+    from perturbed_brdf.blender import material, wiring
     scene, plane, s = bumps_scene(out)
     exact_cycles(scene)
     bpy.ops.perturbed_brdf.bake_offset_map()
@@ -181,7 +181,7 @@ def two_uv_maps_and_a_rename(out: str) -> dict:
                                          sockets=sockets, normal_node=True)
     node["perturbed_brdf_role"] = "lamp"
     ref["perturbed_brdf"] = json.dumps(v)
-    material.wire_lights(ref, [sun])
+    wiring.wire_lights(ref, [sun])
     plane.material_slots[0].material = ref
     _use_engine(scene, "nodes")
     got["reference"] = _render(scene, f"{out}/reference.exr")
@@ -289,15 +289,15 @@ def handler_reads_only_what_changed(out: str) -> dict:
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
     import bench_lamp_handler
-    from perturbed_brdf.blender import material
+    from perturbed_brdf.blender import wiring
     objs, sun, point = bench_lamp_handler.build(300, 3, out)
     reads = {"n": 0}
-    original = material.wired_lamps
+    original = wiring.wired_lamps
 
     def counted(mat):
         reads["n"] += 1
         return original(mat)
-    material.wired_lamps = counted
+    wiring.wired_lamps = counted
     vl = bpy.context.view_layer
     mat = objs[0].active_material
     got = {}
@@ -314,5 +314,5 @@ def handler_reads_only_what_changed(out: str) -> dict:
         vl.update()
         got[name] = {"reads": reads["n"], "lamps": json.loads(mat["perturbed_brdf"])["lamps"],
                      "types": [s[1] for s in json.loads(mat["perturbed_brdf"])["lighting"]["state"]]}
-    material.wired_lamps = original
+    wiring.wired_lamps = original
     return got

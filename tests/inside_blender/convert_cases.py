@@ -17,7 +17,7 @@ import mathutils
 import numpy as np
 
 import perturbed_brdf
-from perturbed_brdf.blender import convert, material
+from perturbed_brdf.blender import convert, material, wiring
 
 from .artist_scene import compare, exact_cycles, lamp, native_sum, render
 
@@ -92,7 +92,7 @@ def native_diffuse(mat: bpy.types.Material) -> bpy.types.Material:
 
 def diffuse_only(twin: bpy.types.Material) -> None:
     """Our side of the diffuse comparison: specular black on every lamp node."""
-    for n in material.managed(twin.node_tree, "lamp"):
+    for n in wiring.managed(twin.node_tree, "lamp"):
         sock = n.inputs["SpecularColor"]
         for link in list(sock.links):
             twin.node_tree.links.remove(link)

@@ -18,7 +18,7 @@ from pathlib import Path
 import bpy
 
 from ..core import choice, contract, pbr
-from . import baking, filtering, image_io, material, node_nav, runtime
+from . import baking, filtering, image_io, material, node_nav, runtime, wiring
 from .node_expr import E
 
 #: What Principled inputs the mapping reads, by the names Blender 4.2 to 5.0 use.
@@ -256,7 +256,7 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     mat.use_fake_user = True  # kept in the file whichever of the two the slots use
     twin.use_fake_user = True
     if lamps:
-        material.wire_lights(twin, lamps, scene=scene, world_ambient=settings.world_ambient)
+        wiring.wire_lights(twin, lamps, scene=scene, world_ambient=settings.world_ambient)
     return twin, lines
 
 
@@ -293,7 +293,7 @@ def _surface_chain(tree, node, out, v: dict) -> list[str]:
         n[material.ROLE] = "chain"
     first = chain[0][0]
     first[material.ROLE] = "surface"
-    first[material.SURFACE_INPUT] = chain[0][1]
+    first[wiring.SURFACE_INPUT] = chain[0][1]
     for (a, _, _), (b, k, _) in zip(chain, chain[1:]):
         tree.links.new(a.outputs[0], b.inputs[k])
     tree.links.new(node.outputs["Emission"], first.inputs[chain[0][1]])

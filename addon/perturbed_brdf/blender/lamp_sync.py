@@ -15,7 +15,7 @@ import json
 import bpy
 from bpy.app.handlers import persistent
 
-from . import material
+from . import material, wiring
 
 _busy = False
 
@@ -27,14 +27,14 @@ def stale(mat, scene, casters: bool | None = None) -> tuple[list, list[str]] | N
     state = rec.get("lighting", {}).get("state")
     if state is None or mat.node_tree is None:
         return None
-    found = material.wired_lamps(mat)
+    found = wiring.wired_lamps(mat)
     if casters is None:
-        casters = material.has_shadow_casters(scene)
+        casters = wiring.has_shadow_casters(scene)
     light = rec["lighting"]
-    world_same = material.world_state(scene, light.get("world_ambient", True)) == light.get("world", "")
-    if [material.lamp_state(o, casters) for o in found] == state and world_same:
+    world_same = wiring.world_state(scene, light.get("world_ambient", True)) == light.get("world", "")
+    if [wiring.lamp_state(o, casters) for o in found] == state and world_same:
         return None
-    alive = [o for o in found if material.lamp_state(o, casters) != [None]]
+    alive = [o for o in found if wiring.lamp_state(o, casters) != [None]]
     gone = [n for n, o in zip(rec.get("lamps", []), found) if o not in alive]
     return alive, gone
 
@@ -53,10 +53,10 @@ def _unchanged(mat, scene, casters: bool) -> bool:
         return False
     _, found, state, world, world_ambient = seen
     try:
-        now = [material.lamp_state(o, casters) for o in found]
+        now = [wiring.lamp_state(o, casters) for o in found]
     except ReferenceError:  # a lamp was freed (or an undo replaced every ID)
         return False
-    return now == state and material.world_state(scene, world_ambient) == world
+    return now == state and wiring.world_state(scene, world_ambient) == world
 
 
 def _remember(mat) -> None:
@@ -65,7 +65,7 @@ def _remember(mat) -> None:
     if light.get("state") is None or mat.node_tree is None:
         _seen.pop(mat.name, None)
         return
-    _seen[mat.name] = (rec, material.wired_lamps(mat), light["state"], light.get("world", ""),
+    _seen[mat.name] = (rec, wiring.wired_lamps(mat), light["state"], light.get("world", ""),
                        light.get("world_ambient", True))
 
 
@@ -82,14 +82,14 @@ def sync(scene=None) -> list[str]:
     _busy = True
     lines = []
     try:
-        casters = material.has_shadow_casters(scene)
+        casters = wiring.has_shadow_casters(scene)
         for mat in wired:
             if _unchanged(mat, scene, casters):
                 continue
             change = stale(mat, scene, casters)
             if change is not None:
                 alive, gone = change
-                material.unwire_or_wire(mat, alive, scene=scene)
+                wiring.unwire_or_wire(mat, alive, scene=scene)
                 lines.append(f"{mat.name}: re-wired {', '.join(o.name for o in alive) or 'no lamp'}"
                              + (f"; gone: {', '.join(gone)}" if gone else ""))
             _remember(mat)

@@ -11,7 +11,7 @@ import bpy
 from bpy.props import EnumProperty, StringProperty
 
 from ..core import choice, contract, imageio
-from . import baking, convert, filtering, material
+from . import baking, convert, filtering, material, wiring
 
 
 
@@ -144,7 +144,7 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
         if kept:
             self.report({"INFO"}, kept)
         if lamps:  # a rebuild keeps the lamps the material was wired to
-            wired = material.wire_lights(mat, lamps, scene=scene, world_ambient=s.world_ambient)
+            wired = wiring.wire_lights(mat, lamps, scene=scene, world_ambient=s.world_ambient)
             self.report({"INFO"}, f"re-wired {len(lamps)} lamp(s): {', '.join(wired)}")
             _report_lighting(self, mat)
         if gone:
@@ -174,7 +174,7 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
             return [], []
         names = json.loads(old[material.RECORD]).get("lamps") or []
         found = [bpy.data.objects.get(n) for n in names]
-        ok = [o for o in found if o is not None and o.type == "LIGHT" and material.in_use(o)]
+        ok = [o for o in found if o is not None and o.type == "LIGHT" and wiring.in_use(o)]
         return ok, [n for n, o in zip(names, found) if o not in ok]
 
     @staticmethod
@@ -226,7 +226,7 @@ class PERTURBED_BRDF_OT_wire_lights(_SceneOperator, bpy.types.Operator):
         except choice.ChoiceError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        wired = material.wire_lights(mat, lamps, scene=context.scene,
+        wired = wiring.wire_lights(mat, lamps, scene=context.scene,
                                      world_ambient=_settings(context).world_ambient)
         self.report({"INFO"}, f"wired {len(wired)} lamp(s) to {mat.name!r}: {', '.join(wired)}")
         _report_lighting(self, mat)

@@ -120,7 +120,7 @@ def approximations(light_type: str, *, size: float = 0.0, size_y: float | None =
 
     ``size`` / ``size_y``: an area lamp's size (m); ``radius``: a point or spot lamp's soft
     radius (m); ``angle``: a sun's angular diameter (radians); ``shadows``: what the wiring built
-    (``material._wire_one``'s record); ``node_tree``: the lamp's own emission nodes are in use;
+    (``blender.wiring._wire_one``'s record); ``node_tree``: the lamp's own emission nodes are in use;
     ``bounces``: the scene's light bounces (the material takes direct light only)."""
     out = []
     if light_type == "area":

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import bpy
 
-from ..blender import convert, material, runtime
+from ..blender import convert, material, runtime, wiring
 from ..core import choice, lamps as core_lamps
 from .attribution import ID_BLUE, ID_GREEN
 
@@ -278,7 +278,7 @@ def lamp_notes(scene, twins: dict[str, str]) -> list[dict]:
     out = []
     for ob in lamps_of(scene):
         d = ob.data
-        kind = material.LAMP_KIND[d.type]
+        kind = wiring.LAMP_KIND[d.type]
         notes = core_lamps.approximations(
             kind, size=float(getattr(d, "size", 0.0)),
             size_y=float(d.size_y) if kind == "area" and d.shape in ("RECTANGLE", "ELLIPSE") else None,
