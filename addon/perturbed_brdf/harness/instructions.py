@@ -24,6 +24,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -71,38 +72,61 @@ def count(argv: list[str], *, timeout: float = TIMEOUT_S) -> int:
         return total(out)
 
 
+def _task_file(task: dict, samples: int, work: Path) -> Path:
+    f = work / f"task_{os.getpid()}_{id(task)}_{samples}.json"
+    f.write_text(json.dumps(dict({k: v for k, v in task.items() if k != LOW_FROM}, samples=samples)))
+    return f
+
+
 def per_sample(task: dict, command: list[str], *, work: Path, jobs: int = 2) -> dict:
     """Instructions per pixel sample of the render ``task`` describes: ``command + [task file]``
     counted twice, at ``LOW`` and ``HIGH`` samples, ``jobs`` at a time."""
-    work.mkdir(parents=True, exist_ok=True)
-    files = []
-    for n in (LOW, HIGH):
-        f = work / f"task_{os.getpid()}_{id(task)}_{n}.json"
-        f.write_text(json.dumps(dict(task, samples=n)))
-        files.append(f)
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
-        lo, hi = ex.map(lambda f: count([*command, str(f)]), files)
-    pixels = task.get("size", SIZE) ** 2
-    return {"per_sample": (hi - lo) / ((HIGH - LOW) * pixels), "total_low": lo, "total_high": hi,
-            "samples": [LOW, HIGH], "pixels": pixels}
+    return many({"task": task}, command, work=work, jobs=jobs)["task"]
+
+
+#: A task's key for ``many``: count its HIGH render only, against the LOW count of the task it
+#: names, which differs from it only where the count should not (the LOW process is mostly
+#: start-up: importing bpy alone is 2.4 of its 3.4 billion instructions).
+LOW_FROM = "low_from"
 
 
 def many(tasks: dict[str, dict], command: list[str], *, work: Path, jobs: int = 2, on_done=None) -> dict[str, dict]:
-    """``per_sample`` of every task, ``jobs`` counted processes at a time; a failure is a result
-    (``{"error": ...}``)."""
-    out: dict[str, dict] = {}
+    """``per_sample`` of every task, ``jobs`` counted processes at a time over all of them; a
+    failure is a result (``{"error": ...}``); ``on_done(key, result)`` as each task completes."""
     if not valgrind():
         return {k: {"error": MISSING} for k in tasks}
+    work.mkdir(parents=True, exist_ok=True)
+    runs = [(k, n) for k, t in tasks.items() for n in ((HIGH,) if t.get(LOW_FROM) else (LOW, HIGH))]
+    totals: dict[tuple[str, int], int | str] = {}
+    out: dict[str, dict] = {}
+    lock = threading.Lock()
 
-    def one(item):
-        key, task = item
+    def result(key: str) -> dict | None:
+        """The task's result once its counts (and the LOW it shares) are in, else None."""
+        lo_key = (tasks[key].get(LOW_FROM) or key, LOW)
+        lo, hi = totals.get(lo_key), totals.get((key, HIGH))
+        if lo is None or hi is None:
+            return None
+        bad = next((x for x in (lo, hi) if isinstance(x, str)), None)
+        if bad:
+            return {"error": bad}
+        pixels = tasks[key].get("size", SIZE) ** 2
+        return {"per_sample": (hi - lo) / ((HIGH - LOW) * pixels), "total_low": lo, "total_high": hi,
+                "samples": [LOW, HIGH], "pixels": pixels, "low_shared": bool(tasks[key].get(LOW_FROM))}
+
+    def one(run):
+        key, n = run
         try:
-            r = per_sample(task, command, work=work, jobs=1)
+            total = count([*command, str(_task_file(tasks[key], n, work))])
         except (RuntimeError, OSError, subprocess.TimeoutExpired) as e:
-            r = {"error": f"{type(e).__name__}: {e}"}
-        if on_done:
-            on_done(key, r)
-        return key, r
+            total = f"{type(e).__name__}: {e}"
+        with lock:
+            totals[run] = total
+            for k in tasks:
+                if k not in out and (r := result(k)) is not None:
+                    out[k] = r
+                    if on_done:
+                        on_done(k, r)
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
-        out.update(ex.map(one, tasks.items()))
-    return out
+        list(ex.map(one, runs))
+    return {k: out.get(k) or {"error": "its counts did not complete"} for k in tasks}
