@@ -249,13 +249,50 @@ def test_an_offset_map_as_input_is_named(tmp_path):
     imageio.write_image(tmp_path / "h.exr", heights(), "exr")
     bake.bake_file(tmp_path / "h.exr", tmp_path / "m.exr", bake.BakeOptions())
     r = bake.bake_file(tmp_path / "m.exr", tmp_path / "mm.exr", bake.BakeOptions())
-    assert any("is already a perturbed_brdf offset map (layout cos_sin_tilt)" in w for w in r.warnings)
+    assert any("is already a perturbed_brdf offset map (layout cos_dxdy)" in w for w in r.warnings)
     p = cli("bake", tmp_path / "m.exr", "-o", tmp_path / "m2.exr")
     assert p.returncode == 0 and "m.exr: already a perturbed_brdf offset map (baked from h.exr); skipped" in p.stderr
     assert not (tmp_path / "m2.exr").exists()
 
 
 # ---------------------------------------------------------------- conventions users have
+
+def test_a_normal_map_given_as_a_height_map_is_named_in_one_line(tmp_path):
+    """A tangent-space normal map baked by mistake as heights (the CLI's default --from) is
+    named, with the option that bakes it right; a height map, grey or coloured, and a colour
+    texture are not (the check's power: it tells them apart)."""
+    y, x = np.mgrid[0:96, 0:80] / 16.0
+    h = 0.5 + 0.25 * np.sin(x) * np.cos(1.3 * y)  # an analytic surface and its exact normals
+    gx, gy = 0.25 * np.cos(x) * np.cos(1.3 * y), -0.325 * np.sin(x) * np.sin(1.3 * y)
+    n = np.stack([-gx, -gy, np.ones_like(h)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    rng = np.random.default_rng(3)
+    inputs = {"normal": (n + 1) / 2, "grey height": np.repeat(h[..., None], 3, -1),
+              "tinted height": h[..., None] * np.array([0.9, 0.6, 0.3]), "texture": rng.random((96, 80, 3))}
+    said = {}
+    for name, px in inputs.items():
+        src = tmp_path / f"{name.replace(' ', '_')}.png"
+        imageio.write_image(src, px.astype(np.float32), fmt="png16")
+        p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "bake", str(src), "-o", str(tmp_path / f"{src.stem}.exr")],
+                           capture_output=True, text=True, timeout=120, cwd=ROOT)
+        assert p.returncode == 0, p.stderr
+        said[name] = [line for line in p.stderr.splitlines() if "normal map" in line]
+    assert len(said["normal"]) == 1 and "--from normal" in said["normal"][0], said
+    assert not said["grey height"] and not said["tinted height"] and not said["texture"], said
+
+
+def test_one_layout_and_one_strength_are_the_default_everywhere():
+    """cos_dxdy and strength 4: the bake, convert and compare commands' defaults and the core's
+    (the panel's are checked in Blender, tests/test_addon.py)."""
+    from perturbed_brdf import cli
+    assert (bake.DEFAULT_LAYOUT, bake.DEFAULT_STRENGTH) == ("cos_dxdy", 4.0)
+    assert (bake.BakeOptions().layout, bake.BakeOptions().strength) == ("cos_dxdy", 4.0)
+    parser = cli.build_parser()
+    b = parser.parse_args(["bake", "in.png", "-o", "out.exr"])
+    assert (b.layout, b.strength, b.source) == ("cos_dxdy", 4.0, "height")
+    assert parser.parse_args(["convert", "in.blend", "-o", "out.blend"]).layout == "cos_dxdy"
+    assert parser.parse_args(["compare", "--out", "o"]).strength == 4.0
+
 
 def test_flip_x_and_flip_y_undo_mirrored_maps(tmp_path):
     src, _ = imageio.read_image(NTP_DATA / "r_normal_map.png")

@@ -56,6 +56,14 @@ LAYOUT_SUMMARY = {
     "cos_sin_tilt": "cos dg, sin dg and the unit tilt: nothing approximated",
     "cos_dxdy": "cos dg and sin dg times the tilt: exact with no sine, no normalization",
 }
+#: The layout a bake writes unless told otherwise: in ``./run report`` (three scenes, two exponents)
+#: it had fewer 8-bit pixels off classic than cos_sin_tilt in all six blocks, needs one channel less, and in EEVEE,
+#: renormalized, equals classic (its filtered offset is the filtered normal).
+DEFAULT_LAYOUT = "cos_dxdy"
+#: A height bake's strength unless told otherwise: a full-range step (0 to 1) rises four texel
+#: widths, so a hard edge's central-difference slope is 2 (63 degrees): clear relief that stays off
+#: grazing. The panel, ``bake``, ``compare --height`` and ``convert`` all use it.
+DEFAULT_STRENGTH = 4.0
 #: Parts stored signed, as (v + 1) / 2.
 SIGNED = {"dx", "dy", "sdx", "sdy"}
 FILTERS = ("central", "sobel", "scharr")
@@ -76,7 +84,7 @@ class BakeOptions:
     """Everything that decides a bake; recorded in the output's metadata."""
 
     source: str = "height"  # "height" or "normal"
-    strength: float = 1.0
+    strength: float = DEFAULT_STRENGTH
     filter: str = "central"
     edges: str = "wrap"
     convention: str = "opengl"
@@ -84,7 +92,7 @@ class BakeOptions:
     flip_y: bool = False  # green negated: the same as convention="directx" (both: no flip)
     normal_encoding: str = "rgb"
     channel: int | None = None  # height channel; None: mean of the colour channels
-    layout: str = "cos_sin_tilt"
+    layout: str = DEFAULT_LAYOUT
     format: str | None = None  # None: from the output extension
     #: a normal map's strength as Blender's Normal Map node applies it (``apply_strength``)
     normal_strength: float = 1.0
@@ -411,6 +419,7 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
             spans = [(y0, min(info.height, y0 + band_rows)) for y0 in range(0, info.height, band_rows)]
             for (y0, y1), band in zip(spans, _prefetched(read, spans)):
                 if opts.source == "height":
+                    stats.heights(band)
                     h = band.mean(axis=-1) if average else band[..., 0]
                     if not np.all(np.isfinite(h)):
                         bad = int(np.count_nonzero(~np.isfinite(h)))
@@ -484,6 +493,25 @@ class _Stats:
         self.far = self.z_nonpositive = self.valid = 0
         self.length_sum = 0.0
         self.blue = [np.inf, -np.inf]
+        self.rgb_sum, self.rgb_n, self.unit = np.zeros(3), 0, 0
+
+    def heights(self, band: np.ndarray) -> None:
+        """A height bake's colour texels: whether they are plainly a normal map's (``looks_normal``)."""
+        if band.shape[-1] != 3:
+            return
+        v = band.reshape(-1, 3).astype(np.float64)
+        v = v[np.all(np.isfinite(v), axis=1)]
+        self.rgb_sum += v.sum(axis=0)
+        self.rgb_n += len(v)
+        self.unit += int(np.count_nonzero(np.abs(np.linalg.norm(2.0 * v - 1.0, axis=1) - 1.0) < 0.1))
+
+    def looks_normal(self) -> bool:
+        """Three channels centred on (0.5, 0.5, 1) whose decoded vectors are nearly all unit length:
+        a tangent-space normal map, whatever it was given as."""
+        if not self.rgb_n:
+            return False
+        r, g, b = self.rgb_sum / self.rgb_n
+        return abs(r - 0.5) < 0.1 and abs(g - 0.5) < 0.1 and b > 0.8 and self.unit >= 0.9 * self.rgb_n
 
     def normals(self, rgb: np.ndarray, length: np.ndarray, bad: np.ndarray) -> None:
         finite = np.isfinite(length)
@@ -506,6 +534,11 @@ class _Stats:
 
     def warnings(self, src: Path, dst: Path, info, invalid: int) -> list[str]:
         out, opts = [], self.opts
+        if opts.source == "height" and self.looks_normal():
+            r, g, b = self.rgb_sum / self.rgb_n
+            out.append(f"{src}: looks like a tangent-space normal map (mean colour {r:.2f} {g:.2f} {b:.2f}, "
+                       f"unit normals), baked as a height map: bake it with --from normal (the panel: Map, "
+                       f"Normal Map)")
         if info.meta.get("perturbed_brdf") is not None and info.meta.get("layout") in LAYOUTS:
             out.append(f"{src}: is already a perturbed_brdf offset map (layout {info.meta['layout']}); "
                        f"baking it as a {opts.source} map gives nonsense")

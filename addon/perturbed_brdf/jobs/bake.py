@@ -17,8 +17,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
 
-from ..core.bake import (CONVENTIONS, EDGES, FILTERS, LAYOUTS, NORMAL_ENCODINGS, BakeOptions,
-                         bake_file)
+from ..core.bake import (CONVENTIONS, DEFAULT_LAYOUT, DEFAULT_STRENGTH, EDGES, FILTERS, LAYOUTS,
+                         NORMAL_ENCODINGS, BakeOptions, bake_file)
 from ..core.imageio import FORMATS, ImageError, Reader, native_stderr_silenced
 from ..core.io_atomic import temporaries_of
 
@@ -38,9 +38,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="height or normal map file(s), or a folder")
     p.add_argument("-o", "--output", required=True,
                    help="output file (one input) or an existing folder (several inputs or a folder)")
-    p.add_argument("--from", dest="source", choices=("height", "normal"), default="height")
-    p.add_argument("--strength", type=float, default=1.0,
-                   help="height rise, in texel widths, of a full-range step (height 0 to 1); default 1")
+    p.add_argument("--from", dest="source", choices=("height", "normal"), default="height",
+                   help="what the input holds: height (grey heights, the default) or normal (a tangent-space "
+                        "normal map); a normal map given as a height map is warned about")
+    p.add_argument("--strength", type=float, default=DEFAULT_STRENGTH,
+                   help=f"height rise, in texel widths, of a full-range step (height 0 to 1); default {DEFAULT_STRENGTH:g}")
     p.add_argument("--filter", choices=FILTERS, default="central", help="slope filter (default central)")
     p.add_argument("--edges", choices=EDGES, default="wrap", help="wrap (tileable, default) or clamp")
     p.add_argument("--channel", type=int, default=None,
@@ -53,7 +55,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the input normal map has y (green) negated: the same as --convention directx")
     p.add_argument("--normal-encoding", choices=NORMAL_ENCODINGS, default="rgb",
                    help="rgb: z = 2b - 1; zzero: z = b; xy: z derived (default rgb)")
-    p.add_argument("--layout", choices=tuple(LAYOUTS), default="cos_sin_tilt")
+    p.add_argument("--layout", choices=tuple(LAYOUTS), default=DEFAULT_LAYOUT,
+                   help=f"what the map stores (default {DEFAULT_LAYOUT}: offset and tilt, three channels)")
     p.add_argument("--format", choices=tuple(FORMATS), default=None,
                    help="output storage (default: from the extension; .exr -> float EXR)")
     p.add_argument("--normal-out", default=None,

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..core.bake import DEFAULT_LAYOUT, LAYOUTS
 from ..core.imageio import FORMATS
 
 EPILOG = """examples:
@@ -34,7 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", default="exact", help="the material's method (default exact)")
     p.add_argument("--backend", choices=("auto", "osl", "nodes"), default="auto",
                    help="auto: nodes for EEVEE and GPU scenes, OSL for Cycles on the CPU (default)")
-    p.add_argument("--layout", default="cos_sin_tilt", help="the offset map's layout (default cos_sin_tilt)")
+    p.add_argument("--layout", choices=tuple(LAYOUTS), default=DEFAULT_LAYOUT,
+                   help=f"the offset map's layout (default {DEFAULT_LAYOUT})")
     p.add_argument("--format", choices=tuple(FORMATS), default="exr", help="the maps' storage (default exr)")
     p.add_argument("--force", action="store_true", help="replace our own earlier outputs (never the input)")
 
