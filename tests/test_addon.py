@@ -72,6 +72,56 @@ def test_register_unregister_register_leaves_nothing_behind():
     assert r["n"] >= 7 and all(r["during"]) and not any(r["after"]) and r["again"]
 
 
+def test_every_setting_and_operator_speaks_plainly_and_the_defaults_are_the_measured_ones():
+    """Artists meet the panel: every property and enum item has a tooltip of its own and a label
+    that is not its identifier; the two Use buttons and Create Material's backends have their
+    own tooltips; the bake's defaults are cos_dxdy and strength 4; the budget shows in levels."""
+    r = call_in_blender("addon_cases.words")
+    seen = 0
+    for group in [r["settings"], *(o["props"] for o in r["operators"].values())]:
+        for p in group:
+            assert p["description"].strip() and p["label"] != p["id"], p
+            for ident, label, desc in p["items"]:
+                assert desc.strip() and label != ident and "_" not in label, (p["id"], ident, label)
+                seen += 1
+    assert seen > 40  # every layout, format, method, sine, filter, edge and backend
+    labels = {i[0]: i[1] for p in r["settings"] if p["id"] == "layout" for i in p["items"]}
+    assert labels["cos_dxdy"] == "Offset and Tilt (3 channels)"
+    for op in r["operators"].values():
+        assert all(t.strip() for t in op["tips"]) and len(set(op["tips"])) == len(op["tips"]), op
+    assert len(r["operators"]) == 5
+    use = r["operators"]["perturbed_brdf.use_material"]["tips"]
+    assert "artist's own material" in use[1] and "Perturbed BRDF material again" in use[2]
+    osl, nodes = r["create_tips"]
+    assert "OSL" in osl and "OSL" not in nodes and "node tree" in nodes
+    assert r["defaults"] == {"layout": "cos_dxdy", "strength": 4.0, "budget_levels": 0.5}
+
+
+def test_wire_lights_takes_the_selection_in_either_order(tmp_path):
+    """Blender's habit: the lamps selected and the mesh active, or the mesh selected and a lamp
+    active; every selected mesh with a Perturbed BRDF material is wired, others are left; with
+    nothing that fits, one line says what to select."""
+    r = call_in_blender("addon_cases.wire_lights_by_selection", str(tmp_path))
+    assert r["lamps then mesh"] == {"result": ["FINISHED"], "plane": ["Point"], "other": []}
+    assert r["mesh then lamp"] == {"result": ["FINISHED"], "plane": ["Sun"], "other": []}
+    assert r["several meshes"] == {"result": ["FINISHED"], "plane": ["Point"], "other": ["Point"]}
+    for case in ("only a lamp", "a mesh without ours"):
+        assert "select the mesh" in r[case]["result"] and r[case]["plane"] == ["Point"], r[case]
+    assert r["plain untouched"]
+
+
+def test_bake_and_convert_work_in_an_unsaved_file_and_the_maps_travel_with_it(tmp_path):
+    """A new artist's first file is unsaved: Bake and Convert pack their maps into it; saved,
+    reopened and unpacked, the maps are written beside the .blend. With Pack Maps off, the bake
+    says how to choose a folder (and changes nothing)."""
+    r = call_in_blender("addon_cases.bake_and_convert_in_an_unsaved_file", str(tmp_path))
+    assert r["bake"] == r["material"] == r["convert"] == ["FINISHED"], r
+    assert r["baked"]["packed"] and r["baked"]["filepath"].startswith("//"), r["baked"]
+    assert r["twin_maps"] and r["twins_packed"]
+    assert "first.blend" in r["written"] and any(f.startswith("bumps_offset") for f in r["written"]), r["written"]
+    assert "Pack Maps" in r["refused"] and "Output Folder" in r["refused"], r["refused"]
+
+
 @pytest.mark.parametrize("backend", ["osl", "nodes"])
 def test_bake_material_sun_render_matches_the_core_and_follows_the_sun(tmp_path, backend):
     r = call_in_blender("addon_cases.bake_material_sun_renders", str(tmp_path), backend)
@@ -503,6 +553,9 @@ def test_create_material_keeps_the_material_it_replaces_in_the_file(tmp_path):
     assert r["roughness"] == pytest.approx(0.321) and r["base_linked"]  # untouched
     assert r["original"] == "Artist" and r["slot"] != "Artist"  # ours stands in and names it
     assert len(r["ours"]) == 1  # the rebuild replaced our earlier build, not piled up beside it
+    # Use Original switches Create Material's build back, Use Perturbed returns it to its object only
+    assert r["back"] == [["FINISHED"], "Artist"]
+    assert r["again"] == [["FINISHED"], r["slot"], "Artist"]
 
 
 def test_a_bake_from_a_normal_map_sets_it_as_the_classic_image_and_names_it(tmp_path):

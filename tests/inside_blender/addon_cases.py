@@ -244,13 +244,24 @@ def create_material_keeps_the_replaced_material(out: str) -> dict:
     tree = found.node_tree if found is not None else None
     bsdf = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled"), None) if tree else None
     original = plane.active_material.get("perturbed_brdf_original")
+    slot = plane.active_material.name
+    # Use Original / Use Perturbed on Create Material's build, with another object sharing the original
+    bpy.ops.mesh.primitive_cube_add(location=(3.0, 0.0, 0.0))
+    cube = bpy.context.active_object
+    cube.data.materials.append(bpy.data.materials["Artist"])
+    for o in bpy.context.scene.objects:
+        o.select_set(False)
+    back = [list(bpy.ops.perturbed_brdf.use_material(which="original")), plane.active_material.name]
+    again = [list(bpy.ops.perturbed_brdf.use_material(which="perturbed")), plane.active_material.name,
+             cube.active_material.name]
     return {"r": [list(r1), list(r2)], "users_before": before, "first": first, "ours": ours,
+            "back": back, "again": again,
             "found": found is not None,
             "roughness": bsdf.inputs["Roughness"].default_value if bsdf else None,
             "base_linked": bool(bsdf and bsdf.inputs["Base Color"].is_linked
                                 and bsdf.inputs["Base Color"].links[0].from_node.bl_idname == "ShaderNodeTexChecker"),
             "original": original.name if original is not None else None,
-            "slot": plane.active_material.name}
+            "slot": slot}
 
 
 def bake_from_a_normal_map(out: str) -> dict:
@@ -316,3 +327,133 @@ def handler_reads_only_what_changed(out: str) -> dict:
                      "types": [s[1] for s in json.loads(mat["perturbed_brdf"])["lighting"]["state"]]}
     wiring.wired_lamps = original
     return got
+
+
+def words() -> dict:
+    """Every registered setting and operator of the add-on, as the panel and tooltips show them:
+    (identifier, label, description) of each property and enum item, each operator's tooltip
+    (its dynamic one for every case it has), and the panel's defaults."""
+    import perturbed_brdf
+    from types import SimpleNamespace
+    from perturbed_brdf.blender import addon
+    perturbed_brdf.register()
+
+    def props(rna):
+        out = []
+        for p in rna.properties:
+            if p.identifier == "rna_type":
+                continue
+            items = [[i.identifier, i.name, i.description] for i in getattr(p, "enum_items", [])]
+            out.append({"id": p.identifier, "label": p.name, "description": p.description, "items": items})
+        return out
+    s = bpy.context.scene.perturbed_brdf
+    ops = {}
+    for cls in addon.CLASSES:
+        if not issubclass(cls, bpy.types.Operator):
+            continue
+        rna = getattr(bpy.ops, cls.bl_idname.split(".")[0]).__getattr__(cls.bl_idname.split(".")[1]).get_rna_type()
+        tips = [rna.description]
+        if cls.bl_idname == "perturbed_brdf.use_material":
+            tips += [cls.description(bpy.context, SimpleNamespace(which=w)) for w in ("original", "perturbed")]
+        ops[cls.bl_idname] = {"label": cls.bl_label, "tips": tips, "props": props(rna)}
+    s.backend = "nodes"
+    nodes_tip = bpy.types.PERTURBED_BRDF_OT_create_material.description(bpy.context, None)
+    s.backend = "osl"
+    osl_tip = bpy.types.PERTURBED_BRDF_OT_create_material.description(bpy.context, None)
+    s.budget = 0.5 / 255
+    return {"settings": props(type(s).bl_rna), "operators": ops, "create_tips": [osl_tip, nodes_tip],
+            "defaults": {"layout": s.layout, "strength": s.strength, "budget_levels": round(s.budget_levels, 9)}}
+
+
+def wire_lights_by_selection(out: str) -> dict:
+    """Wire Lights with no names given, as an artist selects: the lamps selected and the mesh
+    active, the mesh selected and a lamp active, several meshes (one without our material), and
+    nothing that fits. Returns each case's result and the lamps each material was wired to."""
+    scene, plane, s = bumps_scene(out)
+    bpy.ops.perturbed_brdf.bake_offset_map()
+    s.backend = "nodes"
+    bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+    bpy.ops.mesh.primitive_plane_add(size=1.0, location=(3.0, 0.0, 0.0))
+    other = bpy.context.active_object
+    bpy.ops.perturbed_brdf.create_material(object_name=other.name)
+    bpy.ops.mesh.primitive_cube_add(location=(-3.0, 0.0, 0.0))
+    plain = bpy.context.active_object
+    bpy.ops.object.light_add(type="SUN")
+    sun = bpy.context.active_object
+    bpy.ops.object.light_add(type="POINT", location=(0.5, -0.3, 1.2))
+    point = bpy.context.active_object
+    vl = bpy.context.view_layer
+
+    def lamps(ob):
+        return json.loads(ob.active_material["perturbed_brdf"]).get("lamps") or []
+
+    def run(selected, active):
+        for o in scene.objects:
+            o.select_set(o in selected)
+        vl.objects.active = active
+        try:
+            res = list(bpy.ops.perturbed_brdf.wire_lights())
+        except RuntimeError as e:
+            res = str(e)
+        return {"result": res, "plane": lamps(plane), "other": lamps(other)}
+    return {"lamps then mesh": run([point, plane], plane),
+            "mesh then lamp": run([plane, sun], sun),
+            "several meshes": run([plane, other, plain, point], point),
+            "only a lamp": run([sun], sun),
+            "a mesh without ours": run([plain, sun], plain),
+            "plain untouched": "perturbed_brdf" not in (plain.active_material or {})}
+
+
+def bake_and_convert_in_an_unsaved_file(out: str) -> dict:
+    """A new, unsaved file: Bake and Convert with the default output folder (//) pack their maps
+    into the file; saved, reopened and unpacked, the maps come out beside the .blend. With Pack
+    Maps off, the bake says how to choose a folder."""
+    import os
+    import numpy as np
+    scene, plane, s = bumps_scene(out)
+    s.output_dir = "//"
+    assert not bpy.data.filepath
+    r_bake = list(bpy.ops.perturbed_brdf.bake_offset_map())
+    m = s.map_image
+    baked = {"packed": m.packed_file is not None, "filepath": m.filepath_raw,
+             "on_disk": os.path.exists(bpy.path.abspath(m.filepath_raw)) if bpy.data.filepath else None}
+    r_mat = list(bpy.ops.perturbed_brdf.create_material(object_name=plane.name))
+    # a textured Principled + Normal Map material, converted in the same unsaved file
+    mat = bpy.data.materials.new("Tex")
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    t = mat.node_tree
+    y, x = (np.mgrid[0:32, 0:32] + 0.5) / 32
+    n = np.stack([0.25 * np.sin(9 * x), 0.2 * np.cos(7 * y), np.ones_like(x)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    nimg = bpy.data.images.new("normals", 32, 32, float_buffer=True)
+    nimg.colorspace_settings.name = "Non-Color"
+    nimg.pixels.foreach_set(np.concatenate([(n + 1) / 2, np.ones((32, 32, 1))], -1).astype(np.float32).ravel())
+    nimg.pack()
+    tex, nm = t.nodes.new("ShaderNodeTexImage"), t.nodes.new("ShaderNodeNormalMap")
+    tex.image = nimg
+    t.links.new(tex.outputs["Color"], nm.inputs["Color"])
+    t.links.new(nm.outputs["Normal"], next(x for x in t.nodes if x.bl_idname == "ShaderNodeBsdfPrincipled").inputs["Normal"])
+    bpy.ops.mesh.primitive_plane_add(size=1.0, location=(3.0, 0.0, 0.0))
+    other = bpy.context.active_object
+    other.data.materials.append(mat)
+    r_conv = list(bpy.ops.perturbed_brdf.convert_materials(object_names=other.name))
+    twin_maps = [i.name for i in bpy.data.images if i.get("perturbed_brdf_layout") and i != m]
+    packed = all(bpy.data.images[n].packed_file is not None for n in twin_maps)
+    path = os.path.join(out, "saved", "first.blend")
+    os.makedirs(os.path.dirname(path))
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    bpy.ops.file.unpack_all(method="WRITE_ORIGINAL")  # where the maps say they belong
+    written = sorted(os.listdir(os.path.dirname(path)))
+    s = bpy.context.scene.perturbed_brdf
+    s.pack_map = False
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene, plane, s = bumps_scene(out)
+    s.output_dir, s.pack_map = "//", False
+    try:
+        refused = list(bpy.ops.perturbed_brdf.bake_offset_map())
+    except RuntimeError as e:
+        refused = str(e)
+    return {"bake": r_bake, "material": r_mat, "convert": r_conv, "baked": baked, "twin_maps": twin_maps,
+            "twins_packed": packed, "written": written, "refused": refused}

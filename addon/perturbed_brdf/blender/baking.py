@@ -47,11 +47,21 @@ def file_of(image: bpy.types.Image, tmp: Path) -> Path | None:
     return path if path is not None and path.is_file() else None
 
 
-def output_folder(setting: str) -> Path:
-    """The output folder, resolved against the .blend; created if missing; must be writable."""
+#: Folders that hold the maps of an unsaved file until they are packed (``load_map`` empties them).
+_UNSAVED: set[Path] = set()
+
+
+def output_folder(setting: str, pack: bool = False) -> Path:
+    """The output folder, resolved against the .blend; created if missing; must be writable. In
+    a file not saved yet, ``//`` with ``pack`` is a temporary folder: the maps are packed into the
+    file as they load (``load_map``), as Blender keeps a generated image, and saved with it."""
     if setting.startswith("//") and not bpy.data.filepath:
-        raise BakeInputError("the output folder is relative to the .blend, which is not saved yet; "
-                             "save it or choose an absolute folder")
+        if not pack:
+            raise BakeInputError("the output folder is relative to the .blend, which is not saved yet: turn "
+                                 "on Pack Maps, save the file, or choose an absolute Output Folder")
+        folder = Path(tempfile.mkdtemp(prefix="pb_unsaved_"))
+        _UNSAVED.add(folder)
+        return folder
     folder = Path(bpy.path.abspath(setting or "//"))
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -79,7 +89,7 @@ def options_from_settings(settings, **changes) -> bake.BakeOptions:
 def bake_from_settings(settings, progress: Callable[[float], None] | None = None) -> bake.BakeResult:
     """Bake per the scene settings; returns the result (output paths, warnings)."""
     opts = options_from_settings(settings)
-    folder = output_folder(settings.output_dir)
+    folder = output_folder(settings.output_dir, settings.pack_map)
     normal = needs_normal_output(settings)
     if settings.source_kind == "IMAGE":
         if settings.image is None:
@@ -174,7 +184,14 @@ def load_map(path: str | os.PathLike, pack: bool, layout: str | None = None) -> 
     img.use_half_precision = False
     if layout:
         img["perturbed_brdf_layout"] = layout
-    if pack:
+    if pack and Path(path).parent in _UNSAVED:
+        # an unsaved file's map lives in the file from now on, packed under the path Unpack
+        # writes it to beside the saved .blend (the packed file keeps the path it was packed from)
+        data = Path(path).read_bytes()
+        img.filepath_raw = "//" + Path(path).name
+        img.pack(data=data, data_len=len(data))
+        Path(path).unlink(missing_ok=True)  # (the empty folder stays: a convert bakes on into it)
+    elif pack:
         img.pack()
     return img
 

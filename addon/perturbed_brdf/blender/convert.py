@@ -304,24 +304,30 @@ def _surface_chain(tree, node, out, v: dict) -> list[str]:
 # ------------------------------------------------------------------ switching
 
 def use(objects, which: str) -> int:
-    """Every converted slot of ``objects`` to ``which`` ("original" or "perturbed"); returns
-    the number of slots switched. Both materials stay in the file either way."""
+    """Every slot of ``objects`` that has a Perturbed BRDF material with an original (Convert's
+    twins, and Create Material's on the object it was built on) to ``which`` ("original" or
+    "perturbed"); returns the number of slots switched. Both materials stay in the file."""
     twins = {}
     for m in bpy.data.materials:
         orig = material.original_of(m)
-        if orig is not None and CONVERTED in json.loads(m.get(material.RECORD, "{}")):
-            twins[orig.name] = m
+        if orig is not None and material.RECORD in m:
+            twins.setdefault(orig.name, []).append(m)
+    ours = {t.name for ts in twins.values() for t in ts}
     switched = 0
     for ob in objects:
         for slot in getattr(ob, "material_slots", ()):
             m = slot.material
             if m is None:
                 continue
-            if which == "original" and material.original_of(m) is not None and m.name in \
-                    {t.name for t in twins.values()}:
+            if which == "original" and m.name in ours:
                 slot.material = material.original_of(m)
                 switched += 1
-            elif which == "perturbed" and m.name in twins:
-                slot.material = twins[m.name]
-                switched += 1
+            elif which == "perturbed":
+                # a converted twin stands in for its original everywhere; Create Material's only on
+                # the object it was built for (another object may share the original)
+                fit = [t for t in twins.get(m.name, ()) if CONVERTED in json.loads(t[material.RECORD])
+                       or t.get(material.BUILT_ON) == ob]
+                if fit:
+                    slot.material = fit[0]
+                    switched += 1
     return switched

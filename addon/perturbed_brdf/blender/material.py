@@ -202,6 +202,7 @@ def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | 
                                 sockets=sockets, **kw)
     node[ROLE] = "lamp"
     mat[RECORD] = json.dumps(record)
+    mat[BUILT_ON] = obj  # Use Perturbed puts it back on this object only
     if obj.material_slots:
         slot = obj.material_slots[obj.active_material_index]
         old = slot.material
@@ -214,6 +215,8 @@ def build_for_object(obj, settings, *, sine_g: str, sine_dg: str, layout: str | 
 #: ID property on a Perturbed BRDF material: the artist's material it stands in for (an ID
 #: reference, so it follows renames and holds a user of its own).
 ORIGINAL = "perturbed_brdf_original"
+#: ID property on a material Create Material built: the object it was built for.
+BUILT_ON = "perturbed_brdf_built_on"
 
 
 def original_of(mat):

@@ -100,12 +100,23 @@ class PERTURBED_BRDF_OT_bake_offset_map(_SceneOperator, bpy.types.Operator):
 
 
 class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
-    """Build the Perturbed BRDF material (OSL, shader embedded) on the active or named object"""
+    """Build the Perturbed BRDF material on the active or named object from the baked map (the material
+    it replaces is kept: Use Original switches back)"""
 
     bl_idname = "perturbed_brdf.create_material"
     bl_label = "Create Material"
 
     object_name: StringProperty(name="Object", description="Object to build on (default: the active one)")
+
+    @classmethod
+    def description(cls, context, properties):
+        s = getattr(context.scene, "perturbed_brdf", None) if context.scene else None
+        backend = cls._backend(context.scene, s)[0] if s is not None else "osl"
+        what = {"osl": "an OSL shader (Cycles on the CPU, with shadows)",
+                "nodes": "a node tree built for this choice (EEVEE, Cycles on the GPU; no shadows in Cycles)",
+                "nodes_generic": "the switchable node group (every method and sine on the node)"}[backend]
+        return (f"Build the Perturbed BRDF material on the active object as {what}; the material it "
+                "replaces is kept (Use Original switches back)")
 
     @reported
     def execute(self, context):
@@ -205,32 +216,54 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
         scene.cycles.shading_system = True
 
 
+def _ours(ob) -> bool:
+    m = ob.active_material if ob is not None and ob.type == "MESH" else None
+    return m is not None and material.RECORD in m
+
+
 class PERTURBED_BRDF_OT_wire_lights(_SceneOperator, bpy.types.Operator):
-    """Drive the material from the lamps (sun, point, spot, area): one shader node per lamp, summed"""
+    """Light the selected meshes' Perturbed BRDF materials by the selected lamps (every lamp when none is
+    selected), in either selection order: one shader node per lamp, following it as it moves"""
 
     bl_idname = "perturbed_brdf.wire_lights"
     bl_label = "Wire Lights"
 
-    object_name: StringProperty(name="Object", description="Object whose material to wire (default: active)")
+    object_name: StringProperty(name="Object", description="Object whose material to wire (default: the "
+                                                           "selected and active meshes with a Perturbed BRDF "
+                                                           "material)")
     lights: StringProperty(name="Lamps", description="Comma-separated lamp names (default: the selected "
                                                      "lamps, else every lamp in the scene)")
 
     @reported
     def execute(self, context):
         try:
-            ob = _target_object(context, self.object_name)
-            mat = ob.active_material
-            if mat is None or material.RECORD not in mat:
-                raise choice.ChoiceError(f"{ob.name!r} has no Perturbed BRDF material: run Create Material first")
+            mats = self._materials(context)
             lamps = self._lamps(context)
         except choice.ChoiceError as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        wired = wiring.wire_lights(mat, lamps, scene=context.scene,
-                                     world_ambient=_settings(context).world_ambient)
-        self.report({"INFO"}, f"wired {len(wired)} lamp(s) to {mat.name!r}: {', '.join(wired)}")
-        _report_lighting(self, mat)
+        for mat in mats:
+            wired = wiring.wire_lights(mat, lamps, scene=context.scene,
+                                       world_ambient=_settings(context).world_ambient)
+            self.report({"INFO"}, f"wired {len(wired)} lamp(s) to {mat.name!r}: {', '.join(wired)}")
+            _report_lighting(self, mat)
         return {"FINISHED"}
+
+    def _materials(self, context) -> list:
+        """The materials to wire: the named object's, else those of every selected mesh and of the
+        active object that have one (Blender's habit: the lamps may be selected or active too)."""
+        if self.object_name:
+            ob = _target_object(context, self.object_name)
+            if not _ours(ob):
+                raise choice.ChoiceError(f"{ob.name!r} has no Perturbed BRDF material: run Create Material first")
+            return [ob.active_material]
+        active = getattr(context, "active_object", None) or context.view_layer.objects.active
+        picked = list(dict.fromkeys([*(getattr(context, "selected_objects", None) or []), active]))
+        mats = list(dict.fromkeys(o.active_material for o in picked if _ours(o)))
+        if not mats:
+            raise choice.ChoiceError("no selected mesh has a Perturbed BRDF material: select the mesh (after "
+                                     "Create Material) and the lamps to wire, in either order")
+        return mats
 
     def _lamps(self, context, required: bool = True) -> list:
         scene = context.scene
@@ -290,7 +323,7 @@ class PERTURBED_BRDF_OT_convert_materials(_SceneOperator, bpy.types.Operator):
             _check_material_settings(s)
             backend, _ = PERTURBED_BRDF_OT_create_material._backend(scene, s)
             engine_msg = PERTURBED_BRDF_OT_create_material._engine_check(scene, s) if backend == "osl" else ""
-            folder = baking.output_folder(s.output_dir)
+            folder = baking.output_folder(s.output_dir, s.pack_map)
             lamps = PERTURBED_BRDF_OT_wire_lights._lamps(self, context, required=False)
         except (choice.ChoiceError, baking.BakeInputError) as e:
             self.report({"ERROR"}, str(e))
@@ -349,7 +382,16 @@ class PERTURBED_BRDF_OT_use_material(_SceneOperator, bpy.types.Operator):
     bl_label = "Use Original / Perturbed"
 
     which: EnumProperty(name="Use", items=[("original", "Original", "The artist's material"),
-                                           ("perturbed", "Perturbed", "The converted Perturbed BRDF twin")])
+                                           ("perturbed", "Perturbed", "The converted Perturbed BRDF twin")],
+                        description="Which of the two materials the slots show")
+
+    @classmethod
+    def description(cls, context, properties):
+        if properties.which == "original":
+            return ("Show the artist's own material again in every converted or rebuilt slot of the selected "
+                    "objects (all objects when none is selected); nothing is deleted")
+        return ("Show the Perturbed BRDF material again in every slot that had it, on the selected objects "
+                "(all objects when none is selected)")
 
     @reported
     def execute(self, context):

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import bpy
 
+from ..core import brdf
+
 
 def draw_bake(layout, s) -> None:
     col = layout.column(align=False)
@@ -37,12 +39,15 @@ def draw_material(layout, s) -> None:
     col.prop(s, "map_image")
     col.prop(s, "normal_image")
     col.prop(s, "method")
-    col.prop(s, "filtered")
+    row = col.row()
+    # only "as baked" applies to the isotropic and signed methods (brdf.FILTERED_METHODS)
+    row.enabled = s.method in {m for ms in brdf.FILTERED_METHODS.values() if ms != brdf.METHODS for m in ms}
+    row.prop(s, "filtered")
     if s.method != "classic":
         if s.method != "exact":
             col.prop(s, "sine_g")
         col.prop(s, "sine_dg")
-        col.prop(s, "budget")
+        col.prop(s, "budget_levels")
     col.prop(s, "exponent")
     col.prop(s, "diffuse_color")
     col.prop(s, "specular_color")

@@ -169,6 +169,12 @@ def update_script(node: bpy.types.Node) -> None:
 setup()  # importing this module is enough (core.imageio's docstring relies on it)
 
 
+def blend_relative_path() -> set[str]:
+    """A path property's options that let it hold ``//`` (relative to the .blend): 4.5 added the
+    option and 5.0 warns without it; 4.2 refuses its name."""
+    return {"PATH_SUPPORTS_BLEND_RELATIVE"} if bpy.app.version >= (4, 5, 0) else set()
+
+
 def light_has(prop: str) -> bool:
     """Whether this Blender's lamps have ``prop``: ``exposure``, ``use_temperature`` and
     ``temperature`` arrived in 4.5 (4.2 has none of them)."""
