@@ -5,6 +5,7 @@ Each subcommand imports what it needs when it runs, so ``--help`` is instant.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
@@ -36,16 +37,27 @@ def _report(args: argparse.Namespace) -> int:
     return compare.run(cargs)
 
 
+def plain(text: str | None) -> str | None:
+    """Docstring text as ``--help`` shows it: no reStructuredText literals or emphasis."""
+    if text is None:
+        return None
+    return re.sub(r"``([^`]+)``", r"\1", text).replace("**", "")
+
+
+def _first_paragraph(doc: str) -> str:
+    return plain(" ".join(doc.strip().split("\n\n")[0].split()))
+
+
 def _add_job(sub, name: str, job, help_: str) -> None:
-    """A subcommand from a job module: its docstring's first line, EPILOG, add_arguments, run."""
-    p = sub.add_parser(name, help=help_, description=job.__doc__.splitlines()[0],
-                       epilog=getattr(job, "EPILOG", None), formatter_class=argparse.RawDescriptionHelpFormatter)
+    """A subcommand from a job module: its docstring's first paragraph, EPILOG, add_arguments, run."""
+    p = sub.add_parser(name, help=help_, description=_first_paragraph(job.__doc__),
+                       epilog=plain(getattr(job, "EPILOG", None)), formatter_class=argparse.RawDescriptionHelpFormatter)
     job.add_arguments(p)
     p.set_defaults(func=job.run)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="perturbed-brdf", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="perturbed-brdf", description=_first_paragraph(__doc__))
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("sine-report", help="the paper's accuracy table, plots and cost per evaluation",
@@ -60,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .jobs import bake as bake_job
     p = sub.add_parser("bake", help="bake cosine-offset maps from height or normal maps",
                        description="Bake cosine-offset maps from height or normal maps.",
-                       epilog=bake_job.EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       epilog=plain(bake_job.EPILOG), formatter_class=argparse.RawDescriptionHelpFormatter)
     bake_job.add_arguments(p)
     p.set_defaults(func=bake_job.run)
 
@@ -81,6 +93,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-cache", action="store_true", help="render the truth afresh (see compare --no-cache)")
     p.set_defaults(func=_report)
     return ap
+
+
+def _subcommands(ap: argparse.ArgumentParser) -> dict[str, tuple[str, argparse.ArgumentParser]]:
+    sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
+    helps = {c.dest: c.help for c in sub._choices_actions}
+    return {name: (helps.get(name, ""), p) for name, p in sub.choices.items()}
+
+
+def _options(p: argparse.ArgumentParser) -> list[tuple[str, str]]:
+    """(flags, help with its defaults filled in) of every argument but --help."""
+    fmt = p._get_formatter()
+    return [(", ".join(a.option_strings) or (a.metavar or a.dest), fmt._expand_help(a) if a.help else "")
+            for a in p._actions if not isinstance(a, argparse._HelpAction)]
+
+
+def reference() -> str:
+    """docs/cli.md: every subcommand with its description and options, as ``--help`` gives them."""
+    lines = ["# The command line", "",
+             "`perturbed-brdf COMMAND --help` gives the same; this page is generated from it "
+             "(`scripts/update_cli_reference.py`), and a test fails when it is stale.", ""]
+    for name, (help_, p) in _subcommands(build_parser()).items():
+        lines += [f"## `perturbed-brdf {name}`", "", p.description or help_, ""]
+        lines += [f"- `{flags}`: {text}" for flags, text in _options(p)]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def summary() -> str:
+    """The README's list: each subcommand, what it does and its options' names."""
+    out = []
+    for name, (help_, p) in _subcommands(build_parser()).items():
+        names = [f.split(", ")[-1] for f, _ in _options(p) if f.startswith("-")]
+        out.append(f"- `{name}`: {help_}. Options: " + ", ".join(f"`{n}`" for n in names) + ".")
+    return "\n".join(out)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -77,8 +77,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"seconds for the timed renders (default {TIME_BUDGET_S:g})")
     p.add_argument("--threads", type=int, default=2, help="render threads, fixed (default 2)")
     p.add_argument("--map-size", type=int, default=1024, help="offset/normal map size (default 1024)")
-    p.add_argument("--methods", nargs="+", default=list(brdf.METHODS), choices=brdf.METHODS)
-    p.add_argument("--sines", nargs="+", default=list(sines.SINE_NAMES), choices=sines.SINE_NAMES)
+    p.add_argument("--methods", nargs="+", default=list(brdf.METHODS), choices=brdf.METHODS,
+                   help="the methods to time (default: all)")
+    p.add_argument("--sines", nargs="+", default=list(sines.SINE_NAMES), choices=sines.SINE_NAMES,
+                   help="the sine approximations to time (default: all)")
     p.add_argument("--formats", nargs="+", default=list(FORMATS), choices=FORMATS,
                    help="map storage formats for the storage table (default all)")
     p.add_argument("--stress", type=int, default=33,

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..harness.tune import DEFAULT_BUDGET_DB as TUNE_BUDGET_DB, DEFAULT_BUDGET_LEVELS as TUNE_BUDGET_LEVELS, SPACES
+from ..core.bake import DEFAULT_STRENGTH
 from . import compare_scene
 from ..harness.scenes import ENGINES
 from ..reports.truth import FIRST_FACTOR, TRUTH_FACTOR
@@ -47,8 +48,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..core import sines
     from ..harness import scenes
     p.add_argument("--out", required=True, help="output folder (created if missing)")
-    p.add_argument("--scene", nargs="+", default=list(scenes.SCENES), choices=list(scenes.SCENES), dest="scenes")
-    p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=DEFAULT_METHODS)
+    p.add_argument("--scene", nargs="+", default=list(scenes.SCENES), choices=list(scenes.SCENES), dest="scenes",
+                   help="the built-in scenes to compare (default: all)")
+    p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=DEFAULT_METHODS,
+                   help="the methods to compare against classic (default: all)")
     p.add_argument("--sines", nargs="+", default=None, choices=sines.SINE_NAMES,
                    help="sine approximations (default: " + " ".join(DEFAULT_SINES) + "; --quick: "
                         + " ".join(QUICK_SINES) + ")")
@@ -76,7 +79,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         f"(display, default {TUNE_BUDGET_LEVELS:g}) or a PSNR in dB (linear, default {TUNE_BUDGET_DB:g})")
     p.add_argument("--height", metavar="FILE", help="also compare on your height map (a plane under a sun)")
     p.add_argument("--normal", metavar="FILE", help="also compare on your tangent-space normal map (OpenGL)")
-    p.add_argument("--strength", type=float, default=8.0, help="bake strength for --height (default 8)")
+    p.add_argument("--strength", type=float, default=DEFAULT_STRENGTH,
+                   help=f"bake strength for --height (default {DEFAULT_STRENGTH:g}, as the bake's)")
     p.add_argument("--stall-timeout", type=float, default=STALL_TIMEOUT_S, metavar="S",
                    help=f"kill a worker that reports no progress for S seconds; its renders are recorded "
                         f"as failed (default {STALL_TIMEOUT_S:g})")

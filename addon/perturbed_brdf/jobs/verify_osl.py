@@ -62,10 +62,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..core import brdf, sines
     from ..harness import patterns
     p.add_argument("--out", required=True, help="output folder (created if missing)")
-    p.add_argument("--methods", nargs="+", default=list(brdf.METHODS), choices=brdf.METHODS)
-    p.add_argument("--sines", nargs="+", default=list(sines.SINE_NAMES), choices=sines.SINE_NAMES)
-    p.add_argument("--exponents", nargs="+", type=float, default=list(patterns.EXPONENTS))
-    p.add_argument("--views", nargs="+", default=list(patterns.VIEWS), choices=list(patterns.VIEWS))
+    p.add_argument("--methods", nargs="+", default=list(brdf.METHODS), choices=brdf.METHODS,
+                   help="the methods to check (default: all)")
+    p.add_argument("--sines", nargs="+", default=list(sines.SINE_NAMES), choices=sines.SINE_NAMES,
+                   help="the sine approximations to check (default: all)")
+    p.add_argument("--exponents", nargs="+", type=float, default=list(patterns.EXPONENTS),
+                   help="Blinn-Phong exponents (default: " + " ".join(f"{e:g}" for e in patterns.EXPONENTS) + ")")
+    p.add_argument("--views", nargs="+", default=list(patterns.VIEWS), choices=list(patterns.VIEWS),
+                   help="camera views of the test patterns (default: all)")
     p.add_argument("--quick", action="store_true",
                    help="fewer texels and lights (what the test suite runs)")
 
