@@ -1,5 +1,6 @@
 """Open a report page in headless Chromium (Debian's): it must load from disk with no console
-messages, and every image (the grid and the plot) must be displayed. Takes a screenshot.
+messages, every image (the grid and the plot) must be displayed, and its text must hold no raw
+Markdown (``**`` or a backtick). Takes a screenshot.
 
     .venv/bin/python scripts/check_report_page.py out/report.html --screenshot out/report_page.png
 
@@ -41,6 +42,12 @@ def check(page: Path, screenshot: Path | None = None) -> tuple[bool, list[str], 
             problems.append(f"{n - ok} of {n} images not displayed")
     if 'speed_vs_error.png' not in p.stdout:
         problems.append("the plot is not on the page")
+    text = re.sub(r"<(script|style)\b.*?</\1>", " ", p.stdout, flags=re.S | re.I)
+    text = re.sub(r"<[^>]+>", " ", text)
+    for mark in ("**", "`"):
+        if mark in text:
+            at = text.index(mark)
+            problems.append(f"raw Markdown {mark!r} in the page's text: ...{' '.join(text[max(0, at - 60):at + 40].split())}...")
     if screenshot is not None:
         screenshot.parent.mkdir(parents=True, exist_ok=True)
         s = subprocess.run([exe, *FLAGS, f"--screenshot={screenshot.resolve()}", "--window-size=1400,2400", url],

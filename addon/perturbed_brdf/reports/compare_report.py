@@ -497,15 +497,16 @@ def to_html(r: dict, intro: str = "", sections: str = "") -> str:
              ".grid{display:grid;grid-template-columns:repeat(3,auto);gap:6px;align-items:start}"
              ".grid img{width:100%;max-width:400px;image-rendering:pixelated}.cap{font-size:12px}</style></head><body>",
              "<h1>Angle-perturbed BRDF against classic normal mapping</h1>",
-             f"<p id='load'>{e(load_line(r).replace('**', ''))}</p>", intro,
-             f"<p>{e(r['machine']['cpu'])}; {r['settings']['resolution'][0]}x{r['settings']['resolution'][1]} px, "
-             f"{r['settings']['samples']} spp; {r['settings']['threads']} threads, bracketed pairs. "
-             f"Difference heat maps: |variant − reference| × {AMPLIFY:g} in display units.</p>",
-             "".join(f"<p>{e(line)}</p>" for line in timing_lines(r) if line),
+             f"<div id='load'>{md_html(load_line(r))}</div>",
              "<h2>Speed against error</h2>" + (
                  f"<p>The plot could not be drawn: {e(r['plot_error'])}</p>" if r.get("plot_error") else
                  "<img id='plot' src='speed_vs_error.png' alt='speed against error' style='max-width:100%'>"),
-             "<h2>Headline</h2>", _md_table_html(headline(r))]
+             "<h2>Headline</h2>", md_html(headline(r)), intro]
+    measured = ["<h2>How this was measured</h2>",
+                md_html(f"{r['machine']['cpu']}; {r['settings']['resolution'][0]}x{r['settings']['resolution'][1]} px, "
+                        f"{r['settings']['samples']} spp; {r['settings']['threads']} threads, bracketed pairs. "
+                        f"Difference heat maps: |variant − reference| × {AMPLIFY:g} in display units."),
+                md_html("\n".join(timing_lines(r)))]
     for s in r["scenes"]:
         for x in s["exponents"]:
             parts.append(f"<h2>{e(s['title'])} — {e(_label(x))}</h2>")
@@ -514,7 +515,7 @@ def to_html(r: dict, intro: str = "", sections: str = "") -> str:
                                                         for m, n in sorted(x["auto"].items())) + ". "
                                   if x["auto"] else "") + "Cheapest 8-bit-identical: " + (f"<code>{e(cheap)}</code>" if cheap else
                                                            "<b>none of the angle methods</b>") + ".</p>")
-            parts += [f"<p class='truth'>{e(line.replace('**', ''))}</p>" for line in truth_lines(x) if line]
+            parts.append(f"<div class='truth'>{md_html(chr(10).join(truth_lines(x)))}</div>")
             show = [v for v in x["variants"] if v.get("image") and (v.get("pareto") or v.get("auto") or v["name"] in ("native",))]
             parts.append("<div class='grid'>")
             t = x.get("truth") or {}
@@ -539,6 +540,7 @@ def to_html(r: dict, intro: str = "", sections: str = "") -> str:
                              + f"<td>{'yes' if v.get('pareto') else ''}</td><td>{'yes' if v.get('auto') else ''}</td></tr>")
             parts.append("</table></details>")
     parts.append(sections)
+    parts += measured
     parts.append("<script>document.addEventListener('DOMContentLoaded',function(){var im=document.images,ok=0,n=im.length,"
                  "c=function(){ok=0;for(var i=0;i<n;i++){if(im[i].complete&&im[i].naturalWidth>0)ok++;}"
                  "document.body.setAttribute('data-images',ok+'/'+n);};for(var i=0;i<n;i++){im[i].addEventListener('load',c);"
@@ -547,14 +549,10 @@ def to_html(r: dict, intro: str = "", sections: str = "") -> str:
     return "\n".join(parts)
 
 
-def _md_table_html(md: str) -> str:
-    rows = [r.strip().strip("|").split("|") for r in md.splitlines() if r.strip() and not r.startswith("|---")]
-    out = ["<table>"]
-    for i, cells in enumerate(rows):
-        tag = "th" if i == 0 else "td"
-        out.append("<tr>" + "".join(f"<{tag}>{html.escape(c.strip())}</{tag}>" for c in cells) + "</tr>")
-    out.append("</table>")
-    return "\n".join(out)
+def md_html(text: str) -> str:
+    """Markdown (the report's paragraphs and tables) as HTML, by Python-Markdown."""
+    import markdown
+    return markdown.markdown(text, extensions=["tables"])
 
 
 def _clean(o):

@@ -197,27 +197,8 @@ def section_lines(r: dict) -> list[str]:
 
 
 def _html(lines: list[str]) -> str:
-    """Markdown lines as plain HTML: tables through ``compare_report``, headings, paragraphs."""
-    out, table = [], []
-
-    def flush():
-        if table:
-            out.append(cr._md_table_html("\n".join(table)))
-            table.clear()
-    for line in lines:
-        if line.startswith("|"):
-            table.append(line)
-            continue
-        flush()
-        text = html.escape(line.replace("**", "").replace("`", ""))
-        if line.startswith("## "):
-            out.append(f"<h2>{text[3:]}</h2>")
-        elif line.startswith("- "):
-            out.append(f"<p>• {text[2:]}</p>")
-        elif line:
-            out.append(f"<p>{text}</p>")
-    flush()
-    return "\n".join(out)
+    """Markdown lines as HTML (``compare_report.md_html``)."""
+    return cr.md_html("\n".join(lines))
 
 
 def to_markdown(r: dict) -> str:
