@@ -409,7 +409,6 @@ def bake_and_convert_in_an_unsaved_file(out: str) -> dict:
     into the file; saved, reopened and unpacked, the maps come out beside the .blend. With Pack
     Maps off, the bake says how to choose a folder."""
     import os
-    import numpy as np
     scene, plane, s = bumps_scene(out)
     s.output_dir = "//"
     assert not bpy.data.filepath
@@ -422,18 +421,8 @@ def bake_and_convert_in_an_unsaved_file(out: str) -> dict:
     mat = bpy.data.materials.new("Tex")
     if mat.node_tree is None:
         mat.use_nodes = True
-    t = mat.node_tree
-    y, x = (np.mgrid[0:32, 0:32] + 0.5) / 32
-    n = np.stack([0.25 * np.sin(9 * x), 0.2 * np.cos(7 * y), np.ones_like(x)], -1)
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    nimg = bpy.data.images.new("normals", 32, 32, float_buffer=True)
-    nimg.colorspace_settings.name = "Non-Color"
-    nimg.pixels.foreach_set(np.concatenate([(n + 1) / 2, np.ones((32, 32, 1))], -1).astype(np.float32).ravel())
-    nimg.pack()
-    tex, nm = t.nodes.new("ShaderNodeTexImage"), t.nodes.new("ShaderNodeNormalMap")
-    tex.image = nimg
-    t.links.new(tex.outputs["Color"], nm.inputs["Color"])
-    t.links.new(nm.outputs["Normal"], next(x for x in t.nodes if x.bl_idname == "ShaderNodeBsdfPrincipled").inputs["Normal"])
+    from inside_blender.convert_cases import normal_mapped
+    normal_mapped(mat.node_tree, next(x for x in mat.node_tree.nodes if x.bl_idname == "ShaderNodeBsdfPrincipled"), 32)
     bpy.ops.mesh.primitive_plane_add(size=1.0, location=(3.0, 0.0, 0.0))
     other = bpy.context.active_object
     other.data.materials.append(mat)

@@ -139,6 +139,23 @@ def _image(name: str, values: np.ndarray) -> bpy.types.Image:
     return img
 
 
+def normal_mapped(tree, bsdf, size: int) -> None:
+    """Feed ``bsdf``'s Normal from a packed wavy tangent-space normal map of ``size`` texels
+    through a Normal Map node: what Convert Materials converts."""
+    y, x = (np.mgrid[0:size, 0:size] + 0.5) / size
+    n = np.stack([0.25 * np.sin(9 * x), 0.2 * np.cos(7 * y), np.ones_like(x)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    nimg = bpy.data.images.new("normals", size, size, float_buffer=True)
+    nimg.colorspace_settings.name = "Non-Color"
+    nimg.pixels.foreach_set(np.concatenate([(n + 1) / 2, np.ones((size, size, 1))], -1).astype(np.float32).ravel())
+    nimg.pack()
+    ntex = tree.nodes.new("ShaderNodeTexImage")
+    ntex.image = nimg
+    nm = tree.nodes.new("ShaderNodeNormalMap")
+    tree.links.new(ntex.outputs["Color"], nm.inputs["Color"])
+    tree.links.new(nm.outputs["Normal"], bsdf.inputs["Normal"])
+
+
 def checker_plane(out: str, which: str, mode: str) -> dict:
     """A plane whose Principled BSDF has a normal map and a 4 x 4 checker of ``which``
     (Roughness or Metallic: 0.25 / 0.75) in ``mode`` 'checker', or the constant 0.25 or 0.75
@@ -163,18 +180,7 @@ def checker_plane(out: str, which: str, mode: str) -> dict:
     p = next(n for n in t.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
     p.inputs["Base Color"].default_value = (0.6, 0.5, 0.4, 1.0)
     p.inputs["Roughness"].default_value = 0.5
-    y, x = (np.mgrid[0:64, 0:64] + 0.5) / 64
-    n = np.stack([0.25 * np.sin(9 * x), 0.2 * np.cos(7 * y), np.ones_like(x)], -1)
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    nimg = bpy.data.images.new("normals", 64, 64, float_buffer=True)
-    nimg.colorspace_settings.name = "Non-Color"
-    nimg.pixels.foreach_set(np.concatenate([(n + 1) / 2, np.ones((64, 64, 1))], -1).astype(np.float32).ravel())
-    nimg.pack()
-    ntex = t.nodes.new("ShaderNodeTexImage")
-    ntex.image = nimg
-    nm = t.nodes.new("ShaderNodeNormalMap")
-    t.links.new(ntex.outputs["Color"], nm.inputs["Color"])
-    t.links.new(nm.outputs["Normal"], p.inputs["Normal"])
+    normal_mapped(t, p, 64)
     cells = ((np.arange(4)[:, None] + np.arange(4)[None, :]) % 2).astype(np.float32)
     if mode == "checker":
         tex = t.nodes.new("ShaderNodeTexImage")
