@@ -1,11 +1,11 @@
-"""Regenerate the README's artist-scene table: the material, installed as an extension, against
+"""Regenerate the artist-scene table (docs/lamps.md): the material, installed as an extension, against
 Cycles' own Diffuse BSDF + Normal Map node (tests/inside_blender/artist_scene.py).
 
     .venv/bin/python scripts/artist_table.py [--json out/artist.json] [--no-readme]
 
 Builds and installs the extension zip into a scratch user folder, runs every case on the OSL
 and the node backend with this environment's bpy, writes the JSON, and replaces the block
-between the ``artist:start`` and ``artist:end`` markers in README.md (atomically).
+between the ``artist:start`` and ``artist:end`` markers in docs/lamps.md (atomically).
 """
 import argparse
 import json
@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 import artist_run  # noqa: E402  (tests/: the runner the test uses)
-from readme_block import replace_block  # noqa: E402  (scripts/, beside this file)
+from readme_block import README, replace_block  # noqa: E402  (scripts/, beside this file)
 
 from perturbed_brdf.core.io_atomic import atomic_write_text  # noqa: E402
 
@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     print(block)
     if a.no_readme:
         return 0
-    return replace_block("artist", block, "artist_table")
+    return replace_block("artist", block, "artist_table", README.parent / "docs" / "lamps.md")
 
 
 if __name__ == "__main__":

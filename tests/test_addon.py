@@ -331,6 +331,31 @@ def test_the_zip_import_check_has_power(tmp_path):
                    "core/bake.py:2: flip_evaluator is not in Blender"], bad
 
 
+def _readme_build(tmp_path) -> list[str]:
+    """The README's build for any platform, run as written in a copy of the repository, with the
+    pip module's own extension tool standing in for the blender binary: the zip's file list."""
+    import re
+    import shutil
+    import zipfile
+    from perturbed_brdf.jobs import build_extension
+    block = re.search(r"```sh\n(mkdir -p addon/perturbed_brdf/osl.*?)```", (ROOT / "README.md").read_text(), re.S)
+    assert block, "README.md has no build-anywhere block"
+    copy = tmp_path / "clone"
+    shutil.copytree(ROOT / "addon", copy / "addon", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    shutil.copytree(ROOT / "osl", copy / "osl")
+    for line in block.group(1).strip().splitlines():
+        if line.startswith("blender --command extension "):
+            args = line.split()[3:]
+            cmd = [sys.executable, str(build_extension.blender_ext()), *args]
+        else:
+            cmd = ["bash", "-c", line]
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=copy)
+        assert p.returncode == 0, (line, p.stdout + p.stderr)
+    zips = list((copy / "dist").glob("perturbed_brdf-*.zip"))
+    assert len(zips) == 1
+    return sorted(zipfile.ZipFile(zips[0]).namelist())
+
+
 def test_extension_zip_validates_installs_and_registers(tmp_path):
     p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "build-extension", "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=300, cwd=ROOT)
@@ -339,6 +364,8 @@ def test_extension_zip_validates_installs_and_registers(tmp_path):
     assert len(zips) == 1
     import zipfile
     names = zipfile.ZipFile(zips[0]).namelist()
+    # the README's way on any platform (blender --command extension build) gives the same zip
+    assert _readme_build(tmp_path) == sorted(names)
     assert "blender_manifest.toml" in names and "osl/perturbed_brdf.osl" in names and "osl/pb_sines.h" in names
     assert not any("__pycache__" in n for n in names)
     # What ships is what runs: no scaffolding, and nothing imports outside Blender's own Python.

@@ -325,7 +325,7 @@ def test_a_default_openimageio_read_gives_the_stored_values_unless_alpha_holds_d
     ext = imageio.FORMATS[fmt][0]
     imageio.write_image(tmp_path / "n.exr", np.stack([0.5 + 0.3 * heights()[..., 0] - 0.15,
                                                       np.full((64, 80), 0.4), np.full((64, 80), 0.9)], -1))
-    readme = (ROOT / "README.md").read_text()
+    readme = (ROOT / "docs" / "baking.md").read_text()  # the manual's page on the bake
     for layout, names in bake.LAYOUTS.items():
         out = tmp_path / f"{layout}{ext}"
         p = cli("bake", tmp_path / "n.exr", "-o", out, "--from", "normal", "--layout", layout, "--format", fmt)
