@@ -133,7 +133,7 @@ def test_the_convert_command_plans_converts_and_never_replaces_what_is_not_ours(
     assert said == ["converted 'Material' -> 'Material (Perturbed BRDF)'"], p.stdout[-2000:]
     assert "[1/1] NormalTangentTest_low" in p.stdout  # the progress line
     maps = sorted(x.name for x in tmp_path.iterdir())
-    assert maps == ["Image_1_offset_cos_sin_tilt.exr", "mirror.blend"], maps  # no temporary left
+    assert maps == ["Image_1_offset_cos_dxdy.exr", "mirror.blend"], maps  # no temporary left
     before = out.read_bytes()
     # again: refused (an earlier output), and with --force replaced
     p = _cli(glb, "-o", out)
@@ -148,7 +148,7 @@ def test_the_convert_command_plans_converts_and_never_replaces_what_is_not_ours(
     assert p.returncode == 2 and "not written by perturbed-brdf" in p.stderr and other.read_bytes() == b"not ours"
     folder = tmp_path / "two"
     folder.mkdir()
-    (folder / "Image_1_offset_cos_sin_tilt.exr").write_bytes(b"a user's file")
+    (folder / "Image_1_offset_cos_dxdy.exr").write_bytes(b"a user's file")
     p = _cli(glb, "-o", folder / "x.blend")
     assert p.returncode == 2 and "not a map baked by perturbed_brdf" in p.stderr
     assert not (folder / "x.blend").exists()
