@@ -360,7 +360,6 @@ def words() -> dict:
     nodes_tip = bpy.types.PERTURBED_BRDF_OT_create_material.description(bpy.context, None)
     s.backend = "osl"
     osl_tip = bpy.types.PERTURBED_BRDF_OT_create_material.description(bpy.context, None)
-    s.budget = 0.5 / 255
     return {"settings": props(type(s).bl_rna), "operators": ops, "create_tips": [osl_tip, nodes_tip],
             "defaults": {"layout": s.layout, "strength": s.strength, "budget_levels": round(s.budget_levels, 9)}}
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import bpy
 
 from ..core import choice, contract, pbr
-from . import baking, filtering, image_io, material, node_nav, runtime, wiring
+from . import baking, filtering, image_io, material, node_nav, props, runtime, wiring
 from .node_expr import E
 
 #: What Principled inputs the mapping reads, by the names Blender 4.2 to 5.0 use.
@@ -174,7 +174,7 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     # the sines for the largest exponent the roughness can give; chosen before anything is made
     rough = node_nav.source(mat.node_tree.nodes[plan.principled].inputs["Roughness"])
     worst_n = pbr.N_MAX if rough.linked else float(pbr.exponent(rough.value))
-    sine_g, sine_dg, why = choice.choose_sines(settings.method, layout, worst_n, settings.budget,
+    sine_g, sine_dg, why = choice.choose_sines(settings.method, layout, worst_n, props.budget(settings),
                                                settings.sine_g, settings.sine_dg)
     filtered, fwhy = _filtered(mat, plan, settings, scene, backend)
     why.update(filtered=filtered, filtered_reason=fwhy["filtered"])

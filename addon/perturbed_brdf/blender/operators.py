@@ -11,7 +11,7 @@ import bpy
 from bpy.props import EnumProperty, StringProperty
 
 from ..core import choice, contract, imageio
-from . import baking, convert, filtering, material, wiring
+from . import baking, convert, filtering, material, props, wiring
 
 
 
@@ -136,7 +136,7 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
                 raise choice.ChoiceError("no normal map: bake one first (or choose it)" if classic else
                                          "no offset map: bake one first (or choose it)")
             layout = None if classic else baking.map_layout(img)
-            sine_g, sine_dg, why = choice.choose_sines(s.method, layout, s.exponent, s.budget,
+            sine_g, sine_dg, why = choice.choose_sines(s.method, layout, s.exponent, props.budget(s),
                                                         s.sine_g, s.sine_dg)
             backend, backend_why = self._backend(scene, s)
             engine_msg = self._engine_check(scene, s) if backend == "osl" else ""

@@ -10,16 +10,13 @@ from ..core.choice import AUTO
 from . import runtime, words
 
 
-#: The Error Budget as the panel shows it: 8-bit display levels of radiance (one level = 1/255).
+#: One 8-bit display level of white, the Error Budget's unit.
 LEVEL = 1.0 / 255.0
 
 
-def _get_levels(self):
-    return self.budget / LEVEL
-
-
-def _set_levels(self, value):
-    self.budget = value * LEVEL
+def budget(settings) -> float:
+    """The Error Budget as the radiance error the sine choice accepts (``core.choice``)."""
+    return settings.budget_levels * LEVEL
 
 
 class PerturbedBRDFSettings(bpy.types.PropertyGroup):
@@ -79,12 +76,11 @@ class PerturbedBRDFSettings(bpy.types.PropertyGroup):
         (AUTO, "Auto (where the camera minifies it)",
          "Renormalize where the renderer mip-maps the map and the camera shrinks it; as baked otherwise")]
         + words.items(words.FILTERED, brdf.FILTERED), default=AUTO)
-    budget: FloatProperty(name="Error Budget (radiance)", default=0.5 / 255, min=1e-6, max=1.0, precision=5,
-                          description="Worst radiance error Auto may accept, as a fraction of white (scripts; the "
-                                      "panel shows it in 8-bit levels)")
-    budget_levels: FloatProperty(name="Error Budget", get=_get_levels, set=_set_levels, min=1e-4, max=255.0,
-                                 precision=2, description="Worst error Auto may accept, in 8-bit levels of white: "
-                                                          "0.5 cannot show in an 8-bit image; raise it for speed")
+    # in 8-bit levels, as a person thinks of it; a plain value (a get/set pair here crashes the 4.2
+    # pip module at exit); ``budget()`` gives the radiance the choice compares against
+    budget_levels: FloatProperty(name="Error Budget", default=0.5, min=1e-4, max=255.0, precision=2,
+                                 description="Worst error Auto may accept, in 8-bit levels of white: "
+                                             "0.5 cannot show in an 8-bit image; raise it for speed")
     exponent: FloatProperty(name="Exponent", default=50.0, soft_min=contract.LIMITS["exponent"][0],
                             soft_max=contract.LIMITS["exponent"][1], description="Blinn-Phong exponent n (1 to 10000)")
     diffuse_color: FloatVectorProperty(name="Diffuse", subtype="COLOR", size=3, min=0, default=(0.8, 0.8, 0.8),
