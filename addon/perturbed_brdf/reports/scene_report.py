@@ -25,9 +25,14 @@ def _path(quality: dict, name: str, kind: str = "path") -> str | None:
     return quality.get(Variant(EXPONENT, name).key, {}).get(kind)
 
 
-def _display(ref: str | None, img: str | None):
-    """The two display images' levels, or None where either is missing."""
-    return (attribution.read_levels(Path(ref)), attribution.read_levels(Path(img))) if ref and img else None
+def _shown(path: str | None):
+    """A display image's levels (``attribution.read_levels``), or None where there is none."""
+    return attribution.read_levels(Path(path)) if path else None
+
+
+def _pair(ref, img):
+    """``per_material``'s ``display``: both images' levels, or None where either is missing."""
+    return (ref, img) if ref is not None and img is not None else None
 
 
 def add_scene(report: dict, record: dict, scene_file: dict, quality: dict) -> None:
@@ -40,16 +45,16 @@ def add_scene(report: dict, record: dict, scene_file: dict, quality: dict) -> No
     names = {int(k): n for k, n in record["material_names"].items()}
     converted = set(record["converted"])
     ref_path = _path(quality, x["reference"]["name"])
-    ref_display = _path(quality, x["reference"]["name"], "display")
     rows = {}
     if ref_path:
         ref = _image(ref_path)
+        ref_shown = _shown(_path(quality, x["reference"]["name"], "display"))  # read once, not once a row
         for v in x["variants"]:
             p = _path(quality, v["name"])
             if v["status"] == "ok" and p:
                 rows[v["name"]] = attribution.per_material(
                     ref, _image(p), ids, names, converted,
-                    display=_display(ref_display, _path(quality, v["name"], "display")))
+                    display=_pair(ref_shown, _shown(_path(quality, v["name"], "display"))))
     inner = attribution.interior(ids)  # once, not once a material
     counts = {n: int((inner == k).sum()) for k, n in names.items()}
     report["scene_file"] = dict(scene_file, converted=record["converted"], left=record["left"],
@@ -70,6 +75,7 @@ def add_tuned(report: dict, choice: dict, result: dict, quality: dict, out: Path
         return
     rec = report["scene_file"]
     tuned = _image(result["path"])
+    tuned_shown = _shown(result.get("display"))
     ids = attribution.read_ids(Path(rec["material_ids"]))
     names = {int(k): n for k, n in rec["material_names"].items()}
     for against in ("classic", "native"):
@@ -77,7 +83,7 @@ def add_tuned(report: dict, choice: dict, result: dict, quality: dict, out: Path
         if not p:
             continue
         ref = _image(p)
-        shown = _display(_path(quality, against, "display"), result.get("display"))
+        shown = _pair(_shown(_path(quality, against, "display")), tuned_shown)
         t[f"against_{against}"] = dict(metrics.all_metrics(ref, tuned),
                                        per_material=attribution.per_material(ref, tuned, ids, names,
                                                                              set(rec["converted"]), display=shown))
