@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     bake_job.add_arguments(p)
     p.set_defaults(func=bake_job.run)
 
-    from .jobs import bench_osl, build_extension, compare, verify_nodes, verify_osl
+    from .jobs import batch, bench_osl, build_extension, compare, verify_nodes, verify_osl
     from .jobs import convert as convert_job
     for name, job, help_ in (
             ("convert", convert_job, "convert a scene file's textured materials to Perturbed BRDF (.blend, .glb, .gltf)"),
@@ -84,7 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
             ("verify-nodes", verify_nodes, "render the node-group material (SVM) and compare with the OSL shader"),
             ("bench-osl", bench_osl, "time every method x sine inside Cycles OSL, as ratios to classic"),
             ("build-extension", build_extension, "build the Blender extension zip and validate it"),
-            ("compare", compare, "render the built-in scenes or your scene file with every variant; speed against error")):
+            ("compare", compare, "render the built-in scenes or your scene file with every variant; speed against error"),
+            ("batch", batch, "bake, convert or compare a whole library on Dask: every core, or a cluster")):
         _add_job(sub, name, job, help_)
 
     p = sub.add_parser("report", help="the main job (what ./run report runs): compare with its defaults")

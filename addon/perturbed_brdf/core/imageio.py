@@ -289,6 +289,7 @@ class AtomicWriter:
         spec.attribute(META_ATTRIBUTE, META_PREFIX + json.dumps(meta, sort_keys=True))
         spec.attribute("oiio:UnassociatedAlpha", 1)
         spec.attribute("oiio:ColorSpace", "Raw")  # data, not colour
+        spec.attribute("DateTime", "")  # none (EXR and TIFF would stamp the hour): the same bake, the same bytes
         if ext == ".tif":
             spec.alpha_channel = -1  # a fourth channel is data (an "unspecified" extra sample), not alpha
         if ext == ".exr":

@@ -298,11 +298,16 @@ def _work(src: str, dst: str, nout: str | None, opts: dict, show: bool, progress
         return False, f"{src}: {e.strerror or e}", None
 
 
-def run(args: argparse.Namespace) -> int:
-    opts = BakeOptions(source=args.source, strength=args.strength, filter=args.filter,
+def options(args: argparse.Namespace) -> BakeOptions:
+    """The bake's options from its command line (``batch`` takes the same)."""
+    return BakeOptions(source=args.source, strength=args.strength, filter=args.filter,
                        edges=args.edges, convention=args.convention, flip_x=args.flip_x,
                        flip_y=args.flip_y, normal_encoding=args.normal_encoding, channel=args.channel,
                        layout=args.layout, format=args.format)
+
+
+def run(args: argparse.Namespace) -> int:
+    opts = options(args)
     try:
         opts.validate()
         files = _collect(args.inputs)

@@ -81,6 +81,10 @@ def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution
     if space == "display" and not 0 <= budget < 255:
         return _refuse(f"--budget in the display space is in 8-bit levels, 0 to 254 (for example "
                        f"{tune.DEFAULT_BUDGET_LEVELS:g}), not {budget:g}")
+    timed_phase = not getattr(args, "no_timing", False)
+    if args.tune and not timed_phase:
+        return _refuse("--tune picks the cheapest variant within the budget, which needs the timed phase; "
+                       "drop --no-timing")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         return _refuse(f"{out}: exists and is not a folder")
@@ -90,7 +94,8 @@ def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution
         report = compare_scene(out, src, camera=args.camera, frame=args.frame, methods=args.methods, sines=sines,
                                repeats=repeats, time_budget_s=budget_s, threads=args.threads, strict=args.strict,
                                resolution=resolution, samples=samples, quick=args.quick, tune=args.tune,
-                               budget=budget, budget_space=space, stall_timeout=args.stall_timeout)
+                               budget=budget, budget_space=space, stall_timeout=args.stall_timeout,
+                               timed_phase=timed_phase)
     except (OSError, ValueError, RuntimeError) as e:
         return _refuse(str(e))
     extra = f"; tuned scene: {out / 'tuned.blend'}" if report.get("tuned", {}).get("status") == "ok" else ""
@@ -103,11 +108,24 @@ def _failure(result: dict) -> str:
     return errs[0] if errs else "the worker wrote no record"
 
 
+def _timed(base: dict, record: dict, spec, variants, quality: dict, repeats, time_budget_s: float,
+           stall_timeout: float) -> dict:
+    """The timed phase: every variant raced against classic on the converted file."""
+    from ..harness import timing
+    pg = Progress((2 * len(variants) - 3) * (repeats or timing.MIN_PAIRS), "timed", "sweeps", budget_s=time_budget_s)
+    timed = run_worker(dict(base, mode="timing", scene_file=base["variants_file"], twins=record["twins"],
+                            max_pixels=TIMING_PIXELS, failed=record.get("failed", {}), result=str(Path(base["work"]) / "timing.json"),
+                            errors=race_errors(spec, [base["exponents"][0]], variants, quality)), pg, stall_timeout=stall_timeout)
+    pg.close()
+    return timed
+
+
 def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeats, time_budget_s: float,
                   threads: int, strict: bool, resolution, samples: int, quick: bool, tune: bool,
-                  budget: float, budget_space: str, stall_timeout: float) -> dict:
+                  budget: float, budget_space: str, stall_timeout: float, timed_phase: bool = True) -> dict:
     """The report on ``src`` (see the module's docstring); raises ``ValueError`` with one line
-    when the file cannot be compared (no camera, nothing to convert)."""
+    when the file cannot be compared (no camera, nothing to convert). ``timed_phase`` False:
+    errors only (the report has no time columns)."""
     from ..harness import timing, tune as tuning
     from ..reports import compare_report, scene_report
 
@@ -141,12 +159,7 @@ def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeat
             raise ValueError(f"{src.name}: no material can be converted: {why}")
         t1 = time.perf_counter()
         load_before = quiet_sample()
-        pg = Progress((2 * len(variants) - 3) * (repeats or timing.MIN_PAIRS), "timed", "sweeps", budget_s=time_budget_s)
-        timed = run_worker(dict(base, mode="timing", scene_file=base["variants_file"], twins=record["twins"],
-                                max_pixels=TIMING_PIXELS,
-                                failed=record.get("failed", {}), result=str(tmp / "timing.json"),
-                                errors=race_errors(spec, [e], variants, quality)), pg, stall_timeout=stall_timeout)
-        pg.close()
+        timed = _timed(base, record, spec, variants, quality, repeats, time_budget_s, stall_timeout) if timed_phase else {}
         t2 = time.perf_counter()
         settings = {"resolution": record["prepared"]["resolution"], "samples": samples, "repeats": repeats,
                     "time_budget_s": time_budget_s, "threads": threads, "jobs": 1, "quick": quick,

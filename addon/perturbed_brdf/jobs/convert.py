@@ -38,6 +38,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--layout", choices=tuple(LAYOUTS), default=DEFAULT_LAYOUT,
                    help=f"the offset map's layout (default {DEFAULT_LAYOUT})")
     p.add_argument("--format", choices=tuple(FORMATS), default="exr", help="the maps' storage (default exr)")
+    p.add_argument("--maps", metavar="FOLDER", default=None,
+                   help="where the baked maps go (default: beside OUT; created if missing); they are packed into OUT either way")
+    p.add_argument("--json", metavar="FILE", default=None,
+                   help="also write what was converted and what was left, with the reasons, as JSON")
     p.add_argument("--force", action="store_true", help="replace our own earlier outputs (never the input)")
 
 
@@ -76,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
         return _refuse(f"{out}: is the input; refusing to overwrite it")
     if not out.parent.is_dir():
         return _refuse(f"{out.parent}: no such folder")
+    maps = Path(args.maps) if getattr(args, "maps", None) else out.parent
+    if maps.exists() and not maps.is_dir():
+        return _refuse(f"{maps}: exists and is not a folder")
     from ..blender import runtime  # noqa: F401 - bpy's paths first
     import bpy
 
@@ -107,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
         s.backend = "AUTO" if args.backend == "auto" else args.backend
     except TypeError as e:
         return _refuse(str(e))
-    s.output_dir, s.pack_map = str(out.parent), True
+    s.output_dir, s.pack_map = str(maps), True
 
     # the plan: every map this run writes, checked before any work
     mats = []
@@ -123,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     seen: dict[str, str] = {}
     for name, plan in plans.items():
         stem = bpy.path.clean_name(Path(plan.image.name).stem)
-        for target in (p for p in baking.output_paths(stem, opts, out.parent, True) if p is not None):
+        for target in (p for p in baking.output_paths(stem, opts, maps, True) if p is not None):
             if str(target) in seen and seen[str(target)] != plan.image.name:
                 return _refuse(f"{target}: two normal images would be baked to it; refusing the run")
             seen[str(target)] = plan.image.name
@@ -135,23 +142,29 @@ def run(args: argparse.Namespace) -> int:
                 if not args.force:
                     return _refuse(f"{target}: exists (an earlier bake); use --force to replace it")
 
+    maps.mkdir(parents=True, exist_ok=True)
     lights = ",".join(args.lights) if args.lights else ""
     for i, o in enumerate(obs, 1):
         print(f"[{i}/{len(obs)}] {o.name} ({time.monotonic() - t0:.0f} s)", flush=True)
         with bpy.context.temp_override(selected_objects=[o], active_object=o):
             bpy.ops.perturbed_brdf.convert_materials(object_names=o.name, lights=lights)
-    done = 0
+    record = {"input": str(src), "output": str(out), "converted": {}, "left": {}}
     for m in mats:
         twin = convert.twin_of(m)
         if twin is not None:
-            done += 1
+            record["converted"][m.name] = twin.name
             print(f"converted {m.name!r} -> {twin.name!r}")
         else:
-            print(f"left {m.name!r} as it is: {left.get(m.name, 'its conversion failed (see the lines above)')}")
-    from ..core.io_atomic import atomic_path
+            record["left"][m.name] = left.get(m.name, "its conversion failed (see the lines above)")
+            print(f"left {m.name!r} as it is: {record['left'][m.name]}")
+    done = len(record["converted"])
+    from ..core.io_atomic import atomic_path, atomic_write_text
     bpy.context.preferences.filepaths.save_version = 0  # no .blend1 of the temporary file
     with atomic_path(out) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=True)
+    if getattr(args, "json", None):
+        import json
+        atomic_write_text(Path(args.json), json.dumps(record, indent=1))
     print(f"{done} material(s) converted, {len(mats) - done} left; saved {out} ({time.monotonic() - t0:.0f} s)")
     return 0 if done or not plans else 1
 
