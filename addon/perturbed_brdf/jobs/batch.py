@@ -92,8 +92,6 @@ def job_args(kind: str, text: str) -> tuple[list[str], argparse.Namespace]:
         ns = p.parse_args(fixed + words)
     except _ArgError as e:
         raise PlanError(f"--job-args: {e}") from None
-    if kind == "bake" and ns.inputs != ["IN"]:
-        raise PlanError(f"--job-args: {ns.inputs[1]!r} is not an option (inputs go before --out)")
     return words, ns
 
 

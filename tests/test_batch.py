@@ -1,0 +1,360 @@
+"""perturbed-brdf batch: a library on a Dask LocalCluster of two workers.
+
+The batch's answers are checked against the serial commands run here (byte-identical maps, the
+same converted node trees and packed maps, the same per-material rows); its failures, a worker
+killed under a task and Ctrl-C against the files they leave. The planning and the report's
+arithmetic are tested without a process (the newest Blender only: they never touch bpy).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+
+from conftest import NEWEST, ROOT, call_in_blender, run_bpy
+from perturbed_brdf.core import imageio
+from perturbed_brdf.jobs import batch, batch_plan, batch_run
+from perturbed_brdf.reports import batch_report
+
+GLTF = ROOT / "tests" / "data" / "gltf"
+COMPARE_ARGS = "--quick --no-timing --resolution 48x36"
+
+
+def _cli(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def _batch(*args, timeout=600):
+    return _cli("batch", *args, "--quiet", timeout=timeout)
+
+
+def _height(path: Path, seed: int, size: int = 64) -> Path:
+    h = np.random.default_rng(seed).random((size, size, 1)).astype(np.float32)
+    imageio.write_image(path, h, "png16")
+    return path
+
+
+def _hidden(folder: Path) -> list[str]:
+    """What an interrupted writer of ours would leave: hidden files and folders (the lock apart)."""
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob(".*") if p.name != ".batch.lock")
+
+
+def _rows(out: Path) -> dict:
+    return {r["name"]: r for r in json.loads((out / "report.json").read_text())["rows"]}
+
+
+# ------------------------------------------------------------------ planning (no process)
+
+def test_inputs_come_from_files_folders_globs_and_manifests_once_each(tmp_path):
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    a, b = _height(maps / "a.png", 1, 8), _height(maps / "b.png", 2, 8)
+    (maps / ".a.png.tmp.png").write_bytes(b"a temporary")  # hidden: never an input
+    (maps / "notes.md").write_text("not an image")
+    (tmp_path / "list.txt").write_text("# the library\nmaps/b.png\n\nmaps/a.png\n")
+    (tmp_path / "list.json").write_text(json.dumps(["maps/a.png"]))
+    got = batch_plan.collect("bake", [str(maps), str(tmp_path / "*" / "b.png"), str(tmp_path / "list.txt"),
+                                      str(tmp_path / "list.json"), str(tmp_path / "missing.png")])
+    assert got == [a, b, tmp_path / "missing.png"]  # in order, once each; a missing file is its task's failure
+    assert batch_plan.collect("convert", [str(GLTF)]) == sorted(GLTF.glob("*.glb"))
+    for bad, why in (([str(tmp_path / "nothing*.png")], "matches no bake inputs"), ([str(GLTF)], "holds no bake inputs")):
+        with pytest.raises(batch_plan.PlanError, match=why):
+            batch_plan.collect("bake", bad)
+    (tmp_path / "empty.txt").write_text("# nothing\n")
+    with pytest.raises(batch_plan.PlanError, match="lists no inputs"):
+        batch_plan.collect("bake", [str(tmp_path / "empty.txt")])
+    (tmp_path / "bad.json").write_text('{"a": 1}')
+    with pytest.raises(batch_plan.PlanError, match="a list of paths"):
+        batch_plan.collect("bake", [str(tmp_path / "bad.json")])
+
+
+def test_outputs_are_named_by_stem_and_a_batch_writing_one_twice_or_over_an_input_is_refused(tmp_path):
+    t = batch_plan.tasks("convert", [tmp_path / "x" / "a.glb"], tmp_path / "out")
+    assert (t[0].out, t[0].extra) == (tmp_path / "out" / "a.blend", tmp_path / "out" / "a_maps")
+    assert batch_plan.tasks("bake", [tmp_path / "h.png"], tmp_path, "png16")[0].out == tmp_path / "h_offset.png"
+    assert batch_plan.tasks("compare", [tmp_path / "s.blend"], tmp_path / "o")[0].out == tmp_path / "o" / "s"
+    with pytest.raises(batch_plan.PlanError, match="would both write"):
+        batch_plan.tasks("convert", [tmp_path / "x" / "a.glb", tmp_path / "y" / "a.blend"], tmp_path / "out")
+    with pytest.raises(batch_plan.PlanError, match="would replace the input"):
+        batch_plan.tasks("convert", [tmp_path / "a.glb", tmp_path / "a.blend"], tmp_path)
+
+
+def test_the_key_follows_the_inputs_bytes_a_gltfs_own_files_and_the_settings(tmp_path):
+    (tmp_path / "m.bin").write_bytes(b"\0" * 16)
+    gltf = tmp_path / "m.gltf"
+    gltf.write_text(json.dumps({"buffers": [{"uri": "m.bin"}, {"uri": "data:application/octet-stream;base64,AA=="}]}))
+    k = batch_plan.content_key(gltf, "s")
+    assert k == batch_plan.content_key(gltf, "s") and k != batch_plan.content_key(gltf, "t")
+    (tmp_path / "m.bin").write_bytes(b"\1" * 16)  # the model's buffer changed, not the .gltf
+    assert batch_plan.content_key(gltf, "s") != k
+    assert batch_plan.content_key(tmp_path / "gone.glb", "s") is None
+    s1 = batch_plan.settings_key("bake", ["--strength", "8"], {"numpy": "1"})
+    assert s1 != batch_plan.settings_key("bake", ["--strength", "9"], {"numpy": "1"})
+    assert s1 != batch_plan.settings_key("bake", ["--strength", "8"], {"numpy": "2"})
+
+
+def test_the_state_skips_only_a_success_with_the_same_key_whose_output_is_there(tmp_path):
+    t = batch_plan.Task("bake", tmp_path / "a.png", tmp_path / "a_offset.exr")
+    st = batch_plan.State(tmp_path)
+    st.record(t, "k1", {"ok": True})
+    assert not st.done(t, "k1")  # no output
+    t.out.write_bytes(b"x")
+    again = batch_plan.State(tmp_path)  # read back from batch.json
+    assert again.done(t, "k1") and not again.done(t, "k2") and not again.done(t, None)
+    again.record(t, "k1", {"ok": False, "message": "bad"})
+    assert not batch_plan.State(tmp_path).done(t, "k1")
+    (tmp_path / "batch.json").write_text("{not json")
+    with pytest.raises(batch_plan.PlanError, match="unreadable"):
+        batch_plan.State(tmp_path)
+
+
+def test_job_args_are_the_jobs_own_and_never_the_batchs(tmp_path):
+    words, ns = batch.job_args("bake", "--strength 8 --layout cos")
+    assert words == ["--strength", "8", "--layout", "cos"] and ns.strength == 8.0
+    assert batch.job_args("compare", "--quick --no-timing")[1].no_timing
+    for kind, text, why in (("bake", "-o x.exr", "set by the batch"), ("convert", "--maps=m", "set by the batch"),
+                            ("compare", "--scene-file a.blend", "set by the batch"),
+                            ("bake", "--strenght 8", "unrecognized"), ("bake", "--strength", "expected one argument"),
+                            ("bake", "extra.png", "unrecognized arguments: extra.png"), ("bake", "--layout 'cos", "quotation"),
+                            ("convert", "--backend gpu", "invalid choice"), ("bake", "--str 8", "unrecognized")):
+        with pytest.raises(batch_plan.PlanError, match=why):
+            batch.job_args(kind, text)
+
+
+def test_a_timed_compare_never_shares_a_machine(tmp_path):
+    one = {"a": {"host": "m1", "nthreads": 1}, "b": {"host": "m2", "nthreads": 1}}
+    batch_run.check_machines(one)
+    with pytest.raises(batch_plan.PlanError, match="m1 runs 2 workers"):
+        batch_run.check_machines({**one, "c": {"host": "m1", "nthreads": 1}})
+    with pytest.raises(batch_plan.PlanError, match="single-threaded"):
+        batch_run.check_machines({"a": {"host": "m1", "nthreads": 2}})
+    import argparse
+    p = argparse.ArgumentParser()
+    batch.add_arguments(p)
+    ns = p.parse_args(["compare", str(tmp_path / "s.blend"), "--out", str(tmp_path / "o"), "--workers", "2"])
+    assert batch.run(ns) == 2 and not (tmp_path / "o").exists()  # refused before any work
+    ns = p.parse_args(["compare", str(tmp_path / "s.blend"), "--out", str(tmp_path / "o"), "--workers", "2",
+                       "--job-args=--no-timing"])
+    assert batch.job_args("compare", ns.job_args)[1].no_timing
+
+
+def test_the_library_report_names_every_input_and_what_became_of_it(tmp_path):
+    tasks = [batch_plan.Task("convert", tmp_path / f"{n}.glb", tmp_path / f"{n}.blend") for n in "abc"]
+    results = [{"input": "a", "output": "a.blend", "ok": True, "message": "", "seconds": 2.0,
+                "detail": {"converted": {"M": "M (Perturbed BRDF)"}, "left": {"B": "its relief comes from a Bump node"}}},
+               {"input": "b", "output": "b.blend", "ok": False, "message": "b.glb: the glTF importer could not read it"},
+               None]
+    r = batch_report.build("convert", results, tasks, ran=2, skipped=0, wall_s=3.0, workers="2", job_args=[])
+    assert (r["ok"], r["failed"], r["pending"]) == (1, 1, 1)
+    md = batch_report.to_markdown(r)
+    assert "| a.glb | a.blend | M | B: its relief comes from a Bump node |" in md
+    assert "## Failed\n\n- b.glb: the glTF importer could not read it" in md
+    assert "## Not done" in md and "c.glb: not done" in md
+    per = {"native": {"levels_p99": 0}, "exact/cubic": {"levels_p99": 18, "psnr_db": 40.0},
+           "exact/exact": {"levels_p99": 1, "psnr_db": 70.0}, "exact/map": {"levels_p99": 1, "psnr_db": 71.0}}
+    assert batch_report.closest(per)[0] == "exact/map"  # fewest levels, then the higher PSNR; never native
+
+
+# ------------------------------------------------------------------ the batch, run
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    """The example scene file (examples/scene_file.py) as .blend and .glb."""
+    d = tmp_path_factory.mktemp("batch_scenes")
+    run_bpy("from inside_blender import scene_file_cases",
+            f"scene_file_cases.build({str(d / 'scene.blend')!r}, {str(d / 'scene.glb')!r})")
+    return d
+
+
+@pytest.mark.skipif(not NEWEST, reason="bake runs no Blender: version-independent, the newest Blender only")
+def test_batch_bake_equals_the_serial_command_and_a_second_run_redoes_only_what_changed(tmp_path):
+    maps, out, serial = tmp_path / "maps", tmp_path / "out", tmp_path / "serial"
+    maps.mkdir(), serial.mkdir()
+    for i in range(3):
+        _height(maps / f"h{i}.png", i)
+    (maps / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\n not an image")
+    p = _batch("bake", maps, "--out", out, "--workers", "2", "--job-args", "--strength 8 --layout cos")
+    assert p.returncode == 1, p.stderr
+    rows = _rows(out)
+    assert [n for n, r in rows.items() if not r["ok"]] == ["broken.png"]
+    assert "broken.png" in rows["broken.png"]["message"] and "\n" not in rows["broken.png"]["message"]
+    for i in range(3):
+        s = _cli("bake", maps / f"h{i}.png", "-o", serial / f"h{i}.exr", "--strength", "8", "--layout", "cos")
+        assert s.returncode == 0, s.stderr
+        assert (out / f"h{i}_offset.exr").read_bytes() == (serial / f"h{i}.exr").read_bytes()
+    assert _hidden(out) == []
+    before = {i: (out / f"h{i}_offset.exr").stat().st_mtime_ns for i in range(3)}
+    (maps / "broken.png").unlink()
+    p = _batch("bake", maps, "--out", out, "--job-args", "--strength 8 --layout cos")
+    assert p.returncode == 0 and "3 done and unchanged, 0 to do" in p.stderr, p.stderr
+    _height(maps / "h1.png", 99)  # changed
+    p = _batch("bake", maps, "--out", out, "--job-args", "--strength 8 --layout cos")
+    assert p.returncode == 0 and "2 done and unchanged, 1 to do" in p.stderr, p.stderr
+    after = {i: (out / f"h{i}_offset.exr").stat().st_mtime_ns for i in range(3)}
+    assert after[0] == before[0] and after[2] == before[2] and after[1] != before[1]
+    s = _cli("bake", maps / "h1.png", "-o", serial / "h1_new.exr", "--strength", "8", "--layout", "cos")
+    assert (out / "h1_offset.exr").read_bytes() == (serial / "h1_new.exr").read_bytes()
+    p = _batch("bake", maps, "--out", out, "--job-args", "--strength 9 --layout cos")  # other options: all redone
+    assert "0 done and unchanged, 3 to do" in p.stderr, p.stderr
+
+
+def test_batch_convert_equals_the_serial_command_and_a_bad_input_stops_nothing(tmp_path, scenes):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "corrupt.glb").write_bytes(b"glTF\x02\x00\x00\x00 truncated")
+    blend = bad / "truncated.blend"
+    whole = (scenes / "scene.blend").read_bytes()
+    blend.write_bytes(whole[:len(whole) // 2])
+    out, serial = tmp_path / "out", tmp_path / "serial"
+    serial.mkdir()
+    p = _batch("convert", GLTF, bad / "corrupt.glb", blend, "--out", out, "--workers", "2",
+               "--job-args", "--backend nodes")
+    assert p.returncode == 1, p.stderr
+    rows = _rows(out)
+    assert sorted(n for n, r in rows.items() if r["ok"]) == sorted(g.name for g in GLTF.glob("*.glb"))
+    for name in ("corrupt.glb", "truncated.blend"):
+        msg = rows[name]["message"]
+        assert name in msg and "\n" not in msg and f"FAILED {msg}" in p.stderr
+    for g in GLTF.glob("*.glb"):
+        s = _cli("convert", g, "-o", serial / f"{g.stem}.blend", "--backend", "nodes", "--json", serial / f"{g.stem}.json")
+        assert s.returncode == 0, s.stderr
+        rec = json.loads((serial / f"{g.stem}.json").read_text())
+        assert rows[g.name]["detail"]["converted"] == rec["converted"] and rows[g.name]["detail"]["left"] == rec["left"]
+        a = call_in_blender("batch_cases.contents", str(out / f"{g.stem}.blend"))
+        b = call_in_blender("batch_cases.contents", str(serial / f"{g.stem}.blend"))
+        assert a == b and any(" (Perturbed BRDF)" in m for m in a["materials"]) and all(a["images"].values())
+    assert _hidden(out) == []
+
+
+def _descendant(pid: int, word: str):
+    try:
+        return next((c for c in psutil.Process(pid).children(recursive=True)
+                     if word in " ".join(c.cmdline())), None)
+    except psutil.Error:
+        return None
+
+
+def _wait_for(predicate, timeout: float = 120.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        got = predicate()
+        if got:
+            return got
+        time.sleep(0.05)
+    raise AssertionError("timed out waiting")
+
+
+def _start(*args) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "perturbed_brdf.cli", "batch", *map(str, args), "--quiet"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _recorded(out: Path) -> dict:
+    try:
+        return json.loads((out / "batch.json").read_text())["kinds"]["convert"]
+    except (OSError, ValueError, KeyError):
+        return {}
+
+
+def test_a_worker_killed_under_its_task_reruns_it_and_nothing_is_lost_or_written_twice(tmp_path, scenes):
+    out = tmp_path / "out"
+    inputs = [scenes / "scene.blend", GLTF / "NormalTangentTest.glb"]
+    p = _start("convert", *inputs, "--out", out, "--workers", "1")
+    child = _wait_for(lambda: _descendant(p.pid, "batch_child"))
+    time.sleep(0.5)  # the task is under way (a conversion takes seconds), not yet done
+    cmd = child.cmdline()
+    which = Path(cmd[cmd.index("convert") + 1])
+    target = out / f"{which.stem}.blend"
+    assert not target.exists() and str(which) not in _recorded(out)
+    worker = child.parent()
+    worker.kill()
+    # its Blender died with it (the conversion would take a second or more yet)
+    _wait_for(lambda: not child.is_running() or child.status() == psutil.STATUS_ZOMBIE, 1.0)
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    rec = _recorded(out)
+    assert sorted(rec) == sorted(map(str, inputs)) and all(e["result"]["ok"] for e in rec.values())
+    assert target.exists() and _hidden(out) == []
+    serial = tmp_path / "serial.blend"
+    assert _cli("convert", which, "-o", serial).returncode == 0
+    assert call_in_blender("batch_cases.contents", str(target)) == call_in_blender("batch_cases.contents", str(serial))
+
+
+def test_ctrl_c_leaves_no_half_written_output_and_the_next_run_resumes(tmp_path, scenes):
+    out = tmp_path / "out"
+    inputs = [scenes / "scene.blend", GLTF / "NormalTangentTest.glb", GLTF / "NormalTangentMirrorTest.glb"]
+    p = _start("convert", *inputs, "--out", out, "--workers", "1")
+    first = _wait_for(lambda: _descendant(p.pid, "batch_child"))
+    _wait_for(lambda: _recorded(out))  # one done
+    _wait_for(lambda: (c := _descendant(p.pid, "batch_child")) and c.pid != first.pid)  # the next under way
+    time.sleep(0.3)
+    os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole group
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and "run the same command again to resume" in err, err
+    assert "Traceback" not in err, err
+    assert _hidden(out) == []
+    done = _recorded(out)
+    assert 1 <= len(done) < 3
+    for f in out.glob("*.blend"):  # whatever is there is whole: it opens
+        assert call_in_blender("batch_cases.contents", str(f))["materials"]
+    p = _batch("convert", *inputs, "--out", out, "--workers", "1")
+    assert p.returncode == 0 and f"{len(done)} done and unchanged, {3 - len(done)} to do" in p.stderr, p.stderr
+    assert len(_recorded(out)) == 3
+
+
+def test_batch_compare_equals_the_serial_command_per_material(tmp_path, scenes):
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    shutil.copy(scenes / "scene.blend", lib / "one.blend")
+    shutil.copy(scenes / "scene.glb", lib / "two.glb")
+    out = tmp_path / "out"
+    p = _batch("compare", lib, "--out", out, "--workers", "2", f"--job-args={COMPARE_ARGS}")
+    assert p.returncode == 0, p.stderr
+    assert "compare without timing" in p.stderr
+    rows = _rows(out)
+    files = sorted(lib.iterdir())
+    serial = [subprocess.Popen([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--scene-file", str(f), "--out",
+                                str(tmp_path / f"serial_{f.stem}"), *COMPARE_ARGS.split()], cwd=ROOT,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for f in files]
+    for f, s in zip(files, serial):  # the two serial commands side by side, as the batch ran them
+        assert s.wait(timeout=600) == 0, s.stderr.read()
+        want = json.loads((tmp_path / f"serial_{f.stem}" / "results.json").read_text())["per_material"]
+        got = json.loads((out / f.stem / "results.json").read_text())["per_material"]
+        assert got == want and set(want["exact/map"]) >= {"Material", "Floor"}
+        assert rows[f.name]["detail"]["per_material"]["Floor"]["exact/map"]["levels_p99"] == \
+            want["exact/map"]["Floor"]["display"]["levels_p99"]
+        assert (out / f.stem / "report.html").is_file()
+    assert (out / "library.png").is_file() and _hidden(out) == []
+    report = (out / "report.md").read_text()
+    assert "one.blend" in report and "two.glb" in report and "(closest; not tuned)" in report
+
+
+def test_a_tasks_blender_dies_with_its_worker_even_when_silent(tmp_path, scenes):
+    """batch_child's parent-death signal, apart from the pipes (a worker's death also breaks the
+    pipes of a child that writes; this one writes nowhere)."""
+    worker = subprocess.Popen([sys.executable, "-c", (
+        "import os, subprocess, sys, time\n"
+        "subprocess.Popen([sys.executable, '-m', 'perturbed_brdf.jobs.batch_child', str(os.getpid()), 'compare',\n"
+        f"                  '--scene-file', {str(scenes / 'scene.blend')!r}, '--out', {str(tmp_path / 'c')!r}, '--quick',\n"
+        "                  '--no-timing'], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
+        "time.sleep(600)\n")], cwd=ROOT)
+    child = _wait_for(lambda: _descendant(worker.pid, "batch_child"))
+    try:
+        time.sleep(1.0)
+        assert child.is_running()
+        worker.kill()
+        worker.wait()
+        _wait_for(lambda: not child.is_running() or child.status() == psutil.STATUS_ZOMBIE, 1.0)
+    finally:
+        if child.is_running():
+            child.kill()
