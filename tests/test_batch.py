@@ -270,7 +270,7 @@ def test_a_worker_killed_under_its_task_reruns_it_and_nothing_is_lost_or_written
     out = tmp_path / "out"
     inputs = [scenes / "scene.blend", GLTF / "NormalTangentTest.glb"]
     p = _start("convert", *inputs, "--out", out, "--workers", "1")
-    child = _wait_for(lambda: _descendant(p.pid, "batch_child"))
+    child = _wait_for(lambda: _descendant(p.pid, "perturbed_brdf.cli"))
     time.sleep(0.5)  # the task is under way (a conversion takes seconds), not yet done
     cmd = child.cmdline()
     which = Path(cmd[cmd.index("convert") + 1])
@@ -294,9 +294,9 @@ def test_ctrl_c_leaves_no_half_written_output_and_the_next_run_resumes(tmp_path,
     out = tmp_path / "out"
     inputs = [scenes / "scene.blend", GLTF / "NormalTangentTest.glb", GLTF / "NormalTangentMirrorTest.glb"]
     p = _start("convert", *inputs, "--out", out, "--workers", "1")
-    first = _wait_for(lambda: _descendant(p.pid, "batch_child"))
+    first = _wait_for(lambda: _descendant(p.pid, "perturbed_brdf.cli"))
     _wait_for(lambda: _recorded(out))  # one done
-    _wait_for(lambda: (c := _descendant(p.pid, "batch_child")) and c.pid != first.pid)  # the next under way
+    _wait_for(lambda: (c := _descendant(p.pid, "perturbed_brdf.cli")) and c.pid != first.pid)  # the next under way
     time.sleep(0.3)
     os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole group
     _, err = p.communicate(timeout=120)
@@ -348,7 +348,7 @@ def test_a_tasks_blender_dies_with_its_worker_even_when_silent(tmp_path, scenes)
         f"                  '--scene-file', {str(scenes / 'scene.blend')!r}, '--out', {str(tmp_path / 'c')!r}, '--quick',\n"
         "                  '--no-timing'], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
         "time.sleep(600)\n")], cwd=ROOT)
-    child = _wait_for(lambda: _descendant(worker.pid, "batch_child"))
+    child = _wait_for(lambda: _descendant(worker.pid, "perturbed_brdf.cli"))
     try:
         time.sleep(1.0)
         assert child.is_running()

@@ -25,8 +25,10 @@ EPILOG = """examples:
   perturbed-brdf batch convert library/*.glb scenes.txt --out converted/ --workers 4
   perturbed-brdf batch compare scenes/ --out reports/ --job-args "--quick --no-timing"
   perturbed-brdf batch convert library/ --out converted/ --scheduler tcp://farm-head:8786
-A cluster of your own: `dask scheduler` on one machine, then on every machine (each with this
-project's environment and the same paths to the inputs and --out, e.g. a shared file system)
+A cluster of your own: on one machine
+  dask scheduler
+then on every machine (each with this project's environment and the same paths to the inputs and
+--out, e.g. a shared file system)
   dask worker tcp://farm-head:8786 --nworkers 1 --nthreads 1
 A compare that times (no --no-timing) needs a machine to itself: it runs one task at a time on
 each machine, and refuses a cluster with two workers on one machine."""
@@ -41,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("kind", choices=KINDS, help="the job each input gets: bake (height or normal maps), "
                                                "convert or compare (scene files: .blend, .glb, .gltf)")
     p.add_argument("inputs", nargs="+", metavar="INPUT",
-                   help="files, folders (their files of the kind), globs ('**' recursive), or manifests "
+                   help="files, folders (their files of the kind), globs (a double star recurses), or manifests "
                         "(.txt: a path a line; .json: a list of paths; relative to the manifest)")
     p.add_argument("--out", required=True, metavar="DIR", help="the output folder (created if missing)")
     p.add_argument("--job-args", default="", metavar="ARGS",

@@ -1,8 +1,9 @@
 """A batch task's own ``perturbed-brdf`` process: it dies with the Dask worker that started it.
 
-``python -m perturbed_brdf.jobs.batch_child PARENT_PID COMMAND ARGS...``. A worker killed in the
-middle of a task (out of memory, a lost machine, a test) must not leave its Blender writing on
-while Dask reruns the task elsewhere: Linux's parent-death signal ends this process with it.
+``python -m perturbed_brdf.jobs.batch_child PARENT_PID COMMAND ARGS...`` sets Linux's
+parent-death signal, then becomes ``python -m perturbed_brdf.cli COMMAND ARGS...`` (the signal
+survives the exec). A worker killed in the middle of a task (out of memory, a lost machine)
+must not leave its Blender writing on while Dask reruns the task elsewhere.
 """
 from __future__ import annotations
 
@@ -23,11 +24,10 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def main() -> int:
+def main() -> None:
     _die_with_parent(int(sys.argv[1]))
-    from perturbed_brdf.cli import main as cli_main
-    return cli_main(sys.argv[2:])
+    os.execv(sys.executable, [sys.executable, "-m", "perturbed_brdf.cli", *sys.argv[2:]])
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

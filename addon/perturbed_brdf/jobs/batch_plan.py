@@ -196,8 +196,11 @@ class State:
         e = self.entry(task.kind, task.src)
         return bool(key and e and e.get("key") == key and e["result"].get("ok") and task.out.exists())
 
-    def record(self, task: Task, key: str | None, result: dict) -> None:
-        """Keep a task's result and write the file at once (atomically): an interrupted batch
-        keeps every result it had."""
+    def record(self, task: Task, key: str | None, result: dict, write: bool = True) -> None:
+        """Keep a task's result; ``write``: write the file now (atomically), else at ``flush``."""
         self.data["kinds"].setdefault(task.kind, {})[str(task.src)] = {"key": key, "result": result}
+        if write:
+            self.flush()
+
+    def flush(self) -> None:
         atomic_write_text(self.path, json.dumps(self.data, indent=1))

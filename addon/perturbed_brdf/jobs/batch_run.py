@@ -33,7 +33,10 @@ def _local_cluster(workers: int, retries: int):
     # this process ends them (a worker's Blender dies with it, batch_child) and cleans up.
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the spawned workers
     try:
-        with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
+        # no pre-spawn environment: Dask's OMP_NUM_THREADS=1 and aggressive malloc trimming
+        # (MALLOC_TRIM_THRESHOLD_) would reach each task's Blender (batch_tasks.child_environment)
+        with dask.config.set({"distributed.scheduler.allowed-failures": retries,
+                              "distributed.nanny.pre-spawn-environ": {}}):
             return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, memory_limit=0,
                                 dashboard_address=dash, silence_logs=logging.ERROR)
     finally:
@@ -86,6 +89,7 @@ class Runner:
             except KeyboardInterrupt:
                 interrupted = True
             finally:
+                self.state.flush()
                 for t in self.todo:
                     if t.src not in self.results:
                         batch_tasks.clean(t)
@@ -166,6 +170,15 @@ class Runner:
                    if isinstance(e, KilledWorker) else f"{type(e).__name__}: {e}")
             return {"input": str(t.src), "output": str(t.out), "ok": False, "message": f"{t.src}: {why}"}
 
+    #: batch.json is rewritten whole: at most once a second (and at the end), so that a library
+    #: of thousands of small tasks does not spend its time rewriting it; a client killed outright
+    #: loses at most that second's records (those tasks are done again next run).
+    FLUSH_EVERY_S = 1.0
+    _flushed = float("-inf")
+
     def _finished(self, t: Task, result: dict) -> None:
         self.results[t.src] = result
-        self.state.record(t, self.keys[t.src], result)
+        now = time.monotonic()
+        self.state.record(t, self.keys[t.src], result, write=now - self._flushed >= self.FLUSH_EVERY_S)
+        if now - self._flushed >= self.FLUSH_EVERY_S:
+            self._flushed = now

@@ -112,7 +112,7 @@ def _blender_job(task: Task, job_args: list[str], timeout_s: float) -> dict:
         cmd, made = _command(task, job_args, work)
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
-                                  stdin=subprocess.DEVNULL)
+                                  stdin=subprocess.DEVNULL, env=child_environment())
         except subprocess.TimeoutExpired:  # run() killed it
             clean(task)
             return {"ok": False, "message": f"{task.src}: timed out after {timeout_s:g} s"}
@@ -124,6 +124,22 @@ def _blender_job(task: Task, job_args: list[str], timeout_s: float) -> dict:
                     "detail": json.loads((work / "record.json").read_text(encoding="utf-8"))}
     _put_in_place(made, task.out)
     return {"ok": True, "message": f"{task.src.name}: report in {task.out}", "detail": compare_detail(task.out)}
+
+
+def child_environment() -> dict:
+    """The worker's environment less what a Dask nanny set for its own process (one OpenMP
+    thread, aggressive malloc trimming: measured 16 % slower compares): a task's Blender runs as
+    the serial command would."""
+    env = dict(os.environ)
+    try:
+        import dask
+        nanny = dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {}
+    except ImportError:
+        nanny = {}
+    for k, v in nanny.items():
+        if env.get(k) == str(v):
+            del env[k]
+    return env
 
 
 def is_compare_report(folder: Path) -> bool:
