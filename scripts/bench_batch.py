@@ -110,7 +110,7 @@ def main() -> int:
     a = ap.parse_args()
     out = Path(a.out)
     shutil.rmtree(out, ignore_errors=True)
-    over = [dask_overhead() for _ in range(3)]
+    dask_runs = [dask_overhead() for _ in range(3)]
     inputs = {k: v for k, v in _inputs(out / "inputs").items() if k in a.kinds}
     res: dict = {k: {"serial": [], "workers1": [], "workers2": [], "task_s": [], "n": len(v)} for k, v in inputs.items()}
     res.setdefault("bake", {"n": 0})["bake_jobs2"] = []
@@ -133,16 +133,16 @@ def main() -> int:
         if not isinstance(x, dict) or "serial" not in x:
             continue
         med = {k: statistics.median(v) for k, v in x.items() if isinstance(v, list) and v}
-        over = (med["workers1"] - med["task_s"]) / x["n"]
+        per_task = (med["workers1"] - med["task_s"]) / x["n"]
         lines.append(f"| {kind} | {x['n']} | {med['serial']:.1f} | {med['workers1']:.1f} | {med['workers2']:.1f} | "
-                     f"{med['serial'] / med['workers2']:.2f} | {over:.2f} |")
+                     f"{med['serial'] / med['workers2']:.2f} | {per_task:.2f} |")
     if res["bake"]["bake_jobs2"]:
         lines.append(f"\nbake's own `--jobs 2` on the folder: {statistics.median(res['bake']['bake_jobs2']):.1f} s.")
     lines.append(f"\nMedians of {a.rounds} interleaved rounds; every figure in bench_batch.json. A LocalCluster of 2 "
-                 f"starts in {statistics.median(o['start_s'] for o in over):.2f} s, closes in "
-                 f"{statistics.median(o['close_s'] for o in over):.2f} s, and a no-op task costs "
-                 f"{statistics.median(o['per_task_ms'] for o in over):.2f} ms (2000 tasks; median of 3).")
-    res["dask"] = over
+                 f"starts in {statistics.median(o['start_s'] for o in dask_runs):.2f} s, closes in "
+                 f"{statistics.median(o['close_s'] for o in dask_runs):.2f} s, and a no-op task costs "
+                 f"{statistics.median(o['per_task_ms'] for o in dask_runs):.2f} ms (2000 tasks; median of 3).")
+    res["dask"] = dask_runs
     (out / "bench_batch.json").write_text(json.dumps(res, indent=1))
     (out / "bench_batch.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

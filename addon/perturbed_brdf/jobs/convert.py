@@ -66,6 +66,45 @@ def convert_suffix() -> str:
     return SUFFIX
 
 
+def _check_maps(plans: dict, opts, maps: Path, src: Path, force: bool) -> str | None:
+    """Why the maps this run would bake cannot be written (None: they can): two images to one
+    file, the input, or a file that is not an earlier map of ours (that one only with force)."""
+    import bpy
+
+    from ..blender import baking
+    from .bake import _ours
+    seen: dict[str, str] = {}
+    for plan in plans.values():
+        stem = bpy.path.clean_name(Path(plan.image.name).stem)
+        for target in (p for p in baking.output_paths(stem, opts, maps, True) if p is not None):
+            if str(target) in seen and seen[str(target)] != plan.image.name:
+                return f"{target}: two normal images would be baked to it; refusing the run"
+            seen[str(target)] = plan.image.name
+            if target.exists():
+                if target.resolve() == src.resolve():
+                    return f"{target}: is the input; refusing to overwrite it"
+                if _ours(target) is None:
+                    return f"{target}: exists and is not a map baked by perturbed_brdf; refusing to replace it"
+                if not force:
+                    return f"{target}: exists (an earlier bake); use --force to replace it"
+    return None
+
+
+def _record(mats: list, left: dict, src: Path, out: Path) -> dict:
+    """What became of each material (a line each, and the --json record)."""
+    from ..blender import convert
+    record = {"input": str(src), "output": str(out), "converted": {}, "left": {}}
+    for m in mats:
+        twin = convert.twin_of(m)
+        if twin is not None:
+            record["converted"][m.name] = twin.name
+            print(f"converted {m.name!r} -> {twin.name!r}")
+        else:
+            record["left"][m.name] = left.get(m.name, "its conversion failed (see the lines above)")
+            print(f"left {m.name!r} as it is: {record['left'][m.name]}")
+    return record
+
+
 def run(args: argparse.Namespace) -> int:
     """Plan, convert and save (see the module's docstring); 0 when every convertible material
     was converted, 1 when one failed, 2 when the run was refused."""
@@ -88,7 +127,6 @@ def run(args: argparse.Namespace) -> int:
 
     import perturbed_brdf
     from ..blender import baking, convert
-    from .bake import _ours
     if out.exists():
         if not _ours_blend(out):
             return _refuse(f"{out}: exists and was not written by perturbed-brdf convert; refusing to replace it")
@@ -126,21 +164,9 @@ def run(args: argparse.Namespace) -> int:
             plans[m.name] = convert.analyse(m)
         except convert.Unconvertible as e:
             left[m.name] = str(e)
-    opts = baking.options_from_settings(s, source="normal")
-    seen: dict[str, str] = {}
-    for name, plan in plans.items():
-        stem = bpy.path.clean_name(Path(plan.image.name).stem)
-        for target in (p for p in baking.output_paths(stem, opts, maps, True) if p is not None):
-            if str(target) in seen and seen[str(target)] != plan.image.name:
-                return _refuse(f"{target}: two normal images would be baked to it; refusing the run")
-            seen[str(target)] = plan.image.name
-            if target.exists():
-                if target.resolve() == src.resolve():
-                    return _refuse(f"{target}: is the input; refusing to overwrite it")
-                if _ours(target) is None:
-                    return _refuse(f"{target}: exists and is not a map baked by perturbed_brdf; refusing to replace it")
-                if not args.force:
-                    return _refuse(f"{target}: exists (an earlier bake); use --force to replace it")
+    why = _check_maps(plans, baking.options_from_settings(s, source="normal"), maps, src, args.force)
+    if why:
+        return _refuse(why)
 
     maps.mkdir(parents=True, exist_ok=True)
     lights = ",".join(args.lights) if args.lights else ""
@@ -148,15 +174,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"[{i}/{len(obs)}] {o.name} ({time.monotonic() - t0:.0f} s)", flush=True)
         with bpy.context.temp_override(selected_objects=[o], active_object=o):
             bpy.ops.perturbed_brdf.convert_materials(object_names=o.name, lights=lights)
-    record = {"input": str(src), "output": str(out), "converted": {}, "left": {}}
-    for m in mats:
-        twin = convert.twin_of(m)
-        if twin is not None:
-            record["converted"][m.name] = twin.name
-            print(f"converted {m.name!r} -> {twin.name!r}")
-        else:
-            record["left"][m.name] = left.get(m.name, "its conversion failed (see the lines above)")
-            print(f"left {m.name!r} as it is: {record['left'][m.name]}")
+    record = _record(mats, left, src, out)
     done = len(record["converted"])
     from ..core.io_atomic import atomic_path, atomic_write_text
     bpy.context.preferences.filepaths.save_version = 0  # no .blend1 of the temporary file
