@@ -172,7 +172,8 @@ def scenes(tmp_path_factory):
     """The example scene file (examples/scene_file.py) as .blend and .glb."""
     d = tmp_path_factory.mktemp("batch_scenes")
     run_bpy("from inside_blender import scene_file_cases",
-            f"scene_file_cases.build({str(d / 'scene.blend')!r}, {str(d / 'scene.glb')!r})")
+            f"scene_file_cases.build({str(d / 'scene.blend')!r}, {str(d / 'scene.glb')!r})",
+            "runtime.leave_after_gltf_export()")  # Blender 4.2 would crash at exit after the export
     return d
 
 
