@@ -255,9 +255,16 @@ def _wait_for(predicate, timeout: float = 120.0):
     raise AssertionError("timed out waiting")
 
 
+def _as_in_a_terminal() -> None:
+    # a foreground command in a terminal has Ctrl-C's default; a suite started in the background
+    # by a non-interactive shell (a CI runner) hands its children SIGINT ignored, as Unix does
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(*args) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "perturbed_brdf.cli", "batch", *map(str, args), "--quiet"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_as_in_a_terminal)
 
 
 def _recorded(out: Path) -> dict:
@@ -293,24 +300,29 @@ def test_a_worker_killed_under_its_task_reruns_it_and_nothing_is_lost_or_written
 
 def test_ctrl_c_leaves_no_half_written_output_and_the_next_run_resumes(tmp_path, scenes):
     out = tmp_path / "out"
-    inputs = [scenes / "scene.blend", GLTF / "NormalTangentTest.glb", GLTF / "NormalTangentMirrorTest.glb"]
+    inputs = [scenes / "scene.blend"]
+    for i in range(4):  # enough that, whatever the machine's load, tasks are still to come at Ctrl-C
+        g = GLTF / ("NormalTangentTest.glb", "NormalTangentMirrorTest.glb")[i % 2]
+        inputs.append(Path(shutil.copy(g, tmp_path / f"{g.stem}_{i}.glb")))
     p = _start("convert", *inputs, "--out", out, "--workers", "1")
     first = _wait_for(lambda: _descendant(p.pid, "perturbed_brdf.cli"))
     _wait_for(lambda: _recorded(out))  # one done
-    _wait_for(lambda: (c := _descendant(p.pid, "perturbed_brdf.cli")) and c.pid != first.pid)  # the next under way
+    second = _wait_for(lambda: (c := _descendant(p.pid, "perturbed_brdf.cli")) and c.pid != first.pid and c)
     time.sleep(0.3)
+    assert p.poll() is None and second.is_running() and len(_recorded(out)) < len(inputs) - 1
     os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole group
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130 and "run the same command again to resume" in err, err
     assert "Traceback" not in err, err
     assert _hidden(out) == []
     done = _recorded(out)
-    assert 1 <= len(done) < 3
+    assert 1 <= len(done) < len(inputs)
     for f in out.glob("*.blend"):  # whatever is there is whole: it opens
         assert call_in_blender("batch_cases.contents", str(f))["materials"]
-    p = _batch("convert", *inputs, "--out", out, "--workers", "1")
-    assert p.returncode == 0 and f"{len(done)} done and unchanged, {3 - len(done)} to do" in p.stderr, p.stderr
-    assert len(_recorded(out)) == 3
+    p = _batch("convert", *inputs, "--out", out, "--workers", "2")
+    n = len(inputs)
+    assert p.returncode == 0 and f"{len(done)} done and unchanged, {n - len(done)} to do" in p.stderr, p.stderr
+    assert len(_recorded(out)) == n
 
 
 def test_batch_compare_equals_the_serial_command_per_material(tmp_path, scenes):
@@ -359,3 +371,20 @@ def test_a_tasks_blender_dies_with_its_worker_even_when_silent(tmp_path, scenes)
     finally:
         if child.is_running():
             child.kill()
+
+
+@pytest.mark.skipif(not NEWEST, reason="the timed path's arithmetic is version-independent (the untimed compare above "
+                                       "runs on every Blender): the newest Blender only")
+def test_a_timed_batch_compare_holds_the_machine_and_reports_the_tuned_choice(tmp_path, scenes):
+    out = tmp_path / "out"
+    p = _batch("compare", scenes / "scene.blend", "--out", out,
+               "--job-args=--quick --tune --methods exact --sines exact --resolution 48x36 --time-budget 2")
+    assert p.returncode == 0, p.stderr
+    assert "a LocalCluster of 1 single-threaded worker" in p.stderr  # a timed compare: one at a time
+    row = _rows(out)["scene.blend"]
+    r = json.loads((out / "scene" / "results.json").read_text())
+    assert row["detail"]["choice"] == r["tuned"]["choice"] and row["detail"]["timed"]
+    md = (out / "report.md").read_text()
+    for mat, c in r["tuned"]["choice"].items():
+        assert f"| scene.blend | {mat} | {c['variant']} (tuned) | {c['ratio']:.3g}" in md
+    assert (out / "scene" / "tuned.blend").is_file()

@@ -24,11 +24,6 @@ def _local_cluster(workers: int, retries: int):
     not measure, and a limit would only pause a bake of a large map."""
     import dask
     from distributed import LocalCluster
-    try:
-        import bokeh  # noqa: F401 - the dashboard needs it; without it, no dashboard
-        dash = ":0"
-    except ImportError:
-        dash = None
     # Ctrl-C reaches the whole process group: the workers (and their Blenders) ignore it, and
     # this process ends them (a worker's Blender dies with it, batch_child) and cleans up.
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the spawned workers
@@ -38,7 +33,7 @@ def _local_cluster(workers: int, retries: int):
         with dask.config.set({"distributed.scheduler.allowed-failures": retries,
                               "distributed.nanny.pre-spawn-environ": {}}):
             return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, memory_limit=0,
-                                dashboard_address=dash, silence_logs=logging.ERROR)
+                                dashboard_address=":0", silence_logs=logging.ERROR)  # any free port
     finally:
         signal.signal(signal.SIGINT, old)
 
