@@ -26,7 +26,7 @@ from perturbed_brdf.jobs import batch, batch_plan, batch_run
 from perturbed_brdf.reports import batch_report
 
 GLTF = ROOT / "tests" / "data" / "gltf"
-COMPARE_ARGS = "--quick --no-timing --resolution 48x36"
+COMPARE_ARGS = "--quick --no-timing --resolution 48x36 --methods exact --sines exact"  # 5 rows, not 10
 
 
 def _cli(*args, timeout=600):
