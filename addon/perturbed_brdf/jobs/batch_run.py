@@ -61,6 +61,8 @@ class Runner:
         self.keys = {t.src: batch_plan.content_key(t.src, settings) for t in tasks}
         self.todo = [t for t in tasks if not state.done(t, self.keys[t.src])]
         self.results: dict = {}
+        self.workers_line = ""  # what ran the tasks, for the report
+        self._flushed = float("-inf")  # when batch.json was last written
 
     def _say(self, msg: str) -> None:
         print(f"batch: {msg}", file=sys.stderr, flush=True)
@@ -104,8 +106,6 @@ class Runner:
             self._say("interrupted: the finished inputs are recorded; run the same command again to resume")
             return 130
         return 1 if failed or report["pending"] else 0
-
-    workers_line = ""
 
     @contextlib.contextmanager
     def _client(self):
@@ -169,11 +169,11 @@ class Runner:
     #: of thousands of small tasks does not spend its time rewriting it; a client killed outright
     #: loses at most that second's records (those tasks are done again next run).
     FLUSH_EVERY_S = 1.0
-    _flushed = float("-inf")
 
     def _finished(self, t: Task, result: dict) -> None:
         self.results[t.src] = result
         now = time.monotonic()
-        self.state.record(t, self.keys[t.src], result, write=now - self._flushed >= self.FLUSH_EVERY_S)
-        if now - self._flushed >= self.FLUSH_EVERY_S:
+        write = now - self._flushed >= self.FLUSH_EVERY_S
+        self.state.record(t, self.keys[t.src], result, write=write)
+        if write:
             self._flushed = now
