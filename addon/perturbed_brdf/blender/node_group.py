@@ -65,7 +65,13 @@ INPUTS = (
     ("AmbientColor", "NodeSocketColor", (1.0, 1.0, 1.0, 1.0)),
 )
 OUTPUTS = (("Emission", "NodeSocketShader"), ("Radiance", "NodeSocketColor"), ("CosG", "NodeSocketFloat"),
-           ("ShadingNormal", "NodeSocketVector"))
+           ("ShadingNormal", "NodeSocketVector"),
+           # what EEVEE's shadow branch reads (``eevee_shadow``): the lamp's part of Radiance as
+           # EEVEE lights its own BSDFs (no bump correction), a white Lambert surface's radiance on
+           # the geometric normal under the lamp, unshadowed, the material's ambient, and the
+           # ambient a white surface receives
+           ("Direct", "NodeSocketColor"), ("Irradiance", "NodeSocketColor"), ("AmbientLight", "NodeSocketColor"),
+           ("AmbientWhite", "NodeSocketColor"))
 #: Inputs that choose; a specialized group has none of them (its choice is built in).
 SELECTOR_INPUTS = ("Method", "SineG", "SineDg", "Layout", "Filtered", "PerturbDiffuse", "LightType", "Radiometry",
                    "BumpCorrection", "ObjectScale")
@@ -172,9 +178,11 @@ class Spec:
 
 def _new_group(name: str, inputs, outputs) -> tuple[bpy.types.NodeTree, dict, dict]:
     old = bpy.data.node_groups.get(name)
-    if old is not None:
-        bpy.data.node_groups.remove(old)
     g = bpy.data.node_groups.new(name, "ShaderNodeTree")
+    if old is not None:  # the materials that use the old group use the new one
+        old.user_remap(g)
+        bpy.data.node_groups.remove(old)
+        g.name = name
     for n, t, *d in inputs:
         s = g.interface.new_socket(n, in_out="INPUT", socket_type=t)
         if d:
@@ -444,7 +452,7 @@ class _Builder:
             to = e.vsub(gi["LightVector"], geo.outputs["Position"])
             L_pos = e.normalize(to)
             d2 = e.dot(to, to)
-            if "blender" in rads and ("spot" in kinds or "area" in kinds):
+            if "spot" in kinds or "area" in kinds:  # (EEVEE's shadow branch needs Blender's falloff)
                 cos_e = e.dot(e.scale(L_pos, -1.0), e.normalize(gi["LightAxis"]))
 
         def scale(kind: str, rad: str):
@@ -467,15 +475,19 @@ class _Builder:
             if isinstance(radio, str):
                 return scale(kind, radio)
             return e.select(_is(e, radio, "Radiometry", "paper"), scale(kind, "paper"), scale(kind, "blender"))
+        def by_kind(of):
+            out = None
+            for kind in kinds:
+                s = of(kind)
+                out = s if out is None else e.select(_is(e, light, "LightType", kind), s, out)
+            return out
+        # EEVEE lights its Diffuse BSDF by Blender's radiometry, whichever the material uses
+        self.eevee_scale = by_kind(lambda kind: scale(kind, "blender")) if rads != ["blender"] else None
         if isinstance(light, str):
             L = e.normalize(gi["LightVector"]) if light == "sun" else L_pos
             return L, by_radiometry(light)
         L = e.vselect(_is(e, light, "LightType", "sun"), e.normalize(gi["LightVector"]), L_pos)
-        out = None
-        for kind in kinds:
-            s = by_radiometry(kind)
-            out = s if out is None else e.select(_is(e, light, "LightType", kind), s, out)
-        return L, out
+        return L, by_kind(by_radiometry)
 
     def _tangent_frame(self, geo, Nn):
         e, gi = self.e, self.gi
@@ -526,15 +538,27 @@ class _Builder:
         spec_lobe = e.mul(lit, e.pow(e.clamp01(cg), n_eff))
         if spec_scale is not None:
             spec_lobe = e.mul(spec_lobe, spec_scale)
-        diff = e.mul(lit, e.clamp01(cq))
+        diff = uncorrected = e.mul(lit, e.clamp01(cq))
         radio = self.choice("Radiometry", "radiometry")
         bump = self.choice("BumpCorrection", "bump_correction")
         if radio != "paper" and bump != "none":  # Lambert as Cycles evaluates it with a shading normal
             g = self._bump_shadowing(bump, e.dot(Nn, L), cos_np, cq)
             diff = e.mul(diff, g if radio == "blender" else e.select(_is(e, radio, "Radiometry", "blender"), g, 1.0))
         kd = gi["DiffuseColor"]
-        lobes = e.vadd(e.scale(kd, diff), e.scale(gi["SpecularColor"], spec_lobe))
-        rad = e.vadd(e.scale(e.vmul(kd, gi["AmbientColor"]), gi["Ambient"]), e.vmul(e.scale(gi["LightColor"], self.lamp_scale), lobes))
+        light = e.scale(gi["LightColor"], self.lamp_scale)
+
+        def direct_of(d):
+            return e.vmul(light, e.vadd(e.scale(kd, d), e.scale(gi["SpecularColor"], spec_lobe)))
+        direct = direct_of(diff)
+        ambient = e.scale(e.vmul(kd, gi["AmbientColor"]), gi["Ambient"])
+        rad = e.vadd(ambient, direct)
+        # EEVEE corrects no Lambert lobe under a shading normal (measured on 4.2 to 5.0: Cycles'
+        # Chiang correction puts the node material 4.4 % p99 off EEVEE's Diffuse BSDF, none 0.2 %)
+        e.set(go["Direct"], direct if diff is uncorrected else direct_of(uncorrected))
+        e.set(go["AmbientLight"], ambient)
+        eevee_light = light if self.eevee_scale is None else e.scale(gi["LightColor"], self.eevee_scale)
+        e.set(go["Irradiance"], e.scale(eevee_light, e.clamp01(e.dot(Nn, L))))
+        e.set(go["AmbientWhite"], e.scale(gi["AmbientColor"], gi["Ambient"]))
         em = e.node("ShaderNodeEmission")
         e.set(em.inputs["Color"], rad)
         e.set(em.inputs["Strength"], 1.0)
@@ -774,6 +798,14 @@ def _layout_frames(g: bpy.types.NodeTree) -> None:
 def get(spec: Spec | None = None) -> bpy.types.NodeTree:
     """The generic group (``spec`` None) or the one specialized for ``spec``, built once per file."""
     if spec is None:
-        return bpy.data.node_groups.get(GROUP_NAME) or build()
+        found = bpy.data.node_groups.get(GROUP_NAME)
+        return found if _current(found) else build()
     found = bpy.data.node_groups.get(spec.canonical().group_name())
-    return found if found is not None and spec_of(found) == spec.canonical() else build_specialized(spec)
+    return found if _current(found) and spec_of(found) == spec.canonical() else build_specialized(spec)
+
+
+def _current(tree) -> bool:
+    """Whether a group found in the file has every output this version builds (a file saved
+    by an older version lacks EEVEE's shadow outputs: the group is built again)."""
+    return tree is not None and {s.name for s in tree.interface.items_tree
+                                 if getattr(s, "in_out", "") == "OUTPUT"} >= {n for n, _ in OUTPUTS}
