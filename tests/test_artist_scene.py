@@ -75,7 +75,7 @@ def test_lamps_radiometry_matches_cycles_per_pixel(results):
     assert "falloff" not in results["lamp_types"]["point"]["built"]
 
 
-def test_shadows_match_cycles_on_osl_and_are_reported_missing_on_nodes(results):
+def test_shadows_match_cycles_on_osl_and_are_reported_eevee_only_on_nodes(results):
     for kind in ("sun", "point", "sun_below"):  # sun_below: on a back face
         r = results["shadows"][kind]
         assert r["cast_shadow_off"]["max_rel"] < 0.01, (kind, r)  # Cast Shadow off is followed
@@ -83,7 +83,7 @@ def test_shadows_match_cycles_on_osl_and_are_reported_missing_on_nodes(results):
             assert r["shadows"].startswith("traced")
             assert r["shadowed_native"] > 100 and r["differ_off_border"] == 0, (kind, r)
         else:
-            assert r["shadows"].startswith("none: node materials cannot trace"), r
+            assert r["shadows"].startswith("EEVEE only") and "in Cycles none" in r["shadows"], r
             assert r["shadowed_ours"] == 0 and r["differ_off_border"] > 100  # the test has power
 
 

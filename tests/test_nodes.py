@@ -22,18 +22,20 @@ def _osl_params():
 def test_group_has_the_shaders_interface_and_a_readable_layout():
     out = run_bpy("""
         import json
-        from perturbed_brdf.blender import node_group
+        from perturbed_brdf.blender import eevee_shadow, node_group
         g = node_group.build()
         items = [(i.name, i.in_out) for i in g.interface.items_tree if i.item_type == "SOCKET"]
         frames = [n.label for n in g.nodes if n.bl_idname == "NodeFrame"]
         framed = sum(1 for n in g.nodes if n.parent is not None)
         subs = sorted(n.name for n in bpy.data.node_groups)
         print(json.dumps({"ins": [n for n, io in items if io == "INPUT"], "outs": [n for n, io in items if io == "OUTPUT"],
-                          "frames": frames, "framed": framed, "nodes": len(g.nodes), "groups": subs}))
+                          "frames": frames, "framed": framed, "nodes": len(g.nodes), "groups": subs,
+                          "eevee": list(eevee_shadow.NEEDS)}))
     """)
     r = json.loads(out.strip().splitlines()[-1])
     ins, outs = _osl_params()
-    assert r["ins"] == ins and r["outs"] == outs
+    # the OSL shader's outputs, then those EEVEE's shadow branch reads (no OSL runs in EEVEE)
+    assert r["ins"] == ins and r["outs"][:len(outs)] == outs and sorted(r["outs"][len(outs):]) == sorted(r["eevee"])
     assert len(r["frames"]) == 6 and all(r["frames"]) and r["framed"] > 0.8 * (r["nodes"] - 2 - 6)
     assert {f"PB sine {m.name}" for m in sines.SINE_METHODS} <= set(r["groups"])
 

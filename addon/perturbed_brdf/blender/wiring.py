@@ -11,7 +11,7 @@ import json
 import bpy
 
 from ..core import contract, lamps
-from . import runtime
+from . import eevee_shadow, runtime
 from .material import RECORD, ROLE
 
 #: Blender's lamp type -> the core's name (every type is wired).
@@ -25,6 +25,12 @@ def managed(tree, role: str) -> list:
 #: On the first node of what follows the lamps' sum (a converted material's emission and
 #: alpha): which of its inputs takes the sum.
 SURFACE_INPUT = "perturbed_brdf_input"
+
+
+def material_output(tree):
+    """The material's own Material Output (not the EEVEE branch's)."""
+    return next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial"
+                and n.get(ROLE) != eevee_shadow.OUTPUT_ROLE)
 
 
 def surface_input(tree, out):
@@ -167,6 +173,11 @@ def _strength(node, lamp) -> None:
     _drive(node.inputs["Strength"], None, lamp.data, "LIGHT", "energy", expr, tuple(extra))
 
 
+#: A node material's shadows, where the lamp casts them (``eevee_shadow``).
+NODE_SHADOWS = ("EEVEE only: EEVEE's shadow maps; in Cycles none (a node material cannot trace shadow "
+                "rays: SVM, which GPUs render with)")
+
+
 def _wire_one(tree, node, lamp, casters: list[str]) -> dict:
     """Drive one shader node by one lamp; returns what was built for it, and why."""
     kind = LAMP_KIND[lamp.data.type]
@@ -193,14 +204,14 @@ def _wire_one(tree, node, lamp, casters: list[str]) -> dict:
             _drive(node.inputs["LightColor"], k, lamp.data, "LIGHT", f"color[{k}]")
     _strength(node, lamp)
     out = {"name": lamp.name, "type": kind, "colour": "temperature" if temperature else "colour"}
-    if node.bl_idname != "ShaderNodeScript":
-        out["shadows"] = "none: node materials cannot trace shadow rays (SVM, EEVEE)"
-    elif not lamp.data.use_shadow:
-        node.inputs["Shadows"].default_value = 0
-        out["shadows"] = "none: the lamp casts no shadow"
-    elif not casters:
-        node.inputs["Shadows"].default_value = 0
-        out["shadows"] = "none: nothing in the scene can cast a shadow"
+    osl = node.bl_idname == "ShaderNodeScript"
+    if not lamp.data.use_shadow or not casters:
+        if osl:
+            node.inputs["Shadows"].default_value = 0
+        out["shadows"] = "none: the lamp casts no shadow" if not lamp.data.use_shadow else \
+            "none: nothing in the scene can cast a shadow"
+    elif not osl:
+        out["shadows"] = NODE_SHADOWS
     else:
         _drive(node.inputs["Shadows"], None, lamp.data, "LIGHT", "use_shadow")
         out["shadows"] = "traced (the lamp casts shadows; casters: " + ", ".join(casters[:4]) + \
@@ -270,6 +281,21 @@ def _index(node, name: str) -> int:
     return next(i for i, s in enumerate(node.inputs) if s.name == name)
 
 
+def _wire_eevee_shadows(tree, nodes, built: list[dict], out, into) -> str:
+    """EEVEE's shadow branch where a wired lamp casts a shadow on a node material (else none:
+    a lamp or caster added later re-wires, ``lamp_state``); returns the case in words."""
+    if nodes[0].bl_idname == "ShaderNodeScript":
+        eevee_shadow.strip(tree)
+        return "EEVEE shadows: none (OSL renders in Cycles only)"
+    if not any(b["shadows"] == NODE_SHADOWS for b in built):
+        eevee_shadow.strip(tree)
+        return "EEVEE shadows: none (no wired lamp casts a shadow here)"
+    if not eevee_shadow.can_build(nodes):
+        eevee_shadow.strip(tree)
+        return "EEVEE shadows: none (a group from an older version: Create Material again)"
+    return eevee_shadow.build(tree, nodes, out, into)
+
+
 def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, world_ambient: bool = True) -> list[str]:
     """One shader node per lamp, driven by the lamp, summed into the output; the ambient
     term once, from the world's colour when it is plain (``world_ambient``). Idempotent: the
@@ -280,7 +306,7 @@ def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, worl
     base = _strip_wiring(tree)
     if base is None:
         raise ValueError(f"material {mat.name!r} was not built by Perturbed BRDF (no shader node of its own)")
-    out = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+    out = material_output(tree)
     record = json.loads(mat[RECORD]) if RECORD in mat else {}
     casters = shadow_casters(scene)
     emissions, built = [], []
@@ -326,14 +352,16 @@ def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, worl
         tree.links.new(acc, add.inputs[0])
         tree.links.new(e, add.inputs[1])
         acc = add.outputs[0]
-    tree.links.new(acc, surface_input(tree, out))
+    into = surface_input(tree, out)
+    tree.links.new(acc, into)
+    eevee = _wire_eevee_shadows(tree, [e.node for e in emissions], built, out, into)
     kinds = sorted({b["type"] for b in built})
     record["lamps"] = [lamp.name for lamp in lamp_objects]
     record["lighting"] = {
         "state": [lamp_state(lamp, bool(casters)) for lamp in lamp_objects],
         "lamps": built, "ambient": ambient, "world_ambient": bool(world_ambient),
         "world": world_state(scene, world_ambient),
-        "radiometry": record.get("radiometry", contract.DEFAULTS["Radiometry"]),
+        "radiometry": record.get("radiometry", contract.DEFAULTS["Radiometry"]), "eevee": eevee,
         "built": ("each lamp node evaluates only its own type's code (" + ", ".join(kinds) + ")"
                   + ("; no falloff code: only suns" if kinds == ["sun"] else ""))}
     mat[RECORD] = json.dumps(record)
@@ -352,8 +380,9 @@ def unwire_or_wire(mat: bpy.types.Material, lamp_objects: list, *, scene=None) -
     base.inputs["Strength"].default_value = 0.0
     base["perturbed_brdf_lamp"] = ""
     base.label = "Perturbed BRDF: no lamp"
-    out = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputMaterial")
+    out = material_output(tree)
     tree.links.new(base.outputs["Emission"], surface_input(tree, out))
+    eevee_shadow.strip(tree)  # no lamp light to shadow: EEVEE renders the material's own output
     record["lamps"] = []
     record.setdefault("lighting", {})["state"] = []
     record["lighting"]["lamps"] = []

@@ -1,0 +1,137 @@
+"""EEVEE's shadows on a node material: a second Material Output, for EEVEE alone, whose surface
+is the lamps' light times a visibility that EEVEE itself computes.
+
+EEVEE shadows the BSDFs it lights, not an emission. So beside the material a white Diffuse
+BSDF on the geometric normal goes through *Shader to RGB*: EEVEE lights it with its own lamps,
+shadow maps (hard or soft, Cast Shadow and hidden lamps followed) and world. Less the world's
+light on a white surface (``AmbientWhite``) and divided by the same surface's unshadowed light
+as the lamp nodes compute it (``Irradiance``), that is the share of the lamps' light that
+reaches the point, per colour channel:
+
+    V = max(S - A, 0) / sum_i E_i,        surface = ambient + V * sum_i Direct_i
+
+With one lamp V is that lamp's visibility, so the result is exact for every method and lobe.
+With several it is their irradiance-weighted mean, exact where every lamp is seen or none is,
+an approximation where one lamp's shadow falls in another's light (``case``; measured in
+docs/eevee_shadows.md). The geometric normal, not the mapped one, keeps V defined wherever
+the surface faces a lamp: a mapped normal turned from the lamp has no light to divide by.
+Cycles renders the other output (target All) as before: an exact-target output wins over an
+All one in Blender, and Cycles' SVM cannot shadow an emission (OSL traces its own shadows).
+"""
+from __future__ import annotations
+
+import bpy
+
+from .material import ROLE
+
+OUTPUT_ROLE = "eevee"
+#: the nodes the branch needs from each lamp node (a group from an older file has none)
+NEEDS = ("Direct", "Irradiance", "AmbientLight", "AmbientWhite")
+
+
+def strip(tree) -> None:
+    """Remove a previous branch (the EEVEE output and everything built for it)."""
+    for n in [n for n in tree.nodes if n.get(ROLE) == OUTPUT_ROLE]:
+        tree.nodes.remove(n)
+
+
+def can_build(lamp_nodes) -> bool:
+    return bool(lamp_nodes) and all(n.bl_idname == "ShaderNodeGroup" and all(k in n.outputs for k in NEEDS)
+                                    for n in lamp_nodes)
+
+
+def _new(tree, idname: str, loc, **props):
+    n = tree.nodes.new(idname)
+    n[ROLE] = OUTPUT_ROLE
+    n.location = loc
+    for k, v in props.items():
+        setattr(n, k, v)
+    return n
+
+
+def _sum(tree, sockets, loc):
+    acc = sockets[0]
+    for i, s in enumerate(sockets[1:], 1):
+        add = _new(tree, "ShaderNodeVectorMath", (loc[0], loc[1] - 40 * i), operation="ADD")
+        tree.links.new(acc, add.inputs[0])
+        tree.links.new(s, add.inputs[1])
+        acc = add.outputs[0]
+    return acc
+
+
+def _chain(tree, first_input):
+    """The converted material's nodes after the lamps' sum (emission, alpha), in order, as
+    (node, index of the input the previous one feeds), ending before the Material Output."""
+    out, sock = [], first_input
+    while sock is not None and sock.node.bl_idname != "ShaderNodeOutputMaterial":
+        node = sock.node
+        out.append((node, next(i for i, s in enumerate(node.inputs) if s == sock)))
+        links = node.outputs[0].links
+        sock = links[0].to_socket if links else None
+    return out
+
+
+def _copy(tree, node, loc):
+    twin = _new(tree, node.bl_idname, loc)
+    for a, b in zip(node.inputs, twin.inputs):
+        if a.is_linked:
+            tree.links.new(a.links[0].from_socket, b)
+        elif hasattr(a, "default_value"):
+            b.default_value = a.default_value
+    return twin
+
+
+def build(tree, lamp_nodes, out, surface_input) -> str:
+    """Build the EEVEE branch for ``lamp_nodes`` (wired, in order); ``out``: the material's own
+    output (target All), ``surface_input``: where the lamps' sum enters it (the input of a
+    converted material's emission/alpha chain, or the output's Surface). Returns the case."""
+    strip(tree)
+    x, y = out.location[0], out.location[1] - 700
+    direct = _sum(tree, [n.outputs["Direct"] for n in lamp_nodes], (x - 900, y))
+    irradiance = _sum(tree, [n.outputs["Irradiance"] for n in lamp_nodes], (x - 900, y - 200))
+    diffuse = _new(tree, "ShaderNodeBsdfDiffuse", (x - 1100, y - 400))
+    diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    to_rgb = _new(tree, "ShaderNodeShaderToRGB", (x - 900, y - 400))
+    tree.links.new(diffuse.outputs["BSDF"], to_rgb.inputs["Shader"])
+    lamps_only = _new(tree, "ShaderNodeVectorMath", (x - 700, y - 400), operation="SUBTRACT")
+    tree.links.new(to_rgb.outputs["Color"], lamps_only.inputs[0])
+    tree.links.new(lamp_nodes[0].outputs["AmbientWhite"], lamps_only.inputs[1])
+    clip = _new(tree, "ShaderNodeVectorMath", (x - 550, y - 400), operation="MAXIMUM")
+    tree.links.new(lamps_only.outputs[0], clip.inputs[0])
+    clip.inputs[1].default_value = (0.0, 0.0, 0.0)
+    seen = _new(tree, "ShaderNodeVectorMath", (x - 400, y - 300), operation="DIVIDE")  # 0 where E is 0
+    tree.links.new(clip.outputs[0], seen.inputs[0])
+    tree.links.new(irradiance, seen.inputs[1])
+    shadowed = _new(tree, "ShaderNodeVectorMath", (x - 250, y - 200), operation="MULTIPLY")
+    tree.links.new(seen.outputs[0], shadowed.inputs[0])
+    tree.links.new(direct, shadowed.inputs[1])
+    total = _new(tree, "ShaderNodeVectorMath", (x - 100, y - 150), operation="ADD")
+    tree.links.new(lamp_nodes[0].outputs["AmbientLight"], total.inputs[0])  # added once, by the first
+    tree.links.new(shadowed.outputs[0], total.inputs[1])
+    emission = _new(tree, "ShaderNodeEmission", (x + 50, y - 150))
+    tree.links.new(total.outputs[0], emission.inputs["Color"])
+    emission.inputs["Strength"].default_value = 1.0
+    shader = emission.outputs["Emission"]
+    for i, (node, k) in enumerate(_chain(tree, surface_input)):
+        twin = _copy(tree, node, (x + 200 + 150 * i, y - 150))
+        tree.links.new(shader, twin.inputs[k])
+        shader = twin.outputs[0]
+    eevee_out = _new(tree, "ShaderNodeOutputMaterial", (x + 500, y - 150), target="EEVEE")
+    eevee_out.label = "EEVEE: shadowed (Perturbed BRDF)"
+    tree.links.new(shader, eevee_out.inputs["Surface"])
+    out.is_active_output = True  # the material's own output stays the one Cycles and tools read
+    return case(len(lamp_nodes))
+
+
+def case(lamps: int) -> str:
+    """What the EEVEE branch gives, in words, for a material wired to ``lamps`` lamps."""
+    if lamps == 1:
+        return "EEVEE shadows: exact (one lamp: its visibility from EEVEE's shadow maps)"
+    return (f"EEVEE shadows: approximate ({lamps} lamps share one visibility, their irradiance-weighted "
+            "mean; exact where every lamp is seen or none is)")
+
+
+def output_of(tree):
+    """The branch's EEVEE Material Output, or None."""
+    return next((n for n in tree.nodes if n.get(ROLE) == OUTPUT_ROLE and n.bl_idname == "ShaderNodeOutputMaterial"),
+                None)

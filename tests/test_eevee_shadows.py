@@ -1,0 +1,78 @@
+"""The node material receives EEVEE's shadows: a box on a relief plane, one lamp of each type,
+against EEVEE's own Diffuse BSDF + Normal Map on the same map (issue 31). Runs on every
+supported Blender (EEVEE's shadows changed between them); 96 px, 16 samples: 17 EEVEE frames in
+one process, about a minute under software GL.
+
+The test's own measures: the plane's pixels the lamp lights (the box's footprint left out, from
+its geometry), less the reference's penumbra (where its visibility, shadowed over unshadowed, changes by
+more than 0.1 within a pixel's 3x3 neighbours) with a 2-pixel border; error relative to the
+reference, floored at 5 % of the median lit value; a pixel is in shadow below half its
+unshadowed value."""
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from conftest import call_in_blender
+
+KINDS = ("sun", "point", "spot", "area")
+BORDER_PX = 2
+
+
+@pytest.fixture(scope="module")
+def box(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eevee_shadows")
+    r = call_in_blender("eevee_shadow_cases.box_on_plane", str(out), timeout=900)
+    with np.load(r["npz"]) as z:
+        r["renders"] = {k: z[k].mean(axis=-1).astype(np.float64) for k in z.files}
+    return r
+
+
+def _plane(r):
+    """The camera's pixels that see the plane (not the box's top), from the scene's geometry."""
+    n, half = r["res"], r["half"]
+    c = -half + (np.arange(n) + 0.5) * 2 * half / n
+    x, y = np.meshgrid(c, c)  # row 0 at the bottom, as rendered
+    (bx, by, _), e = r["box"]["centre"], r["box"]["edge"] / 2 + 2 * half / n
+    return ~((abs(x - bx) < e) & (abs(y - by) < e))
+
+
+def _judge(r, kind, ours_key, ref_key):
+    img = r["renders"]
+    on, off, ours, ref = img[f"{kind}/ref/on"], img[f"{kind}/ref/off"], img[ours_key], img[ref_key]
+    lit = _plane(r) & (off > 0.02 * np.percentile(off, 99))
+    ratio = np.where(lit, on / np.where(lit, off, 1.0), 1.0)
+    shadow = lit & (ratio < 0.5)
+    # the penumbra: where the visibility changes, by over 0.1 within a pixel's 3x3 neighbours
+    spread = ndimage.maximum_filter(ratio, size=3) - ndimage.minimum_filter(ratio, size=3)
+    edge = (spread > 0.1) | (ndimage.binary_dilation(shadow) & ~shadow)
+    penumbra = ndimage.binary_dilation(edge, iterations=BORDER_PX)
+    judged = lit & ~penumbra
+    floor = 0.05 * np.median(off[lit])
+    rel = np.abs(ours - ref) / np.maximum(ref, floor)
+    shade_ref, shade_ours = (ref < 0.5 * off) & lit, (ours < 0.5 * off) & lit
+    union = (shade_ref | shade_ours).sum()
+    return {"p99": float(np.percentile(rel[judged], 99)), "max": float(rel[judged].max()),
+            "judged": int(judged.sum()), "lit": int(lit.sum()), "shadow_px": int(shade_ref.sum()), "ours_shadow_px": int(shade_ours.sum()),
+            "judged_shadow_px": int((shadow & judged).sum()),
+            "iou": float((shade_ref & shade_ours).sum() / union) if union else 1.0,
+            "agree": float((shade_ref == shade_ours)[lit].mean())}
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_the_node_material_is_shadowed_as_eevee_shadows_its_diffuse_bsdf(box, kind):
+    m = _judge(box, kind, f"{kind}/ours/on", f"{kind}/ref/on")
+    assert m["judged_shadow_px"] > 100 and m["judged"] > 0.7 * m["lit"], m  # the shadow is there to judge
+    assert m["p99"] <= 0.01 and m["iou"] >= 0.95, m
+    assert box["cases"][kind].startswith("EEVEE shadows: exact"), box["cases"][kind]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_with_the_shadow_off_the_two_still_agree(box, kind):
+    m = _judge(box, kind, f"{kind}/ours/off", f"{kind}/ref/off")
+    assert m["p99"] <= 0.01 and m["ours_shadow_px"] == 0, m  # the control: no shadow where none is cast
+
+
+def test_without_the_eevee_branch_the_shadow_is_missed(box):
+    """The power check: the measures see a missing shadow."""
+    m = _judge(box, "sun", "sun/ours/stripped", "sun/ref/on")
+    assert m["iou"] < 0.05 and m["p99"] > 1.0, m
