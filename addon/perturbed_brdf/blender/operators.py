@@ -11,7 +11,7 @@ import bpy
 from bpy.props import EnumProperty, StringProperty
 
 from ..core import choice, contract, imageio
-from . import baking, convert, filtering, material, props, wiring
+from . import baking, convert, filtering, material, props, wiring, words
 
 
 
@@ -112,8 +112,8 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
     def description(cls, context, properties):
         s = getattr(context.scene, "perturbed_brdf", None) if context.scene else None
         backend = cls._backend(context.scene, s)[0] if s is not None else "osl"
-        what = {"osl": "an OSL shader (Cycles on the CPU, with shadows)",
-                "nodes": "a node tree built for this choice (EEVEE, Cycles on the GPU; no shadows in Cycles)",
+        what = {"osl": "an OSL shader (Cycles on the CPU, with traced shadows)",
+                "nodes": "a node tree built for this choice (EEVEE, with its shadows; Cycles on the GPU, without)",
                 "nodes_generic": "the switchable node group (every method and sine on the node)"}[backend]
         return (f"Build the Perturbed BRDF material on the active object as {what}; the material it "
                 "replaces is kept (Use Original switches back)")
@@ -161,8 +161,7 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
         if gone:
             self.report({"WARNING"}, f"lamps wired before are gone and not re-wired: {', '.join(gone)}")
         if backend != "osl":
-            self.report({"INFO"}, f"backend {backend}: node materials cannot trace shadow rays, so wired lamps "
-                                  "cast no shadows (the OSL backend on the CPU does)")
+            self.report({"INFO"}, f"backend {backend}: {words.NODE_SHADOWS_NOTE}")
         warning = material.unpacked_warning(backend, (img,))
         if warning:
             self.report({"WARNING"}, warning)
@@ -369,6 +368,8 @@ class PERTURBED_BRDF_OT_convert_materials(_SceneOperator, bpy.types.Operator):
             self.report({"INFO"}, engine_msg)
         if not lamps and done:
             self.report({"WARNING"}, "no lamp in the scene: add lamps and run Wire Lights on the converted objects")
+        if done and backend != "osl":
+            self.report({"INFO"}, f"backend {backend}: {words.NODE_SHADOWS_NOTE}")
         self.report({"INFO"}, f"Convert Materials: {len(done)} converted ({slots} slot(s)), {len(left)} left as they "
                               f"are; Use Original switches back")
         return {"FINISHED"} if done or not left else {"CANCELLED"}
@@ -405,10 +406,12 @@ def _report_lighting(op, mat) -> None:
     """What the wiring built that a user must know: lamps without shadows, an area lamp's
     approximation."""
     light = json.loads(mat[material.RECORD]).get("lighting", {})
-    unshadowed = [b["name"] for b in light.get("lamps", []) if b.get("shadows", "").startswith("none: node")]
-    if unshadowed:
-        op.report({"WARNING"}, f"no shadows from {', '.join(unshadowed)}: node materials cannot trace shadow "
-                               "rays (use the OSL backend on the CPU for shadows)")
+    eevee_only = [b["name"] for b in light.get("lamps", []) if b.get("shadows") == wiring.NODE_SHADOWS]
+    if eevee_only:
+        op.report({"WARNING"}, f"shadows from {', '.join(eevee_only)} in EEVEE only: in Cycles a node material "
+                               "receives none (the OSL backend on the CPU traces them)")
+    if light.get("eevee"):
+        op.report({"INFO"}, light["eevee"])
     areas = [b["name"] for b in light.get("lamps", []) if b["type"] == "area"]
     if areas:
         op.report({"INFO"}, f"area lamp(s) {', '.join(areas)} lit as their power from the centre "

@@ -32,7 +32,20 @@ def draw_bake(layout, s) -> None:
     layout.operator("perturbed_brdf.bake_offset_map", icon="RENDER_STILL")
 
 
-def draw_material(layout, s) -> None:
+def shadow_line(s, mat) -> str:
+    """The panel's line on shadows: the active material's case where it is wired, else what
+    the chosen backend gives (bpy-free, so the tests read it as the panel shows it)."""
+    import json
+    rec = json.loads(mat["perturbed_brdf"]) if mat is not None and "perturbed_brdf" in mat else {}
+    eevee = rec.get("lighting", {}).get("eevee")
+    if eevee:
+        return eevee
+    if s.backend in ("nodes", "nodes_generic"):
+        return "Shadows: in EEVEE only (none in Cycles on the GPU)"
+    return ""
+
+
+def draw_material(layout, s, mat=None) -> None:
     col = layout.column()
     col.use_property_split = True
     col.use_property_decorate = False
@@ -55,6 +68,9 @@ def draw_material(layout, s) -> None:
     col.prop(s, "world_ambient")
     col.prop(s, "radiometry")
     col.prop(s, "backend")
+    line = shadow_line(s, mat)
+    if line:
+        col.label(text=line, icon="LIGHT")
     from . import material
     backend = "osl" if s.backend in ("AUTO", "osl") else s.backend
     warning = material.unpacked_warning(backend, (s.normal_image if s.method == "classic" else s.map_image,))
@@ -95,7 +111,8 @@ class PERTURBED_BRDF_PT_shader_material(_ShaderEditor, bpy.types.Panel):
     bl_label = "Material and Lights"
 
     def draw(self, context):
-        draw_material(self.layout, context.scene.perturbed_brdf)
+        ob = context.object
+        draw_material(self.layout, context.scene.perturbed_brdf, ob.active_material if ob is not None else None)
 
 
 class PERTURBED_BRDF_PT_image_bake(_Base, bpy.types.Panel):

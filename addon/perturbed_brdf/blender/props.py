@@ -101,12 +101,8 @@ class PerturbedBRDFSettings(bpy.types.PropertyGroup):
     pack_map: BoolProperty(name="Pack Maps", default=True,
                            description="Pack the maps into the .blend so it renders anywhere (a render farm)")
     backend: EnumProperty(name="Backend", description="What the material is built as, for the engine that "
-                                                  "renders it", items=[
-        (AUTO, "Auto", "Nodes for EEVEE and GPU rendering, OSL for Cycles on the CPU"),
-        ("osl", "OSL", "The OSL script node (Cycles, CPU)"),
-        ("nodes", "Nodes", "A node tree built for this material's choice (EEVEE, Cycles SVM, GPU)"),
-        ("nodes_generic", "Nodes (switchable)",
-         "The generic Perturbed BRDF group: every method and sine selectable on the node")], default=AUTO)
+                                                  "renders it",
+                           items=words.items(words.BACKENDS, (AUTO, "osl", "nodes", "nodes_generic")), default=AUTO)
     switch_engine: BoolProperty(name="Switch to Cycles OSL", default=True,
                                 description="Switch the scene to Cycles with Open Shading Language when needed")
 

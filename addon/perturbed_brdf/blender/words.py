@@ -74,6 +74,20 @@ EDGES = {
     "clamp": ("Clamp (no tiling)", "Edges repeat their last texel: for maps that do not tile"),
 }
 
+#: Material backends (``material.BACKENDS`` and Auto). Shadows are where they differ most.
+BACKENDS = {
+    "AUTO": ("Auto", "Nodes for EEVEE (with EEVEE's shadows) and GPU rendering (no shadows), OSL for Cycles on "
+                     "the CPU (traced shadows)"),
+    "osl": ("OSL", "The OSL script node: Cycles on the CPU, with traced shadows"),
+    "nodes": ("Nodes", "A node tree built for this material's choice: EEVEE with its shadows; Cycles SVM and the "
+                       "GPU without shadows"),
+    "nodes_generic": ("Nodes (switchable)", "The generic Perturbed BRDF group: every method and sine selectable "
+                                            "on the node (shadows as Nodes)"),
+}
+#: What Create Material and Convert say of a node backend's shadows.
+NODE_SHADOWS_NOTE = ("node materials receive shadows in EEVEE (its shadow maps) but none in Cycles (SVM, which "
+                     "GPUs render with, cannot shadow them); the OSL backend on the CPU traces shadows")
+
 
 def items(table: dict[str, tuple[str, str]], names) -> list[tuple[str, str, str]]:
     """Blender enum items of ``names`` in their order, labels and tooltips from ``table``; a name
