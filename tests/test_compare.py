@@ -179,7 +179,8 @@ def test_user_map_adds_a_scene_and_bad_arguments_are_refused(tmp_path):
     assert all(v["status"] == "ok" for v in user["variants"]) and user["reference"]["status"] == "ok"
     for extra, words in ((["--height", str(tmp_path / "missing.png")], "not found"),
                          (["--height", str(h), "--normal", str(h)], "not both"),
-                         (["--repeats", "0"], "at least 1")):
+                         (["--repeats", "0"], "at least 1"),
+                         (["--no-shadows"], "for --engine eevee")):
         p = subprocess.run(cmd + extra, capture_output=True, text=True, timeout=60, cwd=ROOT)
         assert p.returncode == 2 and words in p.stderr, p.stderr
 

@@ -37,7 +37,7 @@ def eevee(tmp_path_factory):
 
 def test_eevee_numbers_are_recomputed_from_the_saved_images(eevee):
     out, r = eevee
-    assert r["settings"]["engine"] == "eevee" and r["settings"]["filters"]
+    assert r["settings"]["engine"] == "eevee" and r["settings"]["filters"] and r["settings"]["eevee_shadows"]
     x = r["scenes"][0]["exponents"][0]
     assert [v["name"] for v in x["variants"]] == ["native", *VARIANTS]
     ref = imageio.read_image(out / x["reference"]["render"])[0][..., :3]

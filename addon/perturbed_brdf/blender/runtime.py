@@ -67,15 +67,17 @@ def eevee_engine() -> str:
     return "BLENDER_EEVEE" if bpy.app.version >= (5, 0, 0) else "BLENDER_EEVEE_NEXT"
 
 
-def eevee_render(scene, samples: int) -> None:
-    """EEVEE at ``samples`` (its anti-aliasing samples), with shadows and ray tracing off where
-    this Blender has them: the compared materials are emission and use neither, and under
-    software GL they cost seconds a frame (measured: 1 sample 10.6 s on, 4.5 s off, 160x120)."""
+def eevee_render(scene, samples: int, shadows: bool = True) -> None:
+    """EEVEE at ``samples`` (its anti-aliasing samples), its shadows on or off, and ray tracing
+    and ambient occlusion off where this Blender has them: the compared materials use neither,
+    and under software GL they cost seconds a frame. The node materials take EEVEE's shadows
+    through their EEVEE output (``eevee_shadow``)."""
     ee = scene.eevee
     ee.taa_render_samples = samples
-    for prop in ("use_shadows", "use_raytracing", "use_gtao", "use_volumetric_shadows"):
+    for prop, on in (("use_shadows", shadows), ("use_raytracing", False), ("use_gtao", False),
+                     ("use_volumetric_shadows", False)):
         if hasattr(ee, prop):
-            setattr(ee, prop, False)
+            setattr(ee, prop, on)
 
 
 def is_pip_module() -> bool:

@@ -180,25 +180,27 @@ def add_native(h: dict, name: str, exponent: float) -> bpy.types.Material:
     return mat
 
 
-def use(h: dict, mat: bpy.types.Material, native: bool = False, engine: str = "cycles") -> None:
+def use(h: dict, mat: bpy.types.Material, native: bool = False, engine: str = "cycles",
+        shadows: bool = True) -> None:
     """Show ``mat`` on the object in ``engine`` (cycles: OSL; eevee: its node material as it
-    is); the native setup needs a bounce for its direct light in Cycles."""
+    is, EEVEE's ``shadows`` on or off); the native setup needs a bounce for its direct light in
+    Cycles."""
     ob = h["object"]
     ob.data.materials.clear()
     ob.data.materials.append(mat)
     scene = h["scene"]
     scene.cycles.max_bounces = 1 if native else 0
     scene.cycles.shading_system = not native
-    set_engine(scene, engine, scene.cycles.samples)
+    set_engine(scene, engine, scene.cycles.samples, shadows)
 
 
-def set_engine(scene, engine: str, samples: int) -> None:
+def set_engine(scene, engine: str, samples: int, shadows: bool = True) -> None:
     """Render with ``engine`` at ``samples`` per pixel (Cycles keeps its samples in
-    ``scene.cycles``; EEVEE in ``runtime.eevee_render``'s settings)."""
+    ``scene.cycles``; EEVEE in ``runtime.eevee_render``'s settings, its ``shadows`` on or off)."""
     from ..blender import runtime
     if engine == "eevee":
         scene.render.engine = runtime.eevee_engine()
-        runtime.eevee_render(scene, samples)
+        runtime.eevee_render(scene, samples, shadows)
     else:
         scene.render.engine = "CYCLES"
         scene.cycles.samples = samples

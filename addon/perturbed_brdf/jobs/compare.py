@@ -90,7 +90,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "two at a time: narrow with --scene)")
     p.add_argument("--engine", choices=ENGINES, default="cycles",
                    help="render the rows in Cycles (OSL) or EEVEE (node materials: the auto backend's choice "
-                        "there; shadows and ray tracing off); the truth renders in Cycles either way")
+                        "there; EEVEE's shadows on, ray tracing off); the truth renders in Cycles either way")
+    p.add_argument("--no-shadows", action="store_true",
+                   help="with --engine eevee: EEVEE's shadows off, as before they reached the node materials "
+                        "(shadow maps cost time under software GL)")
     p.add_argument("--maps", choices=("packed", "file"), default="packed",
                    help="packed maps (Cycles reads them texel by texel) or files (OSL's texture system "
                         "mip-maps them by ray differentials); the truth reads a packed map either way")
@@ -188,6 +191,9 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, name) not in (None, False):
             print(f"compare: --{name.replace('_', '-')} needs --scene-file", file=sys.stderr)
             return 2
+    if args.no_shadows and args.engine != "eevee":
+        print("compare: --no-shadows is for --engine eevee (Cycles' OSL traces its own shadow rays)", file=sys.stderr)
+        return 2
     if args.engine == "eevee" and args.instructions:
         print("compare: --instructions counts Cycles' renders; not with --engine eevee", file=sys.stderr)
         return 2
@@ -208,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
                   threads=args.threads, strict=args.strict, resolution=tuple(res), samples=samples, budget=budget,
                   quick=q, stall_timeout=args.stall_timeout, instructions=args.instructions, engine=args.engine,
                   maps=args.maps, only=args.variants, truth_samples=truth, timed_phase=not args.no_timing,
-                  filtered=args.filtered)
+                  filtered=args.filtered, shadows=not args.no_shadows)
     try:
         report = compare(Path(args.out), st)
     except (OSError, ValueError, RuntimeError) as e:
@@ -243,6 +249,7 @@ class Settings:
     truth_samples: int = 0
     timed_phase: bool = True
     filtered: bool = False
+    shadows: bool = True  # EEVEE's (Cycles' OSL traces its own)
 
     @property
     def filters(self) -> bool:
@@ -258,7 +265,8 @@ class Settings:
                 "budget": self.budget, "statistic": timing.STATISTIC, "order": timing.ORDER,
                 "shading_system": "OSL" if self.engine == "cycles" else "nodes (EEVEE)",
                 "engine": self.engine, "maps": self.maps, "filters": self.filters,
-                "truth_samples": self.truth_samples, "timed": self.timed_phase, "device": "CPU"}
+                "truth_samples": self.truth_samples, "timed": self.timed_phase, "device": "CPU",
+                "eevee_shadows": self.engine == "eevee" and self.shadows}
 
 
 def compare(out: Path, st: Settings) -> dict:
@@ -284,7 +292,7 @@ def compare(out: Path, st: Settings) -> dict:
                     "samples": st.samples, "threads": thr, "repeats": st.repeats,
                     "map_size": 128 if st.quick else None, "time_budget_s": st.time_budget_s / max(1, len(specs)),
                     "result": str(tmp / f"{spec.name}_{mode}.json"), "user_map": st.user_map,
-                    "engine": st.engine, "maps": st.maps, "truth_samples": st.truth_samples if mode == "quality" else 0,
+                    "engine": st.engine, "shadows": st.shadows, "maps": st.maps, "truth_samples": st.truth_samples if mode == "quality" else 0,
                     # EEVEE's frames cost seconds: --quick keeps to its budget there, pairs or none
                     "hard_budget": st.quick and st.engine == "eevee"}
         for s in specs:

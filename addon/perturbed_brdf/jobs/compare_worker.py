@@ -72,7 +72,7 @@ def _builtin(task: dict) -> dict:
             else:
                 mat, native = sb.add_variant(h, key, v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout"),
                                              backend=backend, filtered=v.get("filtered", "none")), False
-            uses[key] = (lambda m=mat, n=native: sb.use(h, m, n, engine))
+            uses[key] = (lambda m=mat, n=native: sb.use(h, m, n, engine, task.get("shadows", True)))
             results[key] = {"status": "ok"}
         except Exception as ex:  # noqa: BLE001 - one variant's failure is a result, not the end
             results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
