@@ -2,19 +2,20 @@
 is the lamps' light times a visibility that EEVEE itself computes.
 
 EEVEE shadows the BSDFs it lights, not an emission. So beside the material a white Diffuse
-BSDF on the geometric normal goes through *Shader to RGB*: EEVEE lights it with its own lamps,
-shadow maps (hard or soft, Cast Shadow and hidden lamps followed) and world. Less the world's
-light on a white surface (``AmbientWhite``) and divided by the same surface's unshadowed light
-as the lamp nodes compute it (``Irradiance``), that is the share of the lamps' light that
-reaches the point, per colour channel:
+BSDF on the material's shading normal goes through *Shader to RGB*: EEVEE lights it with its
+own lamps, shadow maps (hard or soft, Cast Shadow and hidden lamps followed) and world. Less
+the world's light on a white surface (``AmbientWhite``) and divided by the same surface's
+unshadowed light as the lamp nodes compute it (``Irradiance``), that is the share of the
+lamps' light that reaches the point, per colour channel:
 
     V = max(S - A, 0) / sum_i E_i,        surface = ambient + V * sum_i Direct_i
 
-With one lamp V is that lamp's visibility, so the result is exact for every method and lobe.
-With several it is their irradiance-weighted mean, exact where every lamp is seen or none is,
-an approximation where one lamp's shadow falls in another's light (``case``; measured in
-docs/eevee_shadows.md). The geometric normal, not the mapped one, keeps V defined wherever
-the surface faces a lamp: a mapped normal turned from the lamp has no light to divide by.
+With one lamp V is that lamp's visibility: exact for every method and lobe. With several, V
+is their visibilities weighted by each lamp's diffuse light on the shading normal, so the sum
+of diffuse lobes that are Lambert on that normal (classic's, the exact method's) is exact for
+any number of lamps; a specular highlight where one lamp's shadow falls in another's light
+takes the shared V (measured in docs/eevee_shadows.md). Where the shading normal faces away
+from every lamp there is no light to divide by: V is 0, and so is the diffuse there.
 Cycles renders the other output (target All) as before: an exact-target output wins over an
 All one in Blender, and Cycles' SVM cannot shadow an emission (OSL traces its own shadows).
 """
@@ -91,6 +92,7 @@ def build(tree, lamp_nodes, out, surface_input) -> str:
     irradiance = _sum(tree, [n.outputs["Irradiance"] for n in lamp_nodes], (x - 900, y - 200))
     diffuse = _new(tree, "ShaderNodeBsdfDiffuse", (x - 1100, y - 400))
     diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    tree.links.new(lamp_nodes[0].outputs["ShadingNormal"], diffuse.inputs["Normal"])
     to_rgb = _new(tree, "ShaderNodeShaderToRGB", (x - 900, y - 400))
     tree.links.new(diffuse.outputs["BSDF"], to_rgb.inputs["Shader"])
     lamps_only = _new(tree, "ShaderNodeVectorMath", (x - 700, y - 400), operation="SUBTRACT")
@@ -127,8 +129,8 @@ def case(lamps: int) -> str:
     """What the EEVEE branch gives, in words, for a material wired to ``lamps`` lamps."""
     if lamps == 1:
         return "EEVEE shadows: exact (one lamp: its visibility from EEVEE's shadow maps)"
-    return (f"EEVEE shadows: approximate ({lamps} lamps share one visibility, their irradiance-weighted "
-            "mean; exact where every lamp is seen or none is)")
+    return (f"EEVEE shadows: {lamps} lamps share one visibility: the diffuse exact, a highlight approximate "
+            "where one lamp's shadow falls in another's light")
 
 
 def output_of(tree):

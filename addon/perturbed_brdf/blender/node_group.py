@@ -68,7 +68,7 @@ OUTPUTS = (("Emission", "NodeSocketShader"), ("Radiance", "NodeSocketColor"), ("
            ("ShadingNormal", "NodeSocketVector"),
            # what EEVEE's shadow branch reads (``eevee_shadow``): the lamp's part of Radiance as
            # EEVEE lights its own BSDFs (no bump correction), a white Lambert surface's radiance on
-           # the geometric normal under the lamp, unshadowed, the material's ambient, and the
+           # the shading normal under the lamp, unshadowed, the material's ambient, and the
            # ambient a white surface receives
            ("Direct", "NodeSocketColor"), ("Irradiance", "NodeSocketColor"), ("AmbientLight", "NodeSocketColor"),
            ("AmbientWhite", "NodeSocketColor"))
@@ -557,7 +557,7 @@ class _Builder:
         e.set(go["Direct"], direct if diff is uncorrected else direct_of(uncorrected))
         e.set(go["AmbientLight"], ambient)
         eevee_light = light if self.eevee_scale is None else e.scale(gi["LightColor"], self.eevee_scale)
-        e.set(go["Irradiance"], e.scale(eevee_light, e.clamp01(e.dot(Nn, L))))
+        e.set(go["Irradiance"], e.scale(eevee_light, e.mul(lit, e.clamp01(e.dot(normal, L)))))
         e.set(go["AmbientWhite"], e.scale(gi["AmbientColor"], gi["Ambient"]))
         em = e.node("ShaderNodeEmission")
         e.set(em.inputs["Color"], rad)
