@@ -64,9 +64,10 @@ def _scene(res: int, amplitude: float):
     return scene, plane, img
 
 
-def _reference(img) -> bpy.types.Material:
-    """EEVEE's own classic: Diffuse BSDF (KD) on Blender's Normal Map node, the map read Closest."""
-    mat = bpy.data.materials.new("Diffuse BSDF + Normal Map")
+def _reference(img, principled: bool = False) -> bpy.types.Material:
+    """EEVEE's own classic: Diffuse BSDF (KD) on Blender's Normal Map node, the map read Closest;
+    ``principled``: a Principled BSDF there, base colour KD, no specular (IOR level 0)."""
+    mat = bpy.data.materials.new("Principled + Normal Map" if principled else "Diffuse BSDF + Normal Map")
     if mat.node_tree is None:
         mat.use_nodes = True
     t = mat.node_tree
@@ -75,8 +76,11 @@ def _reference(img) -> bpy.types.Material:
     tex.image, tex.interpolation = img, "Closest"
     nm = t.nodes.new("ShaderNodeNormalMap")
     nm.space = "TANGENT"
-    bsdf = t.nodes.new("ShaderNodeBsdfDiffuse")
-    bsdf.inputs["Color"].default_value = (KD, KD, KD, 1.0)
+    bsdf = t.nodes.new("ShaderNodeBsdfPrincipled" if principled else "ShaderNodeBsdfDiffuse")
+    bsdf.inputs["Base Color" if principled else "Color"].default_value = (KD, KD, KD, 1.0)
+    if principled:
+        bsdf.inputs["Specular IOR Level"].default_value = 0.0
+        bsdf.inputs["Roughness"].default_value = 1.0
     out = t.nodes.new("ShaderNodeOutputMaterial")
     t.links.new(tex.outputs["Color"], nm.inputs["Color"])
     t.links.new(nm.outputs["Normal"], bsdf.inputs["Normal"])
@@ -84,10 +88,10 @@ def _reference(img) -> bpy.types.Material:
     return mat
 
 
-def _ours(img, lamp) -> bpy.types.Material:
+def _ours(img, lamp, ks: float = 0.0, exponent: float = 1.0) -> bpy.types.Material:
     from perturbed_brdf.blender import material, wiring
-    sockets = material.settings_to_sockets("classic", Exponent=1.0, Ambient=0.0, DiffuseColor=(KD,) * 3,
-                                           SpecularColor=(0.0,) * 3, radiometry="blender")
+    sockets = material.settings_to_sockets("classic", Exponent=exponent, Ambient=0.0, DiffuseColor=(KD,) * 3,
+                                           SpecularColor=(ks,) * 3, radiometry="blender")
     mat, node = material.shader_material("Perturbed BRDF (nodes)", backend="nodes", normal_image=img,
                                          closest=True, sockets=sockets, normal_node=True)
     node[material.ROLE] = "lamp"
@@ -116,9 +120,11 @@ def _lamp(scene, kind: str):
     return ob
 
 
-def box_on_plane(out: str, kinds=("sun", "point", "spot", "area"), res: int = 96, amplitude: float = 0.1) -> dict:
+def box_on_plane(out: str, kinds=("sun", "point", "spot", "area"), res: int = 96, amplitude: float = 0.1,
+                 principled: bool = False) -> dict:
     """Per lamp type: EEVEE's reference and ours, the lamp's shadow on and off; for the sun also
-    ours with the EEVEE branch removed (the power check). Writes ``out``/box_on_plane.npz."""
+    ours with the EEVEE branch removed (the power check); with ``principled`` also Principled +
+    Normal Map, shadows on (key 'kind/principled/on'). Writes ``out``/box_on_plane.npz."""
     from perturbed_brdf.blender import eevee_shadow, wiring
     from perturbed_brdf.harness import scene as sc
     scene, plane, img = _scene(res, amplitude)
@@ -139,6 +145,12 @@ def box_on_plane(out: str, kinds=("sun", "point", "spot", "area"), res: int = 96
                 plane.data.materials.append(mat)
                 renders[f"{kind}/{name}/{'on' if shadow else 'off'}"] = sc.render(scene)
         scene.eevee.use_shadows = True
+        if principled:
+            plane.data.materials.clear()
+            plane.data.materials.append(_reference(img, principled=True))
+            renders[f"{kind}/principled/on"] = sc.render(scene)
+            plane.data.materials.clear()
+            plane.data.materials.append(ours)
         if kind == "sun":
             eevee_shadow.strip(ours.node_tree)
             renders["sun/ours/stripped"] = sc.render(scene)
@@ -159,62 +171,126 @@ def _on_off(scene, plane, mats: dict, prefix: str, renders: dict) -> None:
 
 
 def two_lamps(out: str, res: int = 96, amplitude: float = 0.1) -> dict:
-    """A sun and a point lamp on the box scene: the point lamp's shadow falls inside the sun's
-    light and the sun's inside the point lamp's. Ours wired to both (one shared visibility)
+    """A sun and a point lamp on the box scene, from opposite sides: the point lamp's shadow
+    falls inside the sun's light and the sun's inside the point lamp's. Ours wired to both (one shared visibility)
     against EEVEE's Diffuse BSDF; writes ``out``/two_lamps.npz (key ``two``)."""
     from perturbed_brdf.blender import material, wiring
+    from perturbed_brdf.harness import scene as sc
     scene, plane, img = _scene(res, amplitude)
     sun, point = _lamp(scene, "sun"), _lamp(scene, "point")
+    point.location = (-LAMP_AT[0], -LAMP_AT[1], LAMP_AT[2])  # the other side: the shadows fall apart
     ours = _ours(img, sun)
     wiring.wire_lights(ours, [sun, point], scene=scene)
     renders = {}
     _on_off(scene, plane, {"ref": _reference(img), "ours": ours}, "two", renders)
+    # with a specular lobe (ks 0.5, n 50): against the sum of one-lamp renders, each exact
+    spec = {}
+    for name, lamps in (("both", [sun, point]), ("sun", [sun]), ("point", [point])):
+        spec[name] = _ours(img, sun, ks=0.5, exponent=50.0)
+        wiring.wire_lights(spec[name], lamps, scene=scene)
+    for name, mat in spec.items():
+        plane.data.materials.clear()
+        plane.data.materials.append(mat)
+        renders[f"spec/{name}"] = sc.render(scene)
     np.savez(Path(out) / "two_lamps.npz", **renders)
     return {"npz": str(Path(out) / "two_lamps.npz"), "case": json.loads(ours[material.RECORD])["lighting"]["eevee"]}
 
 
-def point_radius(out: str, radii=(0.0, 0.1, 0.25, 0.5), distances=(1.0, 0.5), res: int = 96,
-                 amplitude: float = 0.1) -> dict:
-    """EEVEE's shadows off: ours against EEVEE's Diffuse BSDF under a point lamp of each radius
-    at each height over the plane's centre (where the 1.1 % of issue 31 came from); writes
-    ``out``/point_radius.npz (keys radius/height/ref, .../ours)."""
+#: (EEVEE's light threshold, the point lamp's radius, its soft falloff): Blender's defaults first
+POINT_SETTINGS = ((0.01, 0.1, True), (1e-5, 0.1, True), (1e-5, 0.0, True), (1e-5, 0.1, False), (0.01, 0.0, False))
+
+
+def point_lamp(out: str, res: int = 96, amplitude: float = 0.1) -> dict:
+    """EEVEE's shadows off, the point lamp of the box scene: EEVEE's Diffuse BSDF, ours with its
+    EEVEE branch and ours without it, for each of ``POINT_SETTINGS`` (where the 1.1 % of issue
+    31 came from); writes ``out``/point_lamp.npz (keys 'threshold/radius/soft/which')."""
+    from perturbed_brdf.blender import eevee_shadow
     from perturbed_brdf.harness import scene as sc
     scene, plane, img = _scene(res, amplitude)
     scene.eevee.use_shadows = False
-    renders, lamp = {}, None
-    for h in distances:
-        for r in radii:
-            if lamp is not None:
-                lamp.hide_render = True
-            lamp = _lamp(scene, "point")
-            lamp.location, lamp.data.shadow_soft_size = (0.0, 0.0, h), r
-            for name, mat in (("ref", _reference(img)), ("ours", _ours(img, lamp))):
-                plane.data.materials.clear()
-                plane.data.materials.append(mat)
-                renders[f"{r:g}/{h:g}/{name}"] = sc.render(scene)
-    np.savez(Path(out) / "point_radius.npz", **renders)
-    return {"npz": str(Path(out) / "point_radius.npz")}
+    lamp, renders = _lamp(scene, "point"), {}
+    for thr, radius, soft in POINT_SETTINGS:
+        scene.eevee.light_threshold, lamp.data.shadow_soft_size = thr, radius
+        if hasattr(lamp.data, "use_soft_falloff"):
+            lamp.data.use_soft_falloff = soft
+        ours, bare = _ours(img, lamp), _ours(img, lamp)
+        eevee_shadow.strip(bare.node_tree)
+        for name, mat in (("ref", _reference(img)), ("branch", ours), ("no branch", bare)):
+            plane.data.materials.clear()
+            plane.data.materials.append(mat)
+            renders[f"{thr:g}/{radius:g}/{soft}/{name}"] = sc.render(scene)
+    np.savez(Path(out) / "point_lamp.npz", **renders)
+    return {"npz": str(Path(out) / "point_lamp.npz")}
 
 
-def cost(out: str, kind: str = "sun", frames: int = 3, res: int = 96) -> dict:
-    """EEVEE frame times of ours with and without the shadow branch, EEVEE's shadows on: the
-    first frame after the material is made (its shaders compiled) and the ones after it."""
+def cost(out: str, kind: str = "sun", rounds: int = 3, res: int = 96) -> dict:
+    """EEVEE frame times of ours with and without the shadow branch, EEVEE's shadows on,
+    interleaved: each round makes each material afresh and renders it twice, the first frame
+    (its shaders compiled) and the next."""
     import time
     from perturbed_brdf.blender import eevee_shadow
     from perturbed_brdf.harness import scene as sc
     scene, plane, img = _scene(res, 0.1)
     lamp = _lamp(scene, kind)
-    times = {}
-    for name in ("branch", "stripped", "branch again", "stripped again"):
-        mat = _ours(img, lamp)
-        if name.startswith("stripped"):
-            eevee_shadow.strip(mat.node_tree)
-        plane.data.materials.clear()
-        plane.data.materials.append(mat)
-        t = []
-        for _ in range(frames):
-            t0 = time.perf_counter()
-            sc.render(scene)
-            t.append(time.perf_counter() - t0)
-        times[name] = t
+    times = {"branch": [], "no branch": []}
+    for _ in range(rounds):
+        for name, t in times.items():
+            mat = _ours(img, lamp)
+            if name == "no branch":
+                eevee_shadow.strip(mat.node_tree)
+            plane.data.materials.clear()
+            plane.data.materials.append(mat)
+            pair = []
+            for _frame in range(2):
+                t0 = time.perf_counter()
+                sc.render(scene)
+                pair.append(time.perf_counter() - t0)
+            t.append(pair)
     return {"times_s": times, "engine": scene.render.engine, "res": res}
+
+
+def _sky(world) -> None:
+    """A world that is not a plain colour: a vertical gradient, dark below, bright above."""
+    t = world.node_tree
+    t.nodes.clear()
+    coord, sep = t.nodes.new("ShaderNodeTexCoord"), t.nodes.new("ShaderNodeSeparateXYZ")
+    ramp, bg, out = t.nodes.new("ShaderNodeMapRange"), t.nodes.new("ShaderNodeBackground"), \
+        t.nodes.new("ShaderNodeOutputWorld")
+    ramp.inputs["From Min"].default_value, ramp.inputs["To Min"].default_value = -1.0, 0.0
+    ramp.inputs["To Max"].default_value = 0.3
+    t.links.new(coord.outputs["Generated"], sep.inputs[0])
+    t.links.new(sep.outputs["Z"], ramp.inputs["Value"])
+    t.links.new(ramp.outputs["Result"], bg.inputs["Strength"])
+    t.links.new(bg.outputs["Background"], out.inputs["Surface"])
+
+
+def worlds(out: str, res: int = 96) -> dict:
+    """Where the shared visibility leans on the world: ours with its EEVEE branch against ours
+    without it, EEVEE's shadows off (the branch's visibility should be 1 everywhere), under a
+    plain grey world, the same with EEVEE's ambient occlusion, and a gradient sky. Writes
+    ``out``/worlds.npz (keys 'world/branch' and 'world/no branch')."""
+    from perturbed_brdf.blender import eevee_shadow
+    from perturbed_brdf.harness import scene as sc
+    scene, plane, img = _scene(res, 0.1)
+    lamp = _lamp(scene, "sun")
+    renders = {}
+    for name in ("plain", "plain + AO", "sky"):
+        w = bpy.data.worlds.new(name)
+        if w.node_tree is None:
+            w.use_nodes = True
+        if name == "sky":
+            _sky(w)
+        else:
+            w.node_tree.nodes["Background"].inputs["Color"].default_value = (0.2, 0.2, 0.2, 1.0)
+        scene.world = w
+        if hasattr(scene.eevee, "use_gtao"):
+            scene.eevee.use_gtao = name == "plain + AO"
+        ours, bare = _ours(img, lamp), _ours(img, lamp)
+        eevee_shadow.strip(bare.node_tree)
+        scene.eevee.use_shadows = False
+        for which, mat in (("branch", ours), ("no branch", bare)):
+            plane.data.materials.clear()
+            plane.data.materials.append(mat)
+            renders[f"{name}/{which}"] = sc.render(scene)
+    np.savez(Path(out) / "worlds.npz", **renders)
+    return {"npz": str(Path(out) / "worlds.npz")}

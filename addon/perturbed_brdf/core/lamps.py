@@ -133,8 +133,8 @@ def approximations(light_type: str, *, size: float = 0.0, size_y: float | None =
     if light_type == "sun" and angle > 0.0:
         out.append(f"angle {np.degrees(angle):.3g} degrees: a distant point's highlight and hard shadows; "
                    "native's are soft")
-    if shadows.startswith("none: node"):
-        out.append("no shadows: node materials (SVM, EEVEE) trace no shadow rays")
+    if shadows.startswith("EEVEE only"):
+        out.append("no shadows in Cycles: a node material receives EEVEE's shadows only (SVM traces none for it)")
     if node_tree:
         out.append("its emission nodes are not read: colour and strength as the lamp's own settings give them")
     if bounces > 0:
