@@ -188,10 +188,12 @@ def two_lamps(out: str, res: int = 96, amplitude: float = 0.1) -> dict:
     for name, lamps in (("both", [sun, point]), ("sun", [sun]), ("point", [point])):
         spec[name] = _ours(img, sun, ks=0.5, exponent=50.0)
         wiring.wire_lights(spec[name], lamps, scene=scene)
-    for name, mat in spec.items():
+    for name, mat in spec.items():  # a one-lamp render with only that lamp in the scene
+        sun.hide_render, point.hide_render = name == "point", name == "sun"
         plane.data.materials.clear()
         plane.data.materials.append(mat)
         renders[f"spec/{name}"] = sc.render(scene)
+    sun.hide_render = point.hide_render = False
     np.savez(Path(out) / "two_lamps.npz", **renders)
     return {"npz": str(Path(out) / "two_lamps.npz"), "case": json.loads(ours[material.RECORD])["lighting"]["eevee"]}
 
@@ -267,8 +269,9 @@ def _sky(world) -> None:
 def worlds(out: str, res: int = 96) -> dict:
     """Where the shared visibility leans on the world: ours with its EEVEE branch against ours
     without it, EEVEE's shadows off (the branch's visibility should be 1 everywhere), under a
-    plain grey world, the same with EEVEE's ambient occlusion, and a gradient sky. Writes
-    ``out``/worlds.npz (keys 'world/branch' and 'world/no branch')."""
+    plain grey world, the same with EEVEE's ambient occlusion, and a gradient sky; and the branch
+    with shadows on (its visibility in the box's shadow). Writes ``out``/worlds.npz (keys
+    'world/branch', 'world/no branch', 'world/branch on')."""
     from perturbed_brdf.blender import eevee_shadow
     from perturbed_brdf.harness import scene as sc
     scene, plane, img = _scene(res, 0.1)
@@ -287,8 +290,9 @@ def worlds(out: str, res: int = 96) -> dict:
             scene.eevee.use_gtao = name == "plain + AO"
         ours, bare = _ours(img, lamp), _ours(img, lamp)
         eevee_shadow.strip(bare.node_tree)
-        scene.eevee.use_shadows = False
-        for which, mat in (("branch", ours), ("no branch", bare)):
+        for shadows, which, mat in ((False, "branch", ours), (False, "no branch", bare), (True, "branch on", ours),
+                                    (True, "ref on", _reference(img)), (False, "ref off", _reference(img))):
+            scene.eevee.use_shadows = shadows
             plane.data.materials.clear()
             plane.data.materials.append(mat)
             renders[f"{name}/{which}"] = sc.render(scene)

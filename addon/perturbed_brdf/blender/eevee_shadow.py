@@ -8,7 +8,7 @@ the world's light on a white surface (``AmbientWhite``) and divided by the same 
 unshadowed light as the lamp nodes compute it (``Irradiance``), that is the share of the
 lamps' light that reaches the point, per colour channel:
 
-    V = max(S - A, 0) / sum_i E_i,        surface = ambient + V * sum_i Direct_i
+    V = min(max(S - A, 0) / sum_i E_i, 1),        surface = ambient + V * sum_i Direct_i
 
 With one lamp V is that lamp's visibility: exact for every method and lobe. With several, V
 is their visibilities weighted by each lamp's diffuse light on the shading normal, so the sum
@@ -104,8 +104,13 @@ def build(tree, lamp_nodes, out, surface_input) -> str:
     seen = _new(tree, "ShaderNodeVectorMath", (x - 400, y - 300), operation="DIVIDE")  # 0 where E is 0
     tree.links.new(clip.outputs[0], seen.inputs[0])
     tree.links.new(irradiance, seen.inputs[1])
+    # at most 1: a world that is not a plain colour lights the white surface beyond the ambient
+    # the material knows (AmbientWhite); in the open that light is not the lamps'
+    most = _new(tree, "ShaderNodeVectorMath", (x - 325, y - 250), operation="MINIMUM")
+    tree.links.new(seen.outputs[0], most.inputs[0])
+    most.inputs[1].default_value = (1.0, 1.0, 1.0)
     shadowed = _new(tree, "ShaderNodeVectorMath", (x - 250, y - 200), operation="MULTIPLY")
-    tree.links.new(seen.outputs[0], shadowed.inputs[0])
+    tree.links.new(most.outputs[0], shadowed.inputs[0])
     tree.links.new(direct, shadowed.inputs[1])
     total = _new(tree, "ShaderNodeVectorMath", (x - 100, y - 150), operation="ADD")
     tree.links.new(lamp_nodes[0].outputs["AmbientLight"], total.inputs[0])  # added once, by the first

@@ -355,6 +355,11 @@ def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, worl
     into = surface_input(tree, out)
     tree.links.new(acc, into)
     eevee = _wire_eevee_shadows(tree, [e.node for e in emissions], built, out, into)
+    unwired = [o.name for o in scene.objects if o.type == "LIGHT" and not o.hide_render and o not in lamp_objects]
+    if unwired and eevee_shadow.output_of(tree) is not None:
+        # EEVEE lights the white surface with every lamp: an unwired one's light counts as the wired ones'
+        eevee += f"; approximate while {', '.join(unwired[:3])}{', ...' if len(unwired) > 3 else ''} " \
+                 "lights the scene unwired (wire every lamp)"
     kinds = sorted({b["type"] for b in built})
     record["lamps"] = [lamp.name for lamp in lamp_objects]
     record["lighting"] = {
