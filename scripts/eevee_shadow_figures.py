@@ -1,7 +1,7 @@
 """The figures of docs/eevee_shadows.md: the node material against EEVEE's own Diffuse BSDF +
 Normal Map with EEVEE's shadows, per lamp type, two lamps, the point lamp's terms, and frame cost.
 
-    .venv/bin/python scripts/eevee_shadow_figures.py [box two point worlds cost]   (about 4 min)
+    .venv/bin/python scripts/eevee_shadow_figures.py [box two point worlds khronos cost]   (about 4 min)
 
 Renders in fresh bpy processes (the scenes of tests/inside_blender/eevee_shadow_cases.py) and
 judges them with the test's measures (tests/test_eevee_shadows.py)."""
@@ -108,6 +108,18 @@ def worlds(tmp):
               f"{np.median(seen):.3f} ({shadow.sum()} px) | {np.median(ratio):.3f} | {np.median(own):.3f} |")
 
 
+def khronos(tmp):
+    print(f"\nThe Khronos models, converted (nodes), diffuse only, sun + point lamp, Blender {BPY_VERSION_STR}\n\n{HEAD}")
+    for model in ("NormalTangentTest", "NormalTangentMirrorTest"):
+        r = call_in_blender("eevee_shadow_cases.khronos", tmp, model, timeout=900)
+        img = _load(r["npz"])
+        r["renders"] = img
+        seen = img[f"{model}/ref/off"] > 0
+        print(_row(f"{model}, shadows on", judge._judge(r, model, f"{model}/ours/on", f"{model}/ref/on", seen)))
+        print(_row(f"{model}, shadows off", judge._judge(r, model, f"{model}/ours/off", f"{model}/ref/off", seen)))
+    print(f"\n{r['case']}")
+
+
 def cost(tmp):
     r = call_in_blender("eevee_shadow_cases.cost", tmp, timeout=900)
     print(f"\nFrame times, Blender {BPY_VERSION_STR} ({r['engine']}, {r['res']} px, 16 samples, software GL), "
@@ -120,5 +132,5 @@ def cost(tmp):
 
 if __name__ == "__main__":
     with tempfile.TemporaryDirectory() as tmp:
-        for what in sys.argv[1:] or ("box", "two", "point", "worlds", "cost"):
+        for what in sys.argv[1:] or ("box", "two", "point", "worlds", "khronos", "cost"):
             globals()[what](tmp)

@@ -1,6 +1,6 @@
 """The node material receives EEVEE's shadows: a box on a relief plane, one lamp of each type,
 against EEVEE's own Diffuse BSDF + Normal Map on the same map (issue 31). Runs on every
-supported Blender (EEVEE's shadows changed between them); 96 px, 16 samples: 17 EEVEE frames in
+supported Blender (EEVEE's shadows changed between them); 96 px, 16 samples: 19 EEVEE frames in
 one process, about a minute under software GL.
 
 The test's own measures: the plane's pixels the lamp lights (the box's footprint left out, from
@@ -36,10 +36,12 @@ def _plane(r):
     return ~((abs(x - bx) < e) & (abs(y - by) < e))
 
 
-def _judge(r, kind, ours_key, ref_key):
+def _judge(r, kind, ours_key, ref_key, where=None):
+    """The measures of ``ours_key`` against ``ref_key`` (``where``: the pixels to look at,
+    default the plane's)."""
     img = r["renders"]
     on, off, ours, ref = img[f"{kind}/ref/on"], img[f"{kind}/ref/off"], img[ours_key], img[ref_key]
-    lit = _plane(r) & (off > 0.02 * np.percentile(off, 99))
+    lit = (_plane(r) if where is None else where) & (off > 0.02 * np.percentile(off, 99))
     ratio = np.where(lit, on / np.where(lit, off, 1.0), 1.0)
     shadow = lit & (ratio < 0.5)
     # the penumbra: where the visibility changes, by over 0.1 within a pixel's 3x3 neighbours
@@ -52,7 +54,8 @@ def _judge(r, kind, ours_key, ref_key):
     shade_ref, shade_ours = (ref < 0.5 * off) & lit, (ours < 0.5 * off) & lit
     union = (shade_ref | shade_ours).sum()
     return {"p99": float(np.percentile(rel[judged], 99)), "max": float(rel[judged].max()),
-            "judged": int(judged.sum()), "lit": int(lit.sum()), "shadow_px": int(shade_ref.sum()), "ours_shadow_px": int(shade_ours.sum()),
+            "judged": int(judged.sum()), "lit": int(lit.sum()), "shadow_px": int(shade_ref.sum()),
+            "ours_shadow_px": int(shade_ours.sum()),
             "judged_shadow_px": int((shadow & judged).sum()),
             "iou": float((shade_ref & shade_ours).sum() / union) if union else 1.0,
             "agree": float((shade_ref == shade_ours)[lit].mean())}
@@ -70,6 +73,12 @@ def test_the_node_material_is_shadowed_as_eevee_shadows_its_diffuse_bsdf(box, ki
 def test_with_the_shadow_off_the_two_still_agree(box, kind):
     m = _judge(box, kind, f"{kind}/ours/off", f"{kind}/ref/off")
     assert m["p99"] <= 0.01 and m["ours_shadow_px"] == 0, m  # the control: no shadow where none is cast
+
+
+def test_the_casters_cast_shadow_is_followed(box):
+    """The box's Cast Shadow off: EEVEE casts no shadow for its own material, nor for ours."""
+    m = _judge(box, "sun", "sun/ours/uncast", "sun/ref/uncast")
+    assert m["p99"] <= 0.01 and m["ours_shadow_px"] == 0 and m["shadow_px"] == 0, m
 
 
 def test_without_the_eevee_branch_the_shadow_is_missed(box):

@@ -123,7 +123,8 @@ def _lamp(scene, kind: str):
 def box_on_plane(out: str, kinds=("sun", "point", "spot", "area"), res: int = 96, amplitude: float = 0.1,
                  principled: bool = False) -> dict:
     """Per lamp type: EEVEE's reference and ours, the lamp's shadow on and off; for the sun also
-    ours with the EEVEE branch removed (the power check); with ``principled`` also Principled +
+    both with the box's Cast Shadow off ('sun/ref|ours/uncast'), and ours with the EEVEE branch
+    removed (the power check); with ``principled`` also Principled +
     Normal Map, shadows on (key 'kind/principled/on'). Writes ``out``/box_on_plane.npz."""
     from perturbed_brdf.blender import eevee_shadow, wiring
     from perturbed_brdf.harness import scene as sc
@@ -151,7 +152,16 @@ def box_on_plane(out: str, kinds=("sun", "point", "spot", "area"), res: int = 96
             renders[f"{kind}/principled/on"] = sc.render(scene)
             plane.data.materials.clear()
             plane.data.materials.append(ours)
-        if kind == "sun":
+        if kind == "sun":  # the box's own Cast Shadow off: EEVEE drops its shadow, ours with it
+            box = bpy.data.objects["Cube"]
+            box.visible_shadow = False
+            for name, mat in (("ref", _reference(img)), ("ours", _ours(img, lamp))):
+                plane.data.materials.clear()
+                plane.data.materials.append(mat)
+                renders[f"sun/{name}/uncast"] = sc.render(scene)
+            box.visible_shadow = True
+            plane.data.materials.clear()
+            plane.data.materials.append(ours)
             eevee_shadow.strip(ours.node_tree)
             renders["sun/ours/stripped"] = sc.render(scene)
     np.savez(Path(out) / "box_on_plane.npz", **renders)
@@ -298,3 +308,35 @@ def worlds(out: str, res: int = 96) -> dict:
             renders[f"{name}/{which}"] = sc.render(scene)
     np.savez(Path(out) / "worlds.npz", **renders)
     return {"npz": str(Path(out) / "worlds.npz")}
+
+
+def khronos(out: str, model: str = "NormalTangentMirrorTest") -> dict:
+    """A Khronos model (``tests/data/gltf``) converted to the node backend, diffuse only, under
+    its test's sun and point lamp with their shadows, against EEVEE's Diffuse BSDF fed the
+    model's own textures and Normal Map node (``convert_cases.native_diffuse``), EEVEE's shadows
+    on and off; writes ``out``/khronos.npz (keys model/ours|ref/on|off)."""
+    from inside_blender import convert_cases as cc
+    from perturbed_brdf.blender import material, runtime
+    from perturbed_brdf.harness import scene as sc
+    scene, ob, s = cc.khronos(model, out, shadows=True)
+    scene.render.engine = runtime.eevee_engine()
+    scene.eevee.taa_render_samples = 16
+    for prop in ("use_raytracing", "use_gtao"):
+        if hasattr(scene.eevee, prop):
+            setattr(scene.eevee, prop, False)
+    original = ob.material_slots[0].material
+    ref = cc.native_diffuse(original)
+    s.backend = "nodes"
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.perturbed_brdf.convert_materials(object_names=ob.name, lights="Sun,Point")
+    twin = ob.material_slots[0].material
+    cc.diffuse_only(twin)
+    renders = {}
+    for shadow in (True, False):
+        scene.eevee.use_shadows = shadow
+        for name, mat in (("ref", ref), ("ours", twin)):
+            ob.material_slots[0].material = mat
+            renders[f"{model}/{name}/{'on' if shadow else 'off'}"] = sc.render(scene)
+    np.savez(Path(out) / "khronos.npz", **renders)
+    return {"npz": str(Path(out) / "khronos.npz"),
+            "case": json.loads(twin[material.RECORD])["lighting"]["eevee"]}

@@ -21,8 +21,6 @@ All one in Blender, and Cycles' SVM cannot shadow an emission (OSL traces its ow
 """
 from __future__ import annotations
 
-import bpy
-
 from .material import ROLE
 
 OUTPUT_ROLE = "eevee"
@@ -37,6 +35,7 @@ def strip(tree) -> None:
 
 
 def can_build(lamp_nodes) -> bool:
+    """Whether every lamp node is a group with the outputs the branch reads."""
     return bool(lamp_nodes) and all(n.bl_idname == "ShaderNodeGroup" and all(k in n.outputs for k in NEEDS)
                                     for n in lamp_nodes)
 
@@ -82,13 +81,8 @@ def _copy(tree, node, loc):
     return twin
 
 
-def build(tree, lamp_nodes, out, surface_input) -> str:
-    """Build the EEVEE branch for ``lamp_nodes`` (wired, in order); ``out``: the material's own
-    output (target All), ``surface_input``: where the lamps' sum enters it (the input of a
-    converted material's emission/alpha chain, or the output's Surface). Returns the case."""
-    strip(tree)
-    x, y = out.location[0], out.location[1] - 700
-    direct = _sum(tree, [n.outputs["Direct"] for n in lamp_nodes], (x - 900, y))
+def _visibility(tree, lamp_nodes, x, y):
+    """V = min(max(S - A, 0) / sum_i E_i, 1): the share of the lamps' light EEVEE lets through."""
     irradiance = _sum(tree, [n.outputs["Irradiance"] for n in lamp_nodes], (x - 900, y - 200))
     diffuse = _new(tree, "ShaderNodeBsdfDiffuse", (x - 1100, y - 400))
     diffuse.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
@@ -109,12 +103,26 @@ def build(tree, lamp_nodes, out, surface_input) -> str:
     most = _new(tree, "ShaderNodeVectorMath", (x - 325, y - 250), operation="MINIMUM")
     tree.links.new(seen.outputs[0], most.inputs[0])
     most.inputs[1].default_value = (1.0, 1.0, 1.0)
-    shadowed = _new(tree, "ShaderNodeVectorMath", (x - 250, y - 200), operation="MULTIPLY")
-    tree.links.new(most.outputs[0], shadowed.inputs[0])
-    tree.links.new(direct, shadowed.inputs[1])
+    return most.outputs[0]
+
+
+def build(tree, lamp_nodes, out, surface_input, shadowed: bool = True) -> str:
+    """Build the EEVEE branch for ``lamp_nodes`` (wired, in order); ``out``: the material's own
+    output (target All), ``surface_input``: where the lamps' sum enters it (the input of a
+    converted material's emission/alpha chain, or the output's Surface). ``shadowed`` False:
+    no visibility (no lamp casts a shadow here), only the lobes as EEVEE lights them (no bump
+    correction). Returns the case."""
+    strip(tree)
+    x, y = out.location[0], out.location[1] - 700
+    light = _sum(tree, [n.outputs["Direct"] for n in lamp_nodes], (x - 900, y))
+    if shadowed:
+        times = _new(tree, "ShaderNodeVectorMath", (x - 250, y - 200), operation="MULTIPLY")
+        tree.links.new(_visibility(tree, lamp_nodes, x, y), times.inputs[0])
+        tree.links.new(light, times.inputs[1])
+        light = times.outputs[0]
     total = _new(tree, "ShaderNodeVectorMath", (x - 100, y - 150), operation="ADD")
     tree.links.new(lamp_nodes[0].outputs["AmbientLight"], total.inputs[0])  # added once, by the first
-    tree.links.new(shadowed.outputs[0], total.inputs[1])
+    tree.links.new(light, total.inputs[1])
     emission = _new(tree, "ShaderNodeEmission", (x + 50, y - 150))
     tree.links.new(total.outputs[0], emission.inputs["Color"])
     emission.inputs["Strength"].default_value = 1.0
@@ -124,10 +132,10 @@ def build(tree, lamp_nodes, out, surface_input) -> str:
         tree.links.new(shader, twin.inputs[k])
         shader = twin.outputs[0]
     eevee_out = _new(tree, "ShaderNodeOutputMaterial", (x + 500, y - 150), target="EEVEE")
-    eevee_out.label = "EEVEE: shadowed (Perturbed BRDF)"
+    eevee_out.label = "EEVEE: shadowed (Perturbed BRDF)" if shadowed else "EEVEE (Perturbed BRDF)"
     tree.links.new(shader, eevee_out.inputs["Surface"])
     out.is_active_output = True  # the material's own output stays the one Cycles and tools read
-    return case(len(lamp_nodes))
+    return case(len(lamp_nodes)) if shadowed else "EEVEE shadows: none (no wired lamp casts a shadow here)"
 
 
 def case(lamps: int) -> str:
@@ -136,9 +144,3 @@ def case(lamps: int) -> str:
         return "EEVEE shadows: exact (one lamp: its visibility from EEVEE's shadow maps)"
     return (f"EEVEE shadows: {lamps} lamps share one visibility: the diffuse exact, a highlight approximate "
             "where one lamp's shadow falls in another's light")
-
-
-def output_of(tree):
-    """The branch's EEVEE Material Output, or None."""
-    return next((n for n in tree.nodes if n.get(ROLE) == OUTPUT_ROLE and n.bl_idname == "ShaderNodeOutputMaterial"),
-                None)

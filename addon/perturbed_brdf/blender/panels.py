@@ -34,7 +34,7 @@ def draw_bake(layout, s) -> None:
 
 def shadow_line(s, mat) -> str:
     """The panel's line on shadows: the active material's case where it is wired, else what
-    the chosen backend gives (bpy-free, so the tests read it as the panel shows it)."""
+    the chosen backend gives."""
     import json
     rec = json.loads(mat["perturbed_brdf"]) if mat is not None and "perturbed_brdf" in mat else {}
     eevee = rec.get("lighting", {}).get("eevee")

@@ -281,19 +281,24 @@ def _index(node, name: str) -> int:
     return next(i for i, s in enumerate(node.inputs) if s.name == name)
 
 
-def _wire_eevee_shadows(tree, nodes, built: list[dict], out, into) -> str:
-    """EEVEE's shadow branch where a wired lamp casts a shadow on a node material (else none:
-    a lamp or caster added later re-wires, ``lamp_state``); returns the case in words."""
+def _wire_eevee_shadows(tree, nodes, built: list[dict], out, into, unwired: list[str]) -> str:
+    """EEVEE's branch of a node material, with the visibility where a wired lamp casts a shadow
+    on it (a lamp or caster added later re-wires, ``lamp_state``); returns the case in words.
+    ``unwired``: the scene's other lamps that render, whose light EEVEE counts as the wired ones'."""
     if nodes[0].bl_idname == "ShaderNodeScript":
         eevee_shadow.strip(tree)
         return "EEVEE shadows: none (OSL renders in Cycles only)"
-    if not any(b["shadows"] == NODE_SHADOWS for b in built):
-        eevee_shadow.strip(tree)
-        return "EEVEE shadows: none (no wired lamp casts a shadow here)"
     if not eevee_shadow.can_build(nodes):
         eevee_shadow.strip(tree)
         return "EEVEE shadows: none (a group from an older version: Create Material again)"
-    return eevee_shadow.build(tree, nodes, out, into)
+    # without a shadow to receive, the branch still gives EEVEE the lobes as it lights its own
+    # BSDFs (Cycles' bump correction is 2-4 % off EEVEE's on 4.2: docs/eevee_shadows.md)
+    shadowed = any(b["shadows"] == NODE_SHADOWS for b in built)
+    case = eevee_shadow.build(tree, nodes, out, into, shadowed)
+    if unwired and shadowed:
+        case += (f"; approximate while {', '.join(unwired[:3])}{', ...' if len(unwired) > 3 else ''} lights the "
+                 "scene unwired (wire every lamp)")
+    return case
 
 
 def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, world_ambient: bool = True) -> list[str]:
@@ -354,12 +359,8 @@ def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, worl
         acc = add.outputs[0]
     into = surface_input(tree, out)
     tree.links.new(acc, into)
-    eevee = _wire_eevee_shadows(tree, [e.node for e in emissions], built, out, into)
     unwired = [o.name for o in scene.objects if o.type == "LIGHT" and not o.hide_render and o not in lamp_objects]
-    if unwired and eevee_shadow.output_of(tree) is not None:
-        # EEVEE lights the white surface with every lamp: an unwired one's light counts as the wired ones'
-        eevee += f"; approximate while {', '.join(unwired[:3])}{', ...' if len(unwired) > 3 else ''} " \
-                 "lights the scene unwired (wire every lamp)"
+    eevee = _wire_eevee_shadows(tree, [e.node for e in emissions], built, out, into, unwired)
     kinds = sorted({b["type"] for b in built})
     record["lamps"] = [lamp.name for lamp in lamp_objects]
     record["lighting"] = {

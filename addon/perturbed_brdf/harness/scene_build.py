@@ -196,11 +196,13 @@ def use(h: dict, mat: bpy.types.Material, native: bool = False, engine: str = "c
 
 def set_engine(scene, engine: str, samples: int, shadows: bool = True) -> None:
     """Render with ``engine`` at ``samples`` per pixel (Cycles keeps its samples in
-    ``scene.cycles``; EEVEE in ``runtime.eevee_render``'s settings, its ``shadows`` on or off)."""
-    from ..blender import runtime
+    ``scene.cycles``; EEVEE in ``runtime.eevee_render``'s settings, its ``shadows`` on where
+    asked and something in the scene can cast one: a lone flat object cannot, and under
+    software GL shadow maps cost seconds a frame)."""
+    from ..blender import runtime, wiring
     if engine == "eevee":
         scene.render.engine = runtime.eevee_engine()
-        runtime.eevee_render(scene, samples, shadows)
+        runtime.eevee_render(scene, samples, shadows and wiring.has_shadow_casters(scene))
     else:
         scene.render.engine = "CYCLES"
         scene.cycles.samples = samples

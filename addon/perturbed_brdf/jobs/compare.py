@@ -90,7 +90,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "two at a time: narrow with --scene)")
     p.add_argument("--engine", choices=ENGINES, default="cycles",
                    help="render the rows in Cycles (OSL) or EEVEE (node materials: the auto backend's choice "
-                        "there; EEVEE's shadows on, ray tracing off); the truth renders in Cycles either way")
+                        "there; EEVEE's shadows on where the scene can cast one, ray tracing off); the truth "
+                        "renders in Cycles either way")
     p.add_argument("--no-shadows", action="store_true",
                    help="with --engine eevee: EEVEE's shadows off, as before they reached the node materials "
                         "(shadow maps cost time under software GL)")
@@ -292,7 +293,8 @@ def compare(out: Path, st: Settings) -> dict:
                     "samples": st.samples, "threads": thr, "repeats": st.repeats,
                     "map_size": 128 if st.quick else None, "time_budget_s": st.time_budget_s / max(1, len(specs)),
                     "result": str(tmp / f"{spec.name}_{mode}.json"), "user_map": st.user_map,
-                    "engine": st.engine, "shadows": st.shadows, "maps": st.maps, "truth_samples": st.truth_samples if mode == "quality" else 0,
+                    "engine": st.engine, "shadows": st.shadows, "maps": st.maps,
+                    "truth_samples": st.truth_samples if mode == "quality" else 0,
                     # EEVEE's frames cost seconds: --quick keeps to its budget there, pairs or none
                     "hard_budget": st.quick and st.engine == "eevee"}
         for s in specs:
