@@ -201,6 +201,7 @@ def test_bad_scene_file_arguments_are_refused_in_one_line(tmp_path, scene):
     assert "8-bit levels" in refused("--scene-file", str(scene["blend"]), "--budget", "-1")
     assert "needs --scene-file" in refused("--budget-space", "display")
     assert "does not apply" in refused("--scene-file", str(scene["blend"]), "--exponents", "50")
+    assert "shadows as saved" in refused("--scene-file", str(scene["blend"]), "--engine", "eevee", "--no-shadows")
     assert "needs --scene-file" in refused("--tune")
     own = tmp_path / "own"
     own.mkdir()

@@ -168,3 +168,29 @@ def display_of(blend: str, exr: str, out: str) -> dict:
     scene.render.dither_intensity = 0.0
     img.save_render(filepath=out, scene=scene)
     return {"view_transform": scene.view_settings.view_transform, "look": scene.view_settings.look}
+
+
+def eevee_render(blend: str, out: str, width: int, height: int, samples: int) -> dict:
+    """``blend`` rendered in EEVEE as saved, but for the size, the anti-aliasing samples and a
+    linear EXR (set here by hand, not by the add-on's ``prepare``); returns the file's EEVEE
+    shadow setting and, per material in a mesh slot, whether it has an OSL Script node and an
+    EEVEE-only Material Output."""
+    from perturbed_brdf.blender import runtime
+    scene = _open(blend)
+    r = scene.render
+    r.engine = runtime.eevee_engine()
+    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
+    scene.eevee.taa_render_samples = samples
+    scene.view_settings.view_transform, scene.view_settings.look = "Standard", "None"
+    scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
+    scene.view_settings.use_curve_mapping = False
+    s = r.image_settings
+    s.file_format, s.color_depth, s.color_mode = "OPEN_EXR", "32", "RGB"
+    r.use_compositing = r.use_sequencer = False
+    r.filepath = out
+    bpy.ops.render.render(write_still=True)
+    mats = {sl.material.name: {"script": any(n.bl_idname == "ShaderNodeScript" for n in sl.material.node_tree.nodes),
+                               "eevee_output": any(n.bl_idname == "ShaderNodeOutputMaterial" and n.target == "EEVEE"
+                                                   for n in sl.material.node_tree.nodes)}
+            for o in scene.objects if o.type == "MESH" for sl in o.material_slots if sl.material}
+    return {"shadows": bool(scene.eevee.use_shadows), "materials": mats}

@@ -66,10 +66,16 @@ def lamps_of(scene) -> list:
     return [o for o in scene.objects if o.type == "LIGHT" and not o.hide_render]
 
 
-def convert_all(scene, variants: list[dict], folder: Path) -> dict:
+#: The converter's backend for each engine the comparison renders in (the auto backend's choice:
+#: EEVEE runs no OSL).
+BACKEND = {"cycles": "osl", "eevee": "nodes"}
+
+
+def convert_all(scene, variants: list[dict], folder: Path, engine: str = "cycles") -> dict:
     """Every material on a mesh converted for every variant of ``variants`` (``compare.plan``
-    rows; ``native`` needs none). Returns ``converted`` (names), ``left`` (name -> reason, the
-    converter's), ``twins`` (variant -> material -> twin) and ``failed`` (variant -> reason)."""
+    rows; ``native`` needs none), by ``BACKEND[engine]``. Returns ``converted`` (names),
+    ``left`` (name -> reason, the converter's), ``twins`` (variant -> material -> twin) and
+    ``failed`` (variant -> reason)."""
     mats = list(dict.fromkeys(m for *_, m in slots(scene)))
     left, plans = {}, []
     for m in mats:
@@ -96,7 +102,7 @@ def convert_all(scene, variants: list[dict], folder: Path) -> dict:
         made = {}
         try:
             for m in plans:
-                twin, _ = convert.convert(m, s, folder, backend="osl", lamps=wired, scene=scene, bakes=bakes)
+                twin, _ = convert.convert(m, s, folder, backend=BACKEND[engine], lamps=wired, scene=scene, bakes=bakes)
                 twin.name = f"{m.name} [{v['name']}]"
                 twin[VARIANT] = v["name"]
                 made[m.name] = twin.name
@@ -148,12 +154,15 @@ def camera_object(scene, name: str | None):
 
 
 def prepare(scene, *, camera: str | None = None, frame: int | None = None, resolution=None,
-            width: int | None = None, max_pixels: int | None = None, samples: int, threads: int) -> dict:
+            width: int | None = None, max_pixels: int | None = None, samples: int, threads: int,
+            engine: str = "cycles") -> dict:
     """Set the scene up for the comparison's renders: the camera and frame, Cycles on the CPU
     at ``samples`` with a fixed seed, no denoising or adaptive sampling, ``resolution`` (None:
     the file's own, its percentage applied, or scaled to ``width`` when given; then scaled down,
     aspect kept, to at most ``max_pixels``), only the active view layer, linear EXR output. The
-    file's lamps, world, bounces and pixel filter stay. Returns what was set."""
+    file's lamps, world, bounces and pixel filter stay. ``engine`` "eevee": the renders are
+    EEVEE's at ``samples``, with the file's own EEVEE settings (shadows, ray tracing: as saved;
+    Cycles' settings are still made, for ``material_ids``). Returns what was set."""
     cam = camera_object(scene, camera)
     scene.camera = cam
     if frame is not None:
@@ -167,7 +176,7 @@ def prepare(scene, *, camera: str | None = None, frame: int | None = None, resol
     if max_pixels and resolution[0] * resolution[1] > max_pixels:
         k = (max_pixels / (resolution[0] * resolution[1])) ** 0.5
         resolution = (max(8, int(resolution[0] * k)), max(8, int(resolution[1] * k)))
-    engine = r.engine  # the file's: native is rendered in Cycles whatever it was
+    file_engine = r.engine  # the file's, recorded: the comparison renders in ``engine``
     r.engine = "CYCLES"
     c = scene.cycles
     c.device, c.samples, c.seed = "CPU", samples, 0
@@ -185,13 +194,30 @@ def prepare(scene, *, camera: str | None = None, frame: int | None = None, resol
     for vl in scene.view_layers:
         vl.use = vl == active
     view = file_view(scene)
+    eevee = _eevee(scene, samples) if engine == "eevee" else None
     scene.view_settings.view_transform = "Standard"
     s = r.image_settings
     runtime.single_layer_image(s)
     s.file_format, s.color_depth, s.exr_codec, s.color_mode = "OPEN_EXR", "32", "ZIP", "RGB"
-    return {"camera": cam.name, "frame": scene.frame_current, "resolution": list(resolution), "engine": engine,
+    return {"camera": cam.name, "frame": scene.frame_current, "resolution": list(resolution), "engine": file_engine,
             "samples": samples, "view_layer": active.name, "bounces": int(c.max_bounces),
-            "shading_system": "OSL" if c.shading_system else "SVM", "view": view}
+            "shading_system": "OSL" if c.shading_system else "SVM", "view": view,
+            "rendered_in": "eevee" if eevee else "cycles", **({"eevee": eevee} if eevee else {})}
+
+
+#: The EEVEE settings a scene file keeps (where this Blender has them), as the report names them.
+EEVEE_KEPT = (("use_shadows", "shadows"), ("use_soft_shadows", "soft shadows"), ("use_raytracing", "ray tracing"),
+              ("use_gtao", "ambient occlusion"), ("shadow_ray_count", "shadow rays"),
+              ("shadow_step_count", "shadow steps"))
+
+
+def _eevee(scene, samples: int) -> dict:
+    """EEVEE for the renders at ``samples`` anti-aliasing samples, everything else as the file
+    saved it; returns the kept settings (``EEVEE_KEPT``)."""
+    scene.render.engine = runtime.eevee_engine()
+    ee = scene.eevee
+    ee.taa_render_samples = samples
+    return {label: getattr(ee, prop) for prop, label in EEVEE_KEPT if hasattr(ee, prop)}
 
 
 #: The colour settings that make the image a person sees of a render (curves stay as saved).
@@ -232,6 +258,7 @@ def material_ids(scene, path: Path) -> dict[int, str]:
     name (the numbering covers the meshes' materials; others show as their own numbers too).
     The scene is restored."""
     c, r = scene.cycles, scene.render
+    engine = r.engine  # the pass is Cycles' whatever the comparison renders in: one exact sample
     every = [(o, i, sl.material) for o in scene.objects for i, sl in enumerate(getattr(o, "material_slots", ()))
              if sl.material is not None]
     saved = (c.samples, c.filter_width, c.pixel_filter_type, c.max_bounces, r.film_transparent, scene.world,
@@ -255,11 +282,13 @@ def material_ids(scene, path: Path) -> dict[int, str]:
             ob.material_slots[i].material = flat[orig.name]
         c.samples, c.filter_width, c.pixel_filter_type, c.max_bounces = 1, 0.01, "BOX", 0
         r.film_transparent, scene.world, c.shading_system = True, None, False
+        r.engine = "CYCLES"
         r.filepath = str(path)
         bpy.ops.render.render(write_still=True)
     finally:
         c.samples, c.filter_width, c.pixel_filter_type, c.max_bounces, r.film_transparent, scene.world, \
             c.shading_system = saved[:-1]
+        r.engine = engine
         for ob, i, m in saved[-1]:
             ob.material_slots[i].material = m
         for f in flat.values():

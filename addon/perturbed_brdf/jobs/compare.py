@@ -91,9 +91,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--engine", choices=ENGINES, default="cycles",
                    help="render the rows in Cycles (OSL) or EEVEE (node materials: the auto backend's choice "
                         "there; EEVEE's shadows on where the scene can cast one, ray tracing off); the truth "
-                        "renders in Cycles either way")
+                        "renders in Cycles either way. With --scene-file: every row in EEVEE with the file's "
+                        "own EEVEE settings (shadows, ray tracing as saved)")
     p.add_argument("--no-shadows", action="store_true",
-                   help="with --engine eevee: EEVEE's shadows off, as before they reached the node materials "
+                   help="with --engine eevee and a built-in scene: EEVEE's shadows off, as before they reached the node materials "
                         "(shadow maps cost time under software GL)")
     p.add_argument("--maps", choices=("packed", "file"), default="packed",
                    help="packed maps (Cycles reads them texel by texel) or files (OSL's texture system "

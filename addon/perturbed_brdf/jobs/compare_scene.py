@@ -66,12 +66,13 @@ def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution
         return _refuse(f"{src}: not found")
     for name, given in (("scene", args.scenes != list(scenes.SCENES)), ("height", args.height),
                         ("normal", args.normal), ("instructions", args.instructions),
-                        ("exponents", args.exponents), ("engine", getattr(args, "engine", "cycles") != "cycles"),
+                        ("exponents", args.exponents), ("no-shadows", getattr(args, "no_shadows", False)),
                         ("maps", getattr(args, "maps", "packed") != "packed"), ("variants", getattr(args, "variants", None)),
                         ("filtered", getattr(args, "filtered", False)),
                         ("truth-samples", getattr(args, "truth_samples", None) is not None)):
         if given:
-            why = " (each material's roughness gives its exponent)" if name == "exponents" else ""
+            why = {"exponents": " (each material's roughness gives its exponent)",
+                   "no-shadows": " (EEVEE renders with the file's own settings, its shadows as saved)"}.get(name, "")
             return _refuse(f"--{name} does not apply with --scene-file{why}")
     space = args.budget_space or "display"
     budget = tune.default_budget(space) if args.budget is None else args.budget
@@ -95,7 +96,7 @@ def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution
                                repeats=repeats, time_budget_s=budget_s, threads=args.threads, strict=args.strict,
                                resolution=resolution, samples=samples, quick=args.quick, tune=args.tune,
                                budget=budget, budget_space=space, stall_timeout=args.stall_timeout,
-                               timed_phase=timed_phase)
+                               timed_phase=timed_phase, engine=getattr(args, "engine", "cycles"))
     except (OSError, ValueError, RuntimeError) as e:
         return _refuse(str(e))
     extra = f"; tuned scene: {out / 'tuned.blend'}" if report.get("tuned", {}).get("status") == "ok" else ""
@@ -122,10 +123,12 @@ def _timed(base: dict, record: dict, spec, variants, quality: dict, repeats, tim
 
 def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeats, time_budget_s: float,
                   threads: int, strict: bool, resolution, samples: int, quick: bool, tune: bool,
-                  budget: float, budget_space: str, stall_timeout: float, timed_phase: bool = True) -> dict:
+                  budget: float, budget_space: str, stall_timeout: float, timed_phase: bool = True,
+                  engine: str = "cycles") -> dict:
     """The report on ``src`` (see the module's docstring); raises ``ValueError`` with one line
     when the file cannot be compared (no camera, nothing to convert). ``timed_phase`` False:
-    errors only (the report has no time columns)."""
+    errors only (the report has no time columns). ``engine`` "eevee": node twins, every row
+    rendered in EEVEE with the file's own EEVEE settings (the material-ID pass stays Cycles')."""
     from ..harness import timing, tune as tuning
     from ..reports import compare_report, scene_report
 
@@ -144,7 +147,8 @@ def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeat
                 "camera": camera, "frame": frame, "resolution": list(resolution) if resolution else None,
                 "width": QUICK_WIDTH if quick and not resolution else None,
                 "samples": samples, "threads": threads, "repeats": repeats, "time_budget_s": time_budget_s,
-                "variants_file": str(tmp / "variants.blend")}
+                "variants_file": str(tmp / "variants.blend"), "engine": engine,
+                "hard_budget": quick and engine == "eevee"}
         pg = Progress(len(variants), "quality renders (the conversion first)")
         quality = run_worker(dict(base, mode="quality", scene_file=str(src), result=str(tmp / "quality.json")),
                              pg, stall_timeout=stall_timeout)
@@ -164,7 +168,9 @@ def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeat
         settings = {"resolution": record["prepared"]["resolution"], "samples": samples, "repeats": repeats,
                     "time_budget_s": time_budget_s, "threads": threads, "jobs": 1, "quick": quick,
                     "methods": list(methods), "sines": list(sines), "budget": budget, "budget_space": budget_space,
-                    "statistic": timing.STATISTIC, "order": timing.ORDER, "shading_system": "OSL", "device": "CPU"}
+                    "statistic": timing.STATISTIC, "order": timing.ORDER, "device": "CPU", "engine": engine,
+                    "shading_system": "OSL" if engine == "cycles" else "nodes (EEVEE)",
+                    **({"eevee": record["prepared"]["eevee"]} if engine == "eevee" else {})}
         report = compare_report.build(out, [spec], {spec.name: [e]}, variants, {spec.name: quality},
                                       {spec.name: timed}, budget=budget, load_before=load_before, strict=strict,
                                       settings=settings, auto=False)

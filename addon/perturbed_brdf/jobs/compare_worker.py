@@ -90,7 +90,8 @@ def _builtin(task: dict) -> dict:
 
 def prepared(task: dict) -> dict:
     """``harness.scene_file.prepare``'s arguments from a scene-file task (every phase renders alike)."""
-    return {k: task.get(k) for k in ("camera", "frame", "resolution", "width", "max_pixels", "samples", "threads")}
+    return dict({k: task.get(k) for k in ("camera", "frame", "resolution", "width", "max_pixels", "samples", "threads")},
+                engine=task.get("engine", "cycles"))
 
 
 def _scene_file(task: dict) -> dict:
@@ -103,7 +104,7 @@ def _scene_file(task: dict) -> dict:
     sf.camera_object(scene, task.get("camera"))  # before the conversion's minutes, not after
     record = {}
     if task["mode"] == "quality":
-        record = sf.convert_all(scene, task["variants"], Path(task["work"]) / "maps")
+        record = sf.convert_all(scene, task["variants"], Path(task["work"]) / "maps", task.get("engine", "cycles"))
         bpy.context.preferences.filepaths.save_version = 0
         bpy.ops.wm.save_as_mainfile(filepath=task["variants_file"], copy=True, compress=False)
         twins = record["twins"]
@@ -114,7 +115,7 @@ def _scene_file(task: dict) -> dict:
     uses, results = {}, {}
     failed = record.get("failed", task.get("failed", {}))
 
-    def use(chosen, osl):
+    def use(chosen, osl):  # osl: Cycles' shading system for this row (EEVEE has none)
         sf.show(scene, chosen)
         scene.cycles.shading_system = osl
     for x in scenes.Variant.all(task["exponents"][:1], task["variants"]):
@@ -268,7 +269,7 @@ def _tune(task: dict) -> dict:
     with atomic_path(Path(task["tuned_file"])) as tmp:
         bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=True)
     view = sf.prepare(scene, **prepared(task))["view"]
-    scene.cycles.shading_system = True
+    scene.cycles.shading_system = True  # the twins' OSL in Cycles (no matter in EEVEE)
     path = Path(task["out"]) / "tuned.exr"
     scene.render.filepath = str(path)
     bpy.ops.render.render(write_still=True)

@@ -356,11 +356,22 @@ def headline(report: dict) -> str:
 def engine_line(st: dict) -> str:
     """What rendered the rows: the engine, the backend and how the maps were read."""
     if st.get("engine") == "eevee":
-        return ("EEVEE, node materials (the auto backend's choice there), shadows and ray tracing off, packed maps "
-                "mip-mapped by EEVEE; software GL (llvmpipe) on this machine: its frame times are a CPU's, not a GPU's")
+        if "eevee" in st:  # a scene file: its own settings, as saved
+            how = "the file's own EEVEE settings (" + ", ".join(
+                f"{k} {('on' if v else 'off') if isinstance(v, bool) else v}" for k, v in st["eevee"].items()) + ")"
+        else:
+            how = (f"EEVEE's shadows {'on' if st.get('eevee_shadows') else 'off'} (on only where the scene can "
+                   "cast one), ray tracing off, packed maps mip-mapped by EEVEE")
+        return (f"EEVEE, node materials (the auto backend's choice there), {how}; under software GL (llvmpipe) "
+                "frame times are a CPU's, not a GPU's")
     maps = (", file maps (OpenImageIO's texture system mip-maps them by ray differentials)"
             if st.get("maps") == "file" else ", packed maps (read texel by texel, no mip-maps)")
     return f"Cycles OSL (CPU){maps}"
+
+
+def _durations(d: dict) -> str:
+    """``{"quality_s": 39.9, ...}`` as "quality 39.9 s, ..." (the phases in the order run)."""
+    return ", ".join(f"{k.removesuffix('_s').replace('_', ' ')} {v:g} s" for k, v in d.items()) or "not recorded"
 
 
 def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str:
@@ -370,7 +381,7 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
              load_line(r), "", *intro,
              f"{r['machine']['cpu']}, {st['threads']} threads for timed renders; {st['resolution'][0]}x{st['resolution'][1]} px, "
              f"{st['samples']} spp, {engine_line(st)}; bracketed pairs. "
-             f"Durations: {r.get('durations', {})}.", "", *timing_lines(r), "",
+             f"Durations: {_durations(r.get('durations', {}))}.", "", *timing_lines(r), "",
              f"Errors against the classic normal-mapping render {'in EEVEE ' if st.get('engine') == 'eevee' else ''}"
              "(same lamp, camera and samples): RMSE, PSNR (peak 1) "
              "and max abs on linear RGB; mean FLIP and the share of pixels whose 8-bit value differs on the "

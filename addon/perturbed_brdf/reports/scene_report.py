@@ -119,17 +119,26 @@ def _view_line(r: dict) -> str:
             + (", with curves" if v.get("curves") else "") + ", 8-bit.")
 
 
+def _on(v) -> str:
+    return ("on" if v else "off") if isinstance(v, bool) else f"{v}"
+
+
 def intro_lines(r: dict) -> list[str]:
     f = r["scene_file"]
     p = f["prepared"]
-    engine = f"; the file's engine is {p['engine']}" if p.get("engine", "CYCLES") != "CYCLES" else ""
+    eevee = p.get("rendered_in") == "eevee"
+    engine = f"; the file's engine is {p['engine']}" if p.get("engine", "CYCLES") != "CYCLES" and not eevee else ""
+    how = ("EEVEE with the file's own settings: " + ", ".join(f"{k} {_on(v)}" for k, v in p["eevee"].items())
+           if eevee else f"Cycles {p['shading_system']}" + engine)
+    twins = "the node backend's" if eevee else "OSL"
     tres = r.get("timing", {}).get("per_scene", {}).get("file", {}).get("resolution")
     timed = (f" Timed renders show the same view at {tres[0]}x{tres[1]} px (the same mix of materials at a "
              "fraction of the cost); native is context and is not timed." if tres else "")
     lines = [f"Scene file **{f['name']}** (sha256 `{f['sha256']}`), camera `{p['camera']}`, frame {p['frame']}, "
              f"view layer `{p['view_layer']}`, {p['resolution'][0]}x{p['resolution'][1]} px, {p['samples']} spp, "
-             f"the file's lamps, world, pixel filter and {p['bounces']} bounces. `native` is the file as it came "
-             f"(Cycles {p['shading_system']}" + engine + "); `classic` (the reference) and every variant are the converted materials, "
+             "the file's lamps, world" + (" and pixel filter" if eevee else f", pixel filter and {p['bounces']} bounces")
+             + ". `native` is the file as it came "
+             f"({how}); `classic` (the reference) and every variant are the converted materials ({twins}), "
              "all at once; unconverted materials render as they are in every row." + timed,
              "", "The converted materials take direct light from the wired lamps and a constant ambient term "
              "(the world's colour when it is plain); they do not reflect the world or other objects, so a metal "
