@@ -2,6 +2,7 @@
 
     .venv/bin/python examples/scene_file.py --out out/scene/scene.blend [--glb out/scene/scene.glb]
     ./run cli compare --scene-file out/scene/scene.blend --tune --out out/scene/report
+    ./run cli compare --scene-file out/scene/scene.blend --engine eevee --tune --out out/scene/eevee
 
 The scene: Khronos' NormalTangentMirrorTest (``tests/data/gltf``, CC BY 4.0; its material a
 Principled BSDF fed by a tangent-space Normal Map node) standing on a floor whose material is
