@@ -274,6 +274,8 @@ def _recorded(out: Path) -> dict:
         return {}
 
 
+@pytest.mark.skipif(not NEWEST, reason="process handling, version-independent (batch convert above runs on every Blender): "
+                                       "the newest Blender only")
 def test_a_worker_killed_under_its_task_reruns_it_and_nothing_is_lost_or_written_twice(tmp_path, scenes):
     out = tmp_path / "out"
     inputs = [scenes / "scene.blend", GLTF / "NormalTangentTest.glb"]
@@ -298,6 +300,7 @@ def test_a_worker_killed_under_its_task_reruns_it_and_nothing_is_lost_or_written
     assert call_in_blender("batch_cases.contents", str(target)) == call_in_blender("batch_cases.contents", str(serial))
 
 
+@pytest.mark.skipif(not NEWEST, reason="signals and resuming, version-independent: the newest Blender only")
 def test_ctrl_c_leaves_no_half_written_output_and_the_next_run_resumes(tmp_path, scenes):
     out = tmp_path / "out"
     inputs = [scenes / "scene.blend"]
@@ -325,6 +328,8 @@ def test_ctrl_c_leaves_no_half_written_output_and_the_next_run_resumes(tmp_path,
     assert len(_recorded(out)) == n
 
 
+@pytest.mark.skipif(not NEWEST, reason="the batch's bookkeeping is version-independent (the scene-file compare itself runs on "
+                                       "every Blender in test_scene_file.py): the newest Blender only")
 def test_batch_compare_equals_the_serial_command_per_material(tmp_path, scenes):
     lib = tmp_path / "lib"
     lib.mkdir()
@@ -352,6 +357,7 @@ def test_batch_compare_equals_the_serial_command_per_material(tmp_path, scenes):
     assert "one.blend" in report and "two.glb" in report and "(closest; not tuned)" in report
 
 
+@pytest.mark.skipif(not NEWEST, reason="process handling, version-independent: the newest Blender only")
 def test_a_tasks_blender_dies_with_its_worker_even_when_silent(tmp_path, scenes):
     """batch_child's parent-death signal, apart from the pipes (a worker's death also breaks the
     pipes of a child that writes; this one writes nowhere)."""
@@ -373,8 +379,7 @@ def test_a_tasks_blender_dies_with_its_worker_even_when_silent(tmp_path, scenes)
             child.kill()
 
 
-@pytest.mark.skipif(not NEWEST, reason="the timed path's arithmetic is version-independent (the untimed compare above "
-                                       "runs on every Blender): the newest Blender only")
+@pytest.mark.skipif(not NEWEST, reason="the timed path's arithmetic is version-independent: the newest Blender only")
 def test_a_timed_batch_compare_holds_the_machine_and_reports_the_tuned_choice(tmp_path, scenes):
     out = tmp_path / "out"
     p = _batch("compare", scenes / "scene.blend", "--out", out,

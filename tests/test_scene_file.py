@@ -284,6 +284,8 @@ def test_display_errors_count_levels_as_a_person_sees_them():
     assert metrics.display_errors(lv[1:]) == {"levels_p99": 0, "levels_max": 0, "share_over_1_level": 0.0}
 
 
+@pytest.mark.skipif(not NEWEST, reason="the tie rule and the intervals are version-independent arithmetic (one tuned run per "
+                                       "Blender above): the newest Blender only")
 def test_a_second_tuned_run_gives_the_same_choices(scene, tmp_path):
     """Answers that hold: the same command run again chooses the same variant per material (the
     timings differ from run to run; the choice is made by intervals, ties to classic)."""

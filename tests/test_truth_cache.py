@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, call_in_blender
+from conftest import NEWEST, ROOT, call_in_blender
 from perturbed_brdf.core import imageio
 from perturbed_brdf.harness import cache
 
@@ -30,6 +30,8 @@ def _pixels(out, t):
     return [imageio.read_image(out / p)[0][..., :3] for p in t["renders"]]
 
 
+@pytest.mark.skipif(not NEWEST, reason="the cache's use is version-independent (the key, which names the Blender, is "
+                                       "checked on every one below): the newest Blender only")
 def test_a_second_run_renders_no_truth_and_a_changed_map_renders_it_again(tmp_path):
     height = tmp_path / "h.exr"
     yy, xx = np.mgrid[0:64, 0:64] / 63.0
