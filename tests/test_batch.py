@@ -209,6 +209,8 @@ def test_batch_bake_equals_the_serial_command_and_a_second_run_redoes_only_what_
     assert "0 done and unchanged, 3 to do" in p.stderr, p.stderr
 
 
+@pytest.mark.skipif(not NEWEST, reason="the batch's own code runs no Blender; the conversion it calls runs on every "
+                                       "Blender in test_convert.py: the newest Blender only")
 def test_batch_convert_equals_the_serial_command_and_a_bad_input_stops_nothing(tmp_path, scenes):
     bad = tmp_path / "bad"
     bad.mkdir()
@@ -274,8 +276,7 @@ def _recorded(out: Path) -> dict:
         return {}
 
 
-@pytest.mark.skipif(not NEWEST, reason="process handling, version-independent (batch convert above runs on every Blender): "
-                                       "the newest Blender only")
+@pytest.mark.skipif(not NEWEST, reason="process handling, version-independent: the newest Blender only")
 def test_a_worker_killed_under_its_task_reruns_it_and_nothing_is_lost_or_written_twice(tmp_path, scenes):
     out = tmp_path / "out"
     inputs = [scenes / "scene.blend", GLTF / "NormalTangentTest.glb"]

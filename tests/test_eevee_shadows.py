@@ -1,7 +1,9 @@
 """The node material receives EEVEE's shadows: a box on a relief plane, one lamp of each type,
 against EEVEE's own Diffuse BSDF + Normal Map on the same map (issue 31). Runs on every
-supported Blender (EEVEE's shadows changed between them); 96 px, 16 samples: 19 EEVEE frames in
-one process, about a minute under software GL.
+supported Blender (EEVEE's shadows changed between them); 96 px, 8 samples: 19 EEVEE frames in
+one process, under a minute under software GL. The figures in docs/eevee_shadows.md are at 16
+samples; at 8 every measure here is the same to within 0.03 % p99 and IoU 1.0 on 5.0.1, 4.5.17
+and 4.2.23, and 5.0's frames cost a third less (4.2's are its shader compilation's).
 
 The test's own measures: the plane's pixels the lamp lights (the box's footprint left out, from
 its geometry), less the reference's penumbra (where its visibility, shadowed over unshadowed, changes by
@@ -16,12 +18,13 @@ from conftest import call_in_blender
 
 KINDS = ("sun", "point", "spot", "area")
 BORDER_PX = 2
+SAMPLES = 8  # EEVEE's anti-aliasing samples (see the docstring)
 
 
 @pytest.fixture(scope="module")
 def box(tmp_path_factory):
     out = tmp_path_factory.mktemp("eevee_shadows")
-    r = call_in_blender("eevee_shadow_cases.box_on_plane", str(out), timeout=900)
+    r = call_in_blender("eevee_shadow_cases.box_on_plane", str(out), KINDS, 96, 0.1, False, SAMPLES, timeout=900)
     with np.load(r["npz"]) as z:
         r["renders"] = {k: z[k].mean(axis=-1).astype(np.float64) for k in z.files}
     return r

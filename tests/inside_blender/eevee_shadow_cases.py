@@ -33,13 +33,13 @@ def relief_normals(size: int = 128, amplitude: float = 0.1, waves: int = 4) -> n
     return (n + 1.0) / 2.0
 
 
-def _scene(res: int, amplitude: float):
+def _scene(res: int, amplitude: float, samples: int = 16):
     from perturbed_brdf.blender import runtime
     from perturbed_brdf.harness import scene as sc
     scene = sc.reset()
     scene.render.engine = runtime.eevee_engine()
     ee = scene.eevee
-    ee.taa_render_samples = 16
+    ee.taa_render_samples = samples
     for prop, on in (("use_shadows", True), ("use_raytracing", False), ("use_gtao", False)):
         if hasattr(ee, prop):
             setattr(ee, prop, on)
@@ -121,14 +121,15 @@ def _lamp(scene, kind: str):
 
 
 def box_on_plane(out: str, kinds=("sun", "point", "spot", "area"), res: int = 96, amplitude: float = 0.1,
-                 principled: bool = False) -> dict:
+                 principled: bool = False, samples: int = 16) -> dict:
     """Per lamp type: EEVEE's reference and ours, the lamp's shadow on and off; for the sun also
     both with the box's Cast Shadow off ('sun/ref|ours/uncast'), and ours with the EEVEE branch
     removed (the power check); with ``principled`` also Principled +
-    Normal Map, shadows on (key 'kind/principled/on'). Writes ``out``/box_on_plane.npz."""
+    Normal Map, shadows on (key 'kind/principled/on'), at ``samples`` anti-aliasing samples.
+    Writes ``out``/box_on_plane.npz."""
     from perturbed_brdf.blender import eevee_shadow, wiring
     from perturbed_brdf.harness import scene as sc
-    scene, plane, img = _scene(res, amplitude)
+    scene, plane, img = _scene(res, amplitude, samples)
     renders, cases, lamps = {}, {}, []
     for kind in kinds:
         for ob in lamps:
