@@ -217,7 +217,7 @@ def test_bad_scene_file_arguments_are_refused_in_one_line(tmp_path, scene):
 @pytest.mark.skipif(not NEWEST, reason="version-independent and slow: the newest Blender only")
 def test_a_glb_and_a_blend_of_one_scene_give_the_same_rows(scene, tmp_path):
     a = scene["report"]
-    b, _ = _compare(scene["glb"], tmp_path / "glb")
+    b, _ = _compare(scene["glb"], tmp_path / "glb", "--no-timing")  # rows and errors: no times compared
     fa, fb = a["scene_file"], b["scene_file"]
     assert sorted(fa["converted"]) == sorted(fb["converted"]) and sorted(fa["left"]) == sorted(fb["left"])
     va = {v["name"]: v for v in a["scenes"][0]["exponents"][0]["variants"]}
