@@ -58,7 +58,8 @@ def measure(blend: str, work: Path, closest: bool) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("blend", help="the example scene (examples/scene_file.py)")
-    ap.add_argument("--work", type=Path, default=None, help="where the maps and renders go (default: a temporary folder)")
+    ap.add_argument("--work", type=Path, default=None,
+                    help="where the maps and renders go (default: a temporary folder)")
     ap.add_argument("--one", choices=("linear", "closest"), help=argparse.SUPPRESS)  # the bpy child's mode
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
