@@ -25,7 +25,7 @@ def measure(blend: str, work: Path, closest: bool) -> dict:
     import numpy as np
     from perturbed_brdf.blender import runtime
     from perturbed_brdf.core import imageio
-    from perturbed_brdf.harness import scene_file as sf
+    from perturbed_brdf.harness import metrics, scene_file as sf
     from perturbed_brdf.jobs.runner import plan
     runtime.setup()
     bpy.ops.wm.open_mainfile(filepath=blend)
@@ -48,10 +48,9 @@ def measure(blend: str, work: Path, closest: bool) -> dict:
             scene.render.filepath = str(work / f"{engine}_{name.replace('/', '_')}_{int(closest)}.exr")
             bpy.ops.render.render(write_still=True)
             imgs.append(imageio.read_image(scene.render.filepath)[0][..., :3].astype(np.float64))
-        d = np.abs(imgs[0] - imgs[1])
-        rmse = float(np.sqrt(np.mean(d * d)))
-        out[engine] = {"psnr_db": round(20 * np.log10(1 / rmse), 1) if rmse else None,
-                       "share_over_0.01": round(float((d.max(axis=-1) > 0.01).mean()), 4)}
+        psnr = metrics.psnr(*imgs)
+        out[engine] = {"psnr_db": round(psnr, 1) if np.isfinite(psnr) else None,
+                       "share_over_0.01": round(float((np.abs(imgs[0] - imgs[1]).max(axis=-1) > 0.01).mean()), 4)}
     return out
 
 

@@ -94,8 +94,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "renders in Cycles either way. With --scene-file: every row in EEVEE with the file's "
                         "own EEVEE settings (shadows, ray tracing as saved)")
     p.add_argument("--no-shadows", action="store_true",
-                   help="with --engine eevee and a built-in scene: EEVEE's shadows off, as before they reached the node materials "
-                        "(shadow maps cost time under software GL)")
+                   help="with --engine eevee and a built-in scene: EEVEE's shadows off, as before they reached "
+                        "the node materials (shadow maps cost time under software GL)")
     p.add_argument("--maps", choices=("packed", "file"), default="packed",
                    help="packed maps (Cycles reads them texel by texel) or files (OSL's texture system "
                         "mip-maps them by ray differentials); the truth reads a packed map either way")

@@ -357,8 +357,7 @@ def engine_line(st: dict) -> str:
     """What rendered the rows: the engine, the backend and how the maps were read."""
     if st.get("engine") == "eevee":
         if "eevee" in st:  # a scene file: its own settings, as saved
-            how = "the file's own EEVEE settings (" + ", ".join(
-                f"{k} {('on' if v else 'off') if isinstance(v, bool) else v}" for k, v in st["eevee"].items()) + ")"
+            how = f"the file's own EEVEE settings ({settings_list(st['eevee'])})"
         else:
             how = (f"EEVEE's shadows {'on' if st.get('eevee_shadows') else 'off'} (on only where the scene can "
                    "cast one), ray tracing off, packed maps mip-mapped by EEVEE")
@@ -367,6 +366,11 @@ def engine_line(st: dict) -> str:
     maps = (", file maps (OpenImageIO's texture system mip-maps them by ray differentials)"
             if st.get("maps") == "file" else ", packed maps (read texel by texel, no mip-maps)")
     return f"Cycles OSL (CPU){maps}"
+
+
+def settings_list(settings: dict) -> str:
+    """``{"shadows": True, "shadow rays": 1}`` as "shadows on, shadow rays 1"."""
+    return ", ".join(f"{k} {('on' if v else 'off') if isinstance(v, bool) else v}" for k, v in settings.items())
 
 
 def _durations(d: dict) -> str:

@@ -119,16 +119,12 @@ def _view_line(r: dict) -> str:
             + (", with curves" if v.get("curves") else "") + ", 8-bit.")
 
 
-def _on(v) -> str:
-    return ("on" if v else "off") if isinstance(v, bool) else f"{v}"
-
-
 def intro_lines(r: dict) -> list[str]:
     f = r["scene_file"]
     p = f["prepared"]
     eevee = p.get("rendered_in") == "eevee"
     engine = f"; the file's engine is {p['engine']}" if p.get("engine", "CYCLES") != "CYCLES" and not eevee else ""
-    how = ("EEVEE with the file's own settings: " + ", ".join(f"{k} {_on(v)}" for k, v in p["eevee"].items())
+    how = ("EEVEE with the file's own settings: " + cr.settings_list(p["eevee"])
            if eevee else f"Cycles {p['shading_system']}" + engine)
     twins = "the node backend's" if eevee else "OSL"
     tres = r.get("timing", {}).get("per_scene", {}).get("file", {}).get("resolution")
