@@ -95,7 +95,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "1/pi and the bump correction), against the paper's lamp in the same run")
     p.add_argument("--instructions", action="store_true",
                    help="also count the instructions each method row executes per pixel sample with Valgrind's "
-                        "cachegrind (an instruction count, not time; about 45 s a row, two rows at a time; "
+                        "callgrind (an instruction count, not time; about 25 s a row, two rows at a time; "
                         "narrow with --methods, --sines, --formats)")
     p.add_argument("--quick", action="store_true", help="tiny renders, one repeat (for tests)")
 
@@ -210,7 +210,7 @@ COUNT_SIZE, COUNT_MAP_SIZE = 64, 64
 
 def count_instructions(vs: list[Variant], rows: list[dict], work: Path, *, methods, sines, formats, svm: bool,
                        lamp_cost: bool) -> dict:
-    """Instructions per pixel sample of every method row in the first format (cachegrind), each
+    """Instructions per pixel sample of every method row in the first format (callgrind), each
     also as a ratio to classic in the same shading system; added to ``rows``; returns the record."""
     from ..harness import instructions
     main = formats[0]
@@ -268,19 +268,20 @@ def bench_scene(*, size: int, samples: int, threads: int, osl: bool):
 
 
 def count_render(task_file: str) -> int:
-    """The counted process (``harness.instructions``): the bench scene with one row, rendered once
-    at the task's samples on one thread."""
+    """The counted process (``harness.instructions``): the bench scene with one row, its counted
+    renders on one thread."""
     task = json.loads(Path(task_file).read_text())
     from ..blender import runtime  # noqa: F401 - bpy's paths first
     import bpy
+    from ..harness import instructions
     vs = {v.name: v for v in variants(task["methods"], task["sines"], task["formats"], 0, task["svm"],
                                       task.get("lamp_cost", False))}
     v = vs[task["name"]]
-    scene, mesh = bench_scene(size=task["size"], samples=task["samples"], threads=1, osl=v.backend == "osl")
+    scene, mesh = bench_scene(size=task["size"], samples=1, threads=1, osl=v.backend == "osl")
     with tempfile.TemporaryDirectory(prefix="pb_count_") as tmp:
         images = load_maps(make_maps(Path(tmp), task["map_size"], [v.format or task["formats"][0]]))
         mesh.materials.append(material_for(v, images, task.get("exponent") or EXPONENT))
-        bpy.ops.render.render()
+        instructions.counted_renders(scene, bpy.ops.render.render)
     return 0
 
 
@@ -549,7 +550,7 @@ def to_markdown(r: dict) -> str:
                          f"{num(v, 'ratio_to_normal_map_node')} | {v.get('nodes') or ''} |")
     ic = r.get("instructions")
     if ic:
-        lines += ["", "## Instructions executed per pixel sample (Valgrind's cachegrind)", ""]
+        lines += ["", "## Instructions executed per pixel sample (Valgrind's callgrind)", ""]
         if "error" in ic:
             lines.append(f"Not counted: {ic['error']}.")
         else:

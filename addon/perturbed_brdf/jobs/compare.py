@@ -85,8 +85,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"kill a worker that reports no progress for S seconds; its renders are recorded "
                         f"as failed (default {STALL_TIMEOUT_S:g})")
     p.add_argument("--instructions", action="store_true",
-                   help="also count every variant's instructions per pixel sample with Valgrind's cachegrind, a "
-                        "column beside the time (an instruction count, not time; about 70 s a variant and scene, "
+                   help="also count every variant's instructions per pixel sample with Valgrind's callgrind, a "
+                        "column beside the time (an instruction count, not time; about 50 s a variant and scene, "
                         "two at a time: narrow with --scene)")
     p.add_argument("--engine", choices=ENGINES, default="cycles",
                    help="render the rows in Cycles (OSL) or EEVEE (node materials: the auto backend's choice "
@@ -138,8 +138,8 @@ def count_instructions(specs, exps, variants, work: Path, user_map=None) -> dict
     tasks = {(s.name, v["name"]): compare_worker.count_task(s.name, v, exps[s.name][0], size=instructions.SIZE,
                                                             map_size=64, user_map=user_map)
              for s in specs for v in variants}
-    pg = Progress(len(tasks) * 2, "counted renders (cachegrind)")
-    done = instructions.many(tasks, compare_worker.COUNT_COMMAND, work=work, jobs=2, on_done=lambda k, r: pg.step(2))
+    pg = Progress(len(tasks), "counted (callgrind)", "variants")
+    done = instructions.many(tasks, compare_worker.COUNT_COMMAND, work=work, jobs=2, on_done=lambda k, r: pg.step())
     pg.close()
     out: dict = {}
     for (scene, name), r in done.items():

@@ -2,7 +2,7 @@
 
 ``python -m perturbed_brdf.jobs.compare_worker TASK.json`` (started by ``compare``). Modes:
 ``quality`` renders each variant once to EXR; ``count`` renders one variant once (for
-``harness.instructions``, under cachegrind); ``timing`` measures each variant by the timing
+``harness.instructions``, under callgrind); ``timing`` measures each variant by the timing
 protocol (``harness.timing``: sweeps over three sample counts on the wall and CPU clocks, in
 bracketed pairs with classic), a fixed number of pairs or raced within a time budget on the
 errors the quality phase measured, and records the load. Timing is done at the scene's first
@@ -26,7 +26,7 @@ from pathlib import Path
 def count_task(scene: str, variant: dict, exponent: float, *, size: int, map_size: int,
                user_map: dict | None = None) -> dict:
     """The task of one counted render (``harness.instructions``): ``variant`` (a row of
-    ``compare.plan``) in a built-in scene, rendered once on one thread at the task's samples."""
+    ``compare.plan``) in a built-in scene, its counted renders on one thread."""
     return {"mode": "count", "scene": scene, "variant": variant, "exponent": exponent, "size": size,
             "map_size": map_size, "user_map": user_map}
 
@@ -38,17 +38,17 @@ COUNT_COMMAND = [sys.executable, "-m", "perturbed_brdf.jobs.compare_worker"]
 def _count(task: dict) -> int:
     import bpy
     import tempfile
-    from ..harness import scene_build as sb, scenes
+    from ..harness import instructions, scene_build as sb, scenes
     spec = scenes.get(task["scene"], task.get("user_map"))
     with tempfile.TemporaryDirectory(prefix="pb_count_") as tmp:
-        h = sb.build(spec, Path(tmp), resolution=(task["size"], task["size"]), samples=task["samples"], threads=1,
+        h = sb.build(spec, Path(tmp), resolution=(task["size"], task["size"]), samples=1, threads=1,
                      map_size=task["map_size"])
         v, e = task["variant"], task["exponent"]
         if v["method"] == "native":
             sb.use(h, sb.add_native(h, "counted", e), True)
         else:
             sb.use(h, sb.add_variant(h, "counted", v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout")), False)
-        bpy.ops.render.render()
+        instructions.counted_renders(h["scene"], bpy.ops.render.render)
     return 0
 
 

@@ -395,7 +395,7 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
     counted = bool(ic)
     if ic:
         lines += [f"`instructions / classic`: instructions executed per pixel sample over classic's, counted with "
-                  f"Valgrind's cachegrind ({ic['size']}x{ic['size']} px, one thread, renders at {ic['samples'][0]} and "
+                  f"Valgrind's callgrind ({ic['size']}x{ic['size']} px, one thread, renders at {ic['samples'][0]} and "
                   f"{ic['samples'][1]} samples; the count in brackets). {ic['note']}", ""]
     for s in r["scenes"]:
         for x in s["exponents"]:
