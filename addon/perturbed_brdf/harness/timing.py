@@ -46,6 +46,9 @@ MIN_HIGH_SAMPLES = 16
 TARGET_HALF_WIDTH = 0.03  # relative half-width of a 95 % interval that settles a variant
 MIN_PAIRS = 2  # per variant, before racing (with the pooled variance: many degrees of freedom)
 MAX_PAIRS = 30  # per variant, whatever the budget
+#: Racing's cadence for the contenders and the cheapest-identical list (priority 1): every this
+#: many rounds; the front's members race every round (scripts/simulate_racing.py weighs it).
+CONTENDER_EVERY = 2
 MAX_RESWEEPS = 4  # sweeps again when a slope is not positive, then the variant fails
 #: Others' share of the machine's CPU time above which a timed phase counts as taken under load
 #: (one busy process on one of two cores is 0.5; a quiet machine here shows under 0.02).
@@ -435,10 +438,10 @@ class Race:
 
     def todo(self, rnd: int, target_pairs: int, racing: dict[str, int]) -> dict[str, list[str]]:
         """The variants of round ``rnd``: all of them for the first ``target_pairs``, then the
-        racing ones, priority 0 every round and 1 every second round."""
+        racing ones, priority 0 every round and 1 every ``CONTENDER_EVERY`` rounds."""
         if rnd < target_pairs:
             return {r: [k for k in vs if k not in self.failed] for r, vs in self.groups.items()}
-        due = {k for k, pr in racing.items() if pr == 0 or (rnd - target_pairs) % 2 == 0}
+        due = {k for k, pr in racing.items() if pr == 0 or (rnd - target_pairs) % CONTENDER_EVERY == 0}
         todo = {r: [k for k in vs if k in due] for r, vs in self.groups.items()}
         return {r: vs for r, vs in todo.items() if vs}
 
