@@ -3,8 +3,8 @@
 ``python -m perturbed_brdf.jobs.compare_worker TASK.json`` (started by ``compare``). Modes:
 ``quality`` renders each variant once to EXR; ``count`` renders one variant for its instruction
 counts (``harness.instructions.counted_renders``, under callgrind); ``timing`` measures each
-variant by the timing protocol (``harness.timing``: sweeps over three sample counts on the wall and CPU clocks, in
-bracketed pairs with classic), a fixed number of pairs or raced within a time budget on the
+variant by the timing protocol (``harness.timing``: sweeps over three sample counts on the wall
+and CPU clocks, in bracketed pairs with classic), a fixed number of pairs or raced within a time budget on the
 errors the quality phase measured, and records the load. Timing is done at the scene's first
 exponent only: the exponent is a parameter of the same shader and does not change its cost
 (``tests/test_instructions.py`` counts it). A failed variant is recorded with its error; the
