@@ -44,8 +44,8 @@ MISSING = ("instruction counts need Valgrind's callgrind, which is not installed
            "(Debian: apt-get install valgrind)")
 TIMEOUT_S = 900.0
 #: The counting tool's options, as the records name them.
-TOOL_ARGS = ("--tool=callgrind", "--instr-atstart=no", "--compress-strings=no", "--compress-pos=no")
-TOOL = "valgrind " + " ".join(TOOL_ARGS[:2])
+TOOL_ARGS = ("--tool=callgrind", "--instr-atstart=no")
+TOOL = "valgrind " + " ".join(TOOL_ARGS)
 
 
 def valgrind() -> str | None:
@@ -117,15 +117,10 @@ def _task_file(task: dict, work: Path) -> Path:
     return f
 
 
-def per_sample(task: dict, command: list[str], *, work: Path) -> dict:
-    """Instructions per pixel sample of the renders ``task`` describes: ``command + [task file]``
-    counted once."""
-    return many({"task": task}, command, work=work, jobs=1)["task"]
-
-
 def many(tasks: dict[str, dict], command: list[str], *, work: Path, jobs: int = 2, on_done=None) -> dict[str, dict]:
-    """``per_sample`` of every task, ``jobs`` counted processes at a time; a failure is a result
-    (``{"error": ...}``); ``on_done(key, result)`` as each task completes."""
+    """Instructions per pixel sample of every task's renders (``command + [task file]``, counted
+    once: ``{"per_sample", "counts", ...}``), ``jobs`` counted processes at a time; a failure is a
+    result (``{"error": ...}``); ``on_done(key, result)`` as each task completes."""
     if not valgrind():
         return {k: {"error": MISSING} for k in tasks}
     work.mkdir(parents=True, exist_ok=True)
