@@ -28,13 +28,16 @@ def run_bpy(*parts: str, timeout: float = 600, before: str = "") -> str:
     wheel that other tests import, so every bpy test runs in its own process. The code runs
     after ``import bpy`` and ``perturbed_brdf.blender.runtime.setup()``, with ``tests/`` on the
     path (``inside_blender`` holds the code tests run there); each part is dedented on its
-    own, then they are joined. ``before`` runs first, before ``import bpy``.
+    own, then they are joined. ``before`` runs first, before ``import bpy``. bpy is imported by
+    ``bpy_import.one_thread``: the suite's two workers keep both cores busy, and a one-thread
+    render would otherwise keep a third thread spinning.
     """
     import subprocess
     import sys
     import textwrap
     prelude = (f"import sys\nsys.path.insert(0, {str(ROOT / 'tests')!r})  # tests/inside_blender\n"
-               "import bpy\nfrom perturbed_brdf.blender import runtime\nruntime.setup()\n")
+               "from perturbed_brdf.blender import bpy_import\nbpy = bpy_import.one_thread()\n"
+               "from perturbed_brdf.blender import runtime\nruntime.setup()\n")
     code = "\n".join(textwrap.dedent(part) for part in parts)
     p = subprocess.run([sys.executable, "-c", textwrap.dedent(before) + "\n" + prelude + code],
                        capture_output=True, text=True, timeout=timeout, cwd=ROOT)

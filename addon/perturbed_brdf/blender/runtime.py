@@ -11,7 +11,9 @@
 * Version quirks: EEVEE's engine id (``eevee_engine()``); lamp exposure and colour temperature
   (4.5 on, ``light_has()``); Cycles' bump-map correction of Lambert (``bump_correction()``); a process that exits with add-on
   classes registered segfaults (4.2) or hangs (4.5) in the pip module, so ``addon.register``
-  unregisters at exit there (``is_pip_module()``).
+  unregisters at exit there (``is_pip_module()``). From 4.5, a one-thread render keeps an idle
+  scheduler worker spinning on a second core unless bpy was imported pinned to one core
+  (``bpy_import``, bpy-free, since it must run before this module's import).
 * A script node in internal mode compiles its Text datablock from a temporary file, so the
   text must be self-contained (``core.osl_source.shader_source`` inlines the headers).
 * With OSL, Image Texture nodes on *file* images go through OpenImageIO's texture system,

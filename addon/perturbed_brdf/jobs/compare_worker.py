@@ -281,6 +281,9 @@ def _tune(task: dict) -> dict:
 
 def main(task_file: str) -> int:
     task = json.loads(Path(task_file).read_text())
+    if task.get("threads", 1) == 1:  # quality, counts, one-thread timing: no idle worker beside it
+        from ..blender import bpy_import
+        bpy_import.one_thread()
     from ..blender import runtime  # noqa: F401 - bpy's paths first
     import bpy  # noqa: F401
     if task["mode"] == "count":

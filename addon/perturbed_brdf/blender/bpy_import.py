@@ -1,0 +1,33 @@
+"""Importing the pip bpy module in a process that renders on one thread, so that no idle worker
+thread spins beside the render. bpy-free: call ``one_thread()`` before anything imports bpy.
+
+Measured (the disk scene, 320x240, 128 samples, ``threads=1``): under 5.0.1 and 4.5.17 a second
+thread sat in ``sched_yield`` for the whole render, 7.4 s of CPU for 3.7 s of wall; 4.2.23 has
+no such thread (``tests/test_bpy_import.py`` checks it on the newest). It is a worker of
+Blender's task scheduler (oneTBB), which sizes its pool from the process's CPU affinity when bpy
+is imported: imported while the process is pinned to one core, with the affinity restored right
+after, the pool has no idle worker (3.7 s of CPU for 3.7 s), and a render of two threads still
+runs on both cores (Cycles asks the scheduler for its threads). ``compare``'s quality phase (one
+thread a render, two workers at once) took 127 s instead of 144 s, and 217 s of CPU instead of
+276 s. The cost: Blender's own parallel work outside Cycles (a scene's build, image operations)
+then runs on one core, so the processes that time renders of several threads (``compare``'s
+timed phase) import bpy as usual.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+
+def one_thread():
+    """Import bpy with one core in the process's affinity, restore the affinity, and return bpy
+    (where bpy is already imported, or the platform has no affinity, plainly)."""
+    if "bpy" not in sys.modules and hasattr(os, "sched_setaffinity"):
+        cpus = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {min(cpus)})
+        try:
+            import bpy  # noqa: F401
+        finally:
+            os.sched_setaffinity(0, cpus)
+    import bpy
+    return bpy
