@@ -74,7 +74,7 @@ def _bench(name, exponent=None):
 
 def test_two_counts_agree_a_specialized_tree_executes_fewer_than_the_generic_group_and_n_changes_nothing(
         tmp_path: Path):
-    # five counted processes, two at a time (each about 25 s: start-up runs uninstrumented)
+    # five counted processes, two at a time (each about 16 s: start-up runs uninstrumented)
     r = instructions.many({"spec": _bench("exact/map exr svm"), "again": _bench("exact/map exr svm"),
                            "generic": _bench("exact/map exr svm-generic"),
                            "n20": _bench("exact/map exr", 20.0), "n200": _bench("exact/map exr", 200.0)},

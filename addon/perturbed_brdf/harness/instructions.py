@@ -34,8 +34,10 @@ from pathlib import Path
 
 from . import valgrind_request as vr
 
-LOW, HIGH = 4, 68  # samples of the two counted renders
-SIZE = 64  # px, square: 4096 pixels, 262 144 pixel samples between the two renders
+#: Samples of the two counted renders. 20, not 68 as before: on bench-osl's SVM exact/map row the
+#: figure is 7665.9 against 7666.1 (3e-5), and a count takes 16 s instead of 23 s.
+LOW, HIGH = 4, 20
+SIZE = 64  # px, square: 4096 pixels, 65 536 pixel samples between the two renders
 #: What the figure is, in the words every report prints beside it.
 NOTE = ("An instruction count, not time: a square root or a division counts as one instruction, "
         "which is exactly where the sine approximations trade, so the clock decides their speed; "
