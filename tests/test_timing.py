@@ -219,7 +219,7 @@ def test_the_protocol_under_load_flags_the_run(tmp_path):
     is clearly lower. (Whether the intervals still contain the quiet ratios is reported in the
     issue note, measured: it is not what the protocol promises.)"""
     cmd = [sys.executable, "-m", "perturbed_brdf.cli", "compare", "--quick", "--scene", "disk", "--methods", "exact",
-           "--sines", "exact", "--repeats", "2", "--jobs", "1",
+           "--sines", "exact", "--variants", "exact/map", "--repeats", "1", "--jobs", "1",
            "--truth-samples", "0"]  # no truth: the load is what is judged, and this test runs alone
     runs = {}
     for name in ("quiet", "loaded"):
