@@ -9,9 +9,11 @@ is imported: imported while the process is pinned to one core, with the affinity
 after, the pool has no idle worker (3.7 s of CPU for 3.7 s), and a render of two threads still
 runs on both cores (Cycles asks the scheduler for its threads). ``compare``'s quality phase (one
 thread a render, two workers at once) took 127 s instead of 144 s, and 217 s of CPU instead of
-276 s. The cost: Blender's own parallel work outside Cycles (a scene's build, image operations)
-then runs on one core, so the processes that time renders of several threads (``compare``'s
-timed phase) import bpy as usual.
+276 s. Under Valgrind the spinning worker's instructions were counted too: four counts of
+bench-osl's SVM exact/map row spread 5.5e-4 (1.1e-3 in one suite run, past its 1e-3 bound)
+imported plainly, and 1e-5 imported by ``one_thread``. The cost: Blender's own parallel work
+outside Cycles (a scene's build, image operations) then runs on one core, so the processes that
+time renders of several threads (``compare``'s timed phase) import bpy as usual.
 """
 from __future__ import annotations
 
@@ -19,12 +21,24 @@ import os
 import sys
 
 
+def _current_cpu(cpus: set[int]) -> int:
+    """The core this process runs on now (Linux's /proc/self/stat, field 39), else the first: two
+    processes started together are then pinned apart, as the scheduler had placed them (pinned
+    to one core, two counted imports under Valgrind took 8 s longer each)."""
+    try:
+        stat = open("/proc/self/stat").read()
+        cpu = int(stat[stat.rindex(")") + 2:].split()[36])
+    except (OSError, ValueError, IndexError):
+        return min(cpus)
+    return cpu if cpu in cpus else min(cpus)
+
+
 def one_thread():
     """Import bpy with one core in the process's affinity, restore the affinity, and return bpy
     (where bpy is already imported, or the platform has no affinity, plainly)."""
     if "bpy" not in sys.modules and hasattr(os, "sched_setaffinity"):
         cpus = os.sched_getaffinity(0)
-        os.sched_setaffinity(0, {min(cpus)})
+        os.sched_setaffinity(0, {_current_cpu(cpus)})
         try:
             import bpy  # noqa: F401
         finally:

@@ -1,5 +1,5 @@
 """Instructions executed per sample, counted with Valgrind's callgrind: a cost figure that no
-busy neighbour moves (two runs agree to well under 0.1 %), beside the clock, never instead of it.
+busy neighbour moves (four runs agreed to 1e-5), beside the clock, never instead of it.
 
 What it is: the count of machine instructions the renders executed, so a square root, a
 division and an add each count one. That is exactly where the paper's sine approximations
@@ -18,7 +18,9 @@ renders at ``LOW`` and at ``HIGH`` samples, each render alone instrumented and d
 counts over (HIGH - LOW) x pixels is the count per pixel sample, free of the scene sync and
 the film, which both renders pay alike. The counted process is the caller's
 (``jobs.bench_osl.COUNT_COMMAND``, ``jobs.compare_worker.COUNT_COMMAND``): a command that takes
-a task file, builds what it names and calls ``counted_renders``.
+a task file, imports bpy by ``blender.bpy_import.one_thread`` (else an idle scheduler thread
+spins beside the render and its instructions are counted too: four counts of one row spread
+5.5e-4 instead of 1e-5), builds what it names and calls ``counted_renders``.
 """
 from __future__ import annotations
 

@@ -271,8 +271,9 @@ def count_render(task_file: str) -> int:
     """The counted process (``harness.instructions``): the bench scene with one row, its counted
     renders on one thread."""
     task = json.loads(Path(task_file).read_text())
+    from ..blender import bpy_import
+    bpy = bpy_import.one_thread()  # no idle worker's spinning in the count
     from ..blender import runtime  # noqa: F401 - bpy's paths first
-    import bpy
     from ..harness import instructions
     vs = {v.name: v for v in variants(task["methods"], task["sines"], task["formats"], 0, task["svm"],
                                       task.get("lamp_cost", False))}
