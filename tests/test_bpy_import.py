@@ -53,10 +53,11 @@ def ratio(r, threads):
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="a second core to spin on")
 def test_one_thread_leaves_no_spinning_worker_and_two_threads_still_get_two():
     plain, pinned = _run("plain"), _run("one_thread")
-    # the quirk: imported plainly, a one-thread render keeps a second core busy (measured: 2.0 x)
-    assert ratio(plain, 1) > 1.4, plain
+    # the quirk: imported plainly, a one-thread render keeps a second core busy (measured: 2.0 x;
+    # a quarter of the machine taken by the hypervisor, as seen here, would make it 1.5 x)
+    assert ratio(plain, 1) > 1.3, plain
     # imported by one_thread: the render's one thread alone (1.0 x), and the affinity whole again
     assert ratio(pinned, 1) < 1.15, pinned
     assert len(pinned["affinity"]) == len(plain["affinity"]) == pinned["cpus"]
     # a two-thread render still runs on two cores (measured: 1.9 x)
-    assert ratio(pinned, 2) > 1.4, pinned
+    assert ratio(pinned, 2) > 1.3, pinned

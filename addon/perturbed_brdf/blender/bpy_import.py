@@ -26,7 +26,8 @@ def _current_cpu(cpus: set[int]) -> int:
     processes started together are then pinned apart, as the scheduler had placed them (pinned
     to one core, two counted imports under Valgrind took 8 s longer each)."""
     try:
-        stat = open("/proc/self/stat").read()
+        with open("/proc/self/stat") as f:
+            stat = f.read()
         cpu = int(stat[stat.rindex(")") + 2:].split()[36])
     except (OSError, ValueError, IndexError):
         return min(cpus)
