@@ -7,11 +7,12 @@ no such thread (``tests/test_bpy_import.py`` checks it on the newest). It is a w
 Blender's task scheduler (oneTBB), which sizes its pool from the process's CPU affinity when bpy
 is imported: imported while the process is pinned to one core, with the affinity restored right
 after, the pool has no idle worker (3.7 s of CPU for 3.7 s), and a render of two threads still
-runs on both cores (Cycles asks the scheduler for its threads). ``compare``'s quality phase (one
-thread a render, two workers at once) took 127 s instead of 144 s, and 217 s of CPU instead of
-276 s. Under Valgrind the spinning worker's instructions were counted too: four counts of
-bench-osl's SVM exact/map row spread 5.5e-4 (1.1e-3 in one suite run, past its 1e-3 bound)
-imported plainly, and 1e-5 imported by ``one_thread``. The cost: Blender's own parallel work
+runs on both cores (Cycles asks the scheduler for its threads). ``compare --no-timing`` (one
+thread a render, two workers at once), the two imports alternated twice with the truth cached:
+80 and 71 s against 91 and 65 s, within this machine's noise; CPU 127 and 125 s against 147 and
+115 s, the system time 6-8 s against 21-24 s. Under Valgrind the spinning worker's instructions
+were counted too: four counts of bench-osl's SVM exact/map row spread 5.5e-4 (1.1e-3 in one
+suite run, past its 1e-3 bound) imported plainly, and 1e-5 imported by ``one_thread``. The cost: Blender's own parallel work
 outside Cycles (a scene's build, image operations) then runs on one core, so the processes that
 time renders of several threads (``compare``'s timed phase) import bpy as usual.
 """
