@@ -14,8 +14,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 COUNTS = (1, 2, 16)
 ORDER = ("R", "V", "R", "W", "R")
 
@@ -32,7 +30,7 @@ def main(argv=None) -> int:
     from perturbed_brdf.blender import runtime
     import bpy
     runtime.setup()
-    from perturbed_brdf.harness import scene_build as sb, scenes
+    from perturbed_brdf.harness import scene_build as sb, scenes, timing
     h = sb.build(scenes.SCENES[a.scene], Path(tempfile.mkdtemp()), resolution=(320, 240), samples=16,
                  threads=a.threads)
     mats = {"R": sb.add_variant(h, "R", "classic", "exact", "exact", 20.0),
@@ -57,17 +55,20 @@ def main(argv=None) -> int:
             for i, k in steps:
                 t[i][k] = render(ORDER[i], k)
             rounds[order].append(t)
-    for order, rs in rounds.items():
+    for order, rs in rounds.items():  # the pairs as the protocol's own arithmetic reads them
+        ref, var = [], {"V": [], "W": []}
+        for t in rs:
+            sw = [timing.Sweep(list(COUNTS), [x[k]["wall"] for k in COUNTS], [x[k]["cpu"] for k in COUNTS], 16)
+                  for x in t]
+            n = len(ref)
+            ref += [sw[0], sw[2], sw[4]]
+            for key, i, before in (("V", 1, n), ("W", 3, n + 1)):
+                sw[i].before, sw[i].after = before, before + 1
+                var[key].append(sw[i])
         for clock in ("cpu", "wall"):
-            logs = {"V": [], "W": []}
-            for t in rs:
-                s = [np.polyfit(COUNTS, [sw[k][clock] for k in COUNTS], 1)[0] for sw in t]
-                logs["V"].append(np.log(s[1] / (0.5 * (s[0] + s[2]))))
-                logs["W"].append(np.log(s[3] / (0.5 * (s[2] + s[4]))))
-            ss = sum(float(((np.array(v) - np.mean(v)) ** 2).sum()) for v in logs.values())
-            df = sum(len(v) - 1 for v in logs.values())
-            print(f"{a.scene}, {a.threads} thread(s), {order}, {clock}: pooled spread {100 * np.sqrt(ss / df):.1f} %, "
-                  f"ratios V {np.exp(np.mean(logs['V'])):.3f} W {np.exp(np.mean(logs['W'])):.3f}")
+            iv = timing.pooled_intervals({k: timing.pair_logs(v, ref, "per_sample", clock) for k, v in var.items()})
+            print(f"{a.scene}, {a.threads} thread(s), {order}, {clock}: pooled spread "
+                  f"{100 * iv['V']['pooled_sd_log']:.1f} %, ratios V {iv['V']['ratio']:.3f} W {iv['W']['ratio']:.3f}")
     return 0
 
 

@@ -12,9 +12,10 @@ thread a render, two workers at once), the two imports alternated twice with the
 80 and 71 s against 91 and 65 s, within this machine's noise; CPU 127 and 125 s against 147 and
 115 s, the system time 6-8 s against 21-24 s. Under Valgrind the spinning worker's instructions
 were counted too: four counts of bench-osl's SVM exact/map row spread 5.5e-4 (1.1e-3 in one
-suite run, past its 1e-3 bound) imported plainly, and 1e-5 imported by ``one_thread``. The cost: Blender's own parallel work
-outside Cycles (a scene's build, image operations) then runs on one core, so the processes that
-time renders of several threads (``compare``'s timed phase) import bpy as usual.
+suite run, past its 1e-3 bound) imported plainly, and 1e-5 imported by ``one_thread``. The
+cost: Blender's own parallel work outside Cycles (a scene's build, image operations) then runs
+on one core, so the processes that time renders of several threads (``compare``'s timed phase)
+import bpy as usual.
 """
 from __future__ import annotations
 
