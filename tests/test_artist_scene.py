@@ -75,16 +75,14 @@ def test_lamps_radiometry_matches_cycles_per_pixel(results):
     assert "falloff" not in results["lamp_types"]["point"]["built"]
 
 
-def test_shadows_match_cycles_on_osl_and_are_reported_eevee_only_on_nodes(results):
+def test_shadows_match_cycles_on_both_backends(results):
+    """OSL traces its shadow rays; the node material (Cycles SVM, as every GPU renders it) is
+    shadowed by Cycles' own through its Diffuse BSDF (``shadowed_surface``)."""
     for kind in ("sun", "point", "sun_below"):  # sun_below: on a back face
         r = results["shadows"][kind]
         assert r["cast_shadow_off"]["max_rel"] < 0.01, (kind, r)  # Cast Shadow off is followed
-        if results["backend"] == "osl":
-            assert r["shadows"].startswith("traced")
-            assert r["shadowed_native"] > 100 and r["differ_off_border"] == 0, (kind, r)
-        else:
-            assert r["shadows"].startswith("EEVEE only") and "in Cycles none" in r["shadows"], r
-            assert r["shadowed_ours"] == 0 and r["differ_off_border"] > 100  # the test has power
+        assert r["shadows"].startswith("traced" if results["backend"] == "osl" else "the engine's own"), r
+        assert r["shadowed_native"] > 100 and r["differ_off_border"] == 0, (kind, r)
 
 
 def test_lamp_edits_are_followed(results):

@@ -12,12 +12,11 @@ reference, floored at 5 % of the median lit value; a pixel is in shadow below ha
 unshadowed value."""
 import numpy as np
 import pytest
-from scipy import ndimage
 
 from conftest import call_in_blender
+from shadow_measures import judge as _judge
 
 KINDS = ("sun", "point", "spot", "area")
-BORDER_PX = 2
 SAMPLES = 8  # EEVEE's anti-aliasing samples (see the docstring)
 
 
@@ -28,40 +27,6 @@ def box(tmp_path_factory):
     with np.load(r["npz"]) as z:
         r["renders"] = {k: z[k].mean(axis=-1).astype(np.float64) for k in z.files}
     return r
-
-
-def _plane(r):
-    """The camera's pixels that see the plane (not the box's top), from the scene's geometry."""
-    n, half = r["res"], r["half"]
-    c = -half + (np.arange(n) + 0.5) * 2 * half / n
-    x, y = np.meshgrid(c, c)  # row 0 at the bottom, as rendered
-    (bx, by, _), e = r["box"]["centre"], r["box"]["edge"] / 2 + 2 * half / n
-    return ~((abs(x - bx) < e) & (abs(y - by) < e))
-
-
-def _judge(r, kind, ours_key, ref_key, where=None):
-    """The measures of ``ours_key`` against ``ref_key`` (``where``: the pixels to look at,
-    default the plane's)."""
-    img = r["renders"]
-    on, off, ours, ref = img[f"{kind}/ref/on"], img[f"{kind}/ref/off"], img[ours_key], img[ref_key]
-    lit = (_plane(r) if where is None else where) & (off > 0.02 * np.percentile(off, 99))
-    ratio = np.where(lit, on / np.where(lit, off, 1.0), 1.0)
-    shadow = lit & (ratio < 0.5)
-    # the penumbra: where the visibility changes, by over 0.1 within a pixel's 3x3 neighbours
-    spread = ndimage.maximum_filter(ratio, size=3) - ndimage.minimum_filter(ratio, size=3)
-    edge = (spread > 0.1) | (ndimage.binary_dilation(shadow) & ~shadow)
-    penumbra = ndimage.binary_dilation(edge, iterations=BORDER_PX)
-    judged = lit & ~penumbra
-    floor = 0.05 * np.median(off[lit])
-    rel = np.abs(ours - ref) / np.maximum(ref, floor)
-    shade_ref, shade_ours = (ref < 0.5 * off) & lit, (ours < 0.5 * off) & lit
-    union = (shade_ref | shade_ours).sum()
-    return {"p99": float(np.percentile(rel[judged], 99)), "max": float(rel[judged].max()),
-            "judged": int(judged.sum()), "lit": int(lit.sum()), "shadow_px": int(shade_ref.sum()),
-            "ours_shadow_px": int(shade_ours.sum()),
-            "judged_shadow_px": int((shadow & judged).sum()),
-            "iou": float((shade_ref & shade_ours).sum() / union) if union else 1.0,
-            "agree": float((shade_ref == shade_ours)[lit].mean())}
 
 
 @pytest.mark.parametrize("kind", KINDS)

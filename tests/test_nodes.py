@@ -22,7 +22,7 @@ def _osl_params():
 def test_group_has_the_shaders_interface_and_a_readable_layout():
     out = run_bpy("""
         import json
-        from perturbed_brdf.blender import eevee_shadow, node_group
+        from perturbed_brdf.blender import eevee_shadow, node_group, shadowed_surface
         g = node_group.build()
         items = [(i.name, i.in_out) for i in g.interface.items_tree if i.item_type == "SOCKET"]
         frames = [n.label for n in g.nodes if n.bl_idname == "NodeFrame"]
@@ -30,12 +30,13 @@ def test_group_has_the_shaders_interface_and_a_readable_layout():
         subs = sorted(n.name for n in bpy.data.node_groups)
         print(json.dumps({"ins": [n for n, io in items if io == "INPUT"], "outs": [n for n, io in items if io == "OUTPUT"],
                           "frames": frames, "framed": framed, "nodes": len(g.nodes), "groups": subs,
-                          "eevee": list(eevee_shadow.NEEDS)}))
+                          "shadows": list(eevee_shadow.NEEDS) + list(shadowed_surface.NEEDS)}))
     """)
     r = json.loads(out.strip().splitlines()[-1])
     ins, outs = _osl_params()
-    # the OSL shader's outputs, then those EEVEE's shadow branch reads (no OSL runs in EEVEE)
-    assert r["ins"] == ins and r["outs"][:len(outs)] == outs and sorted(r["outs"][len(outs):]) == sorted(r["eevee"])
+    # the OSL shader's outputs, then those the engines' shadowed surfaces read (nodes only)
+    assert r["ins"] == ins and r["outs"][:len(outs)] == outs
+    assert sorted(r["outs"][len(outs):]) == sorted(set(r["shadows"]) - set(outs))
     assert len(r["frames"]) == 6 and all(r["frames"]) and r["framed"] > 0.8 * (r["nodes"] - 2 - 6)
     assert {f"PB sine {m.name}" for m in sines.SINE_METHODS} <= set(r["groups"])
 

@@ -169,8 +169,9 @@ def show(ob, mat) -> None:
 
 
 def native_sum(scene, lamps: list, path: str) -> np.ndarray:
-    """The native render lit by ``lamps``, one lamp at a time, summed: with several lamps
-    Cycles samples one per path (the sum is exact in one sample; their mixture is not)."""
+    """The render lit by ``lamps``, one lamp at a time, summed: with several lamps Cycles
+    samples one per path for the BSDFs it lights (the sum is exact in one sample; their mixture
+    is not)."""
     total = 0.0
     for i, lp in enumerate(lamps):
         hidden = [(o, o.hide_render) for o in lamps if o is not lp]
@@ -241,7 +242,10 @@ def objects(out: str, backend: str = "osl") -> dict:
         ob = mesh(kind)
         lamps = three_lamps()
         ours(ob, s, backend, lamps)
-        got = render(scene, f"{out}/{kind}_{backend}.exr")
+        # an object that can shadow itself gets Cycles' shadowed surface on the node backend,
+        # whose lamps Cycles samples one per path, as native's: summed lamp by lamp like native
+        got = native_sum(scene, lamps, f"{out}/{kind}_{backend}.exr") if backend != "osl" else \
+            render(scene, f"{out}/{kind}_{backend}.exr")
         mat = ob.material_slots[0].material
         show(ob, native(ob, s))
         scene.cycles.shading_system = False

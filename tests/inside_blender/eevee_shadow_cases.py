@@ -163,11 +163,22 @@ def box_on_plane(out: str, kinds=("sun", "point", "spot", "area"), res: int = 96
             box.visible_shadow = True
             plane.data.materials.clear()
             plane.data.materials.append(ours)
-            eevee_shadow.strip(ours.node_tree)
+            emission_surface(ours)
             renders["sun/ours/stripped"] = sc.render(scene)
     np.savez(Path(out) / "box_on_plane.npz", **renders)
     return {"npz": str(Path(out) / "box_on_plane.npz"), "cases": cases, "res": res, "half": HALF,
             "box": {"centre": BOX_CENTRE, "edge": EDGE}}
+
+
+def emission_surface(mat) -> None:
+    """The material as before the engines shadowed it: its output fed by its lamp node's
+    emission, no EEVEE branch, no Cycles surface (the power checks' material)."""
+    from perturbed_brdf.blender import eevee_shadow, shadowed_surface, wiring
+    tree = mat.node_tree
+    lamp = wiring.managed(tree, "lamp")[0]
+    tree.links.new(lamp.outputs["Emission"], wiring.surface_input(tree, wiring.material_output(tree)))
+    shadowed_surface.strip_cycles(tree)
+    eevee_shadow.strip(tree)
 
 
 def _on_off(scene, plane, mats: dict, prefix: str, renders: dict) -> None:

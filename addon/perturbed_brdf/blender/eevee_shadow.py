@@ -1,5 +1,6 @@
 """EEVEE's shadows on a node material: a second Material Output, for EEVEE alone, whose surface
-is the lamps' light times a visibility that EEVEE itself computes.
+is the lamps' light times a visibility that EEVEE itself computes (``shadowed_surface`` states
+the identity this and the Cycles surface are built from).
 
 EEVEE shadows the BSDFs it lights, not an emission. So beside the material a white Diffuse
 BSDF on the material's shading normal goes through *Shader to RGB*: EEVEE lights it with its
@@ -10,17 +11,13 @@ lamps' light that reaches the point, per colour channel:
 
     V = min(max(S - A, 0) / sum_i E_i, 1),        surface = ambient + V * sum_i Direct_i
 
-With one lamp V is that lamp's visibility: exact for every method and lobe. With several, V
-is their visibilities weighted by each lamp's diffuse light on the shading normal, so the sum
-of diffuse lobes that are Lambert on that normal (classic's, the exact method's) is exact for
-any number of lamps; a specular highlight where one lamp's shadow falls in another's light
-takes the shared V (measured in docs/eevee_shadows.md). Where the shading normal faces away
-from every lamp there is no light to divide by: V is 0, and so is the diffuse there.
-Cycles renders the other output (target All) as before: an exact-target output wins over an
-All one in Blender, and Cycles' SVM cannot shadow an emission (OSL traces its own shadows).
+EEVEE's deferred G-buffer clamps a closure colour above 8, which a highlight's ratio exceeds:
+so EEVEE gets this visibility, not Cycles' ratio as a BSDF colour. Cycles renders the other
+output (target All): an exact-target output wins over an All one in Blender.
 """
 from __future__ import annotations
 
+from . import shadowed_surface as ss
 from .material import ROLE
 
 OUTPUT_ROLE = "eevee"
@@ -36,27 +33,15 @@ def strip(tree) -> None:
 
 def can_build(lamp_nodes) -> bool:
     """Whether every lamp node is a group with the outputs the branch reads."""
-    return bool(lamp_nodes) and all(n.bl_idname == "ShaderNodeGroup" and all(k in n.outputs for k in NEEDS)
-                                    for n in lamp_nodes)
+    return ss.can_build(lamp_nodes, NEEDS)
 
 
 def _new(tree, idname: str, loc, **props):
-    n = tree.nodes.new(idname)
-    n[ROLE] = OUTPUT_ROLE
-    n.location = loc
-    for k, v in props.items():
-        setattr(n, k, v)
-    return n
+    return ss.new_node(tree, idname, OUTPUT_ROLE, loc, **props)
 
 
 def _sum(tree, sockets, loc):
-    acc = sockets[0]
-    for i, s in enumerate(sockets[1:], 1):
-        add = _new(tree, "ShaderNodeVectorMath", (loc[0], loc[1] - 40 * i), operation="ADD")
-        tree.links.new(acc, add.inputs[0])
-        tree.links.new(s, add.inputs[1])
-        acc = add.outputs[0]
-    return acc
+    return ss.lamp_sum(tree, sockets, OUTPUT_ROLE, loc)
 
 
 def _chain(tree, first_input):
@@ -140,7 +125,4 @@ def build(tree, lamp_nodes, out, surface_input, shadowed: bool = True) -> str:
 
 def case(lamps: int) -> str:
     """What the EEVEE branch gives, in words, for a material wired to ``lamps`` lamps."""
-    if lamps == 1:
-        return "EEVEE shadows: exact (one lamp: its visibility from EEVEE's shadow maps)"
-    return (f"EEVEE shadows: {lamps} lamps share one visibility: the diffuse exact, a highlight approximate "
-            "where one lamp's shadow falls in another's light")
+    return ss.case("EEVEE", lamps)

@@ -32,6 +32,7 @@ import bpy
 import numpy as np
 
 from ..core import brdf, contract, lamps, sines
+from . import runtime
 from .node_expr import E
 
 GROUP_NAME = "Perturbed BRDF"
@@ -71,7 +72,11 @@ OUTPUTS = (("Emission", "NodeSocketShader"), ("Radiance", "NodeSocketColor"), ("
            # the shading normal under the lamp, unshadowed, the material's ambient, and the
            # ambient a white surface receives
            ("Direct", "NodeSocketColor"), ("Irradiance", "NodeSocketColor"), ("AmbientLight", "NodeSocketColor"),
-           ("AmbientWhite", "NodeSocketColor"))
+           ("AmbientWhite", "NodeSocketColor"),
+           # what Cycles' shadowed surface reads (``shadowed_surface``): a white Diffuse BSDF's
+           # light on the shading normal as this Blender's Cycles evaluates it (its bump
+           # correction included), unshadowed
+           ("CyclesIrradiance", "NodeSocketColor"))
 #: Inputs that choose; a specialized group has none of them (its choice is built in).
 SELECTOR_INPUTS = ("Method", "SineG", "SineDg", "Layout", "Filtered", "PerturbDiffuse", "LightType", "Radiometry",
                    "BumpCorrection", "ObjectScale")
@@ -557,7 +562,11 @@ class _Builder:
         e.set(go["Direct"], direct if diff is uncorrected else direct_of(uncorrected))
         e.set(go["AmbientLight"], ambient)
         eevee_light = light if self.eevee_scale is None else e.scale(gi["LightColor"], self.eevee_scale)
-        e.set(go["Irradiance"], e.scale(eevee_light, e.mul(lit, e.clamp01(e.dot(normal, L)))))
+        cos_l = e.clamp01(e.dot(normal, L))
+        e.set(go["Irradiance"], e.scale(eevee_light, e.mul(lit, cos_l)))
+        # Cycles corrects its own Diffuse BSDF by its own rule, whatever the material chose
+        g = self._bump_shadowing(runtime.bump_correction(), e.dot(Nn, L), e.dot(Nn, normal), cos_l)
+        e.set(go["CyclesIrradiance"], e.scale(eevee_light, e.mul(e.mul(lit, cos_l), g)))
         e.set(go["AmbientWhite"], e.scale(gi["AmbientColor"], gi["Ambient"]))
         em = e.node("ShaderNodeEmission")
         e.set(em.inputs["Color"], rad)
@@ -809,3 +818,11 @@ def _current(tree) -> bool:
     by an older version lacks EEVEE's shadow outputs: the group is built again)."""
     return tree is not None and {s.name for s in tree.interface.items_tree
                                  if getattr(s, "in_out", "") == "OUTPUT"} >= {n for n, _ in OUTPUTS}
+
+
+def refresh(node) -> None:
+    """Rebuild the group of ``node`` (a Perturbed BRDF group node) where an older version built
+    it without every output this one reads; every material using it gets the new one."""
+    tree = node.node_tree
+    if tree is not None and not _current(tree) and (spec_of(tree) is not None or tree.name == GROUP_NAME):
+        node.node_tree = get(spec_of(tree))

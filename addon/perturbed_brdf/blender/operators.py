@@ -406,12 +406,9 @@ def _report_lighting(op, mat) -> None:
     """What the wiring built that a user must know: lamps without shadows, an area lamp's
     approximation."""
     light = json.loads(mat[material.RECORD]).get("lighting", {})
-    eevee_only = [b["name"] for b in light.get("lamps", []) if b.get("shadows") == wiring.NODE_SHADOWS]
-    if eevee_only:
-        op.report({"WARNING"}, f"shadows from {', '.join(eevee_only)} in EEVEE only: in Cycles a node material "
-                               "receives none (the OSL backend on the CPU traces them)")
-    if light.get("eevee"):
-        op.report({"INFO"}, light["eevee"])
+    for engine in ("cycles", "eevee"):
+        if light.get(engine):
+            op.report({"INFO"}, light[engine])
     areas = [b["name"] for b in light.get("lamps", []) if b["type"] == "area"]
     if areas:
         op.report({"INFO"}, f"area lamp(s) {', '.join(areas)} lit as their power from the centre "

@@ -37,11 +37,11 @@ def shadow_line(s, mat) -> str:
     the chosen backend gives."""
     import json
     rec = json.loads(mat["perturbed_brdf"]) if mat is not None and "perturbed_brdf" in mat else {}
-    eevee = rec.get("lighting", {}).get("eevee")
-    if eevee:
-        return eevee
+    light = rec.get("lighting", {})
+    if light.get("eevee"):  # a node material's Cycles case, where it was wired since it has one
+        return light["eevee"] + (f"; {light['cycles']}" if "cycles" in light and "OSL" not in light["cycles"] else "")
     if s.backend in ("nodes", "nodes_generic"):
-        return "Shadows: in EEVEE only (none in Cycles on the GPU)"
+        return "Shadows: the engine's own (Cycles on the CPU and GPU, EEVEE)"
     return ""
 
 

@@ -11,7 +11,7 @@ import json
 import bpy
 
 from ..core import contract, lamps
-from . import eevee_shadow, runtime
+from . import eevee_shadow, runtime, shadowed_surface
 from .material import RECORD, ROLE
 
 #: Blender's lamp type -> the core's name (every type is wired).
@@ -173,9 +173,9 @@ def _strength(node, lamp) -> None:
     _drive(node.inputs["Strength"], None, lamp.data, "LIGHT", "energy", expr, tuple(extra))
 
 
-#: A node material's shadows, where the lamp casts them (``eevee_shadow``).
-NODE_SHADOWS = ("EEVEE only: EEVEE's shadow maps; in Cycles none (a node material cannot trace shadow "
-                "rays: SVM, which GPUs render with)")
+#: A node material's shadows, where the lamp casts them (``shadowed_surface``).
+NODE_SHADOWS = ("the engine's own: Cycles' shadow rays (SVM and OSL, the CPU and every GPU) and EEVEE's "
+                "shadow maps, through a Diffuse BSDF lit by the lamp")
 
 
 def _wire_one(tree, node, lamp, casters: list[str]) -> dict:
@@ -295,10 +295,45 @@ def _wire_eevee_shadows(tree, nodes, built: list[dict], out, into, unwired: list
     # BSDFs (Cycles' bump correction is 2-4 % off EEVEE's on 4.2: docs/eevee_shadows.md)
     shadowed = any(b["shadows"] == NODE_SHADOWS for b in built)
     case = eevee_shadow.build(tree, nodes, out, into, shadowed)
-    if unwired and shadowed:
-        case += (f"; approximate while {', '.join(unwired[:3])}{', ...' if len(unwired) > 3 else ''} lights the "
-                 "scene unwired (wire every lamp)")
-    return case
+    return case + (_unwired_note(unwired) if unwired and shadowed else "")
+
+
+def _unwired_note(unwired: list[str]) -> str:
+    return (f"; approximate while {', '.join(unwired[:3])}{', ...' if len(unwired) > 3 else ''} lights the "
+            "scene unwired (wire every lamp)")
+
+
+def _emission_sum(tree, emissions, out, into) -> None:
+    """The lamp nodes' emissions added into ``into``: the unshadowed surface."""
+    acc = emissions[0]
+    for i, e in enumerate(emissions[1:], 1):
+        add = tree.nodes.new("ShaderNodeAddShader")
+        add[ROLE] = "sum"
+        add.location = (out.location[0] - 150, out.location[1] - 200 * i)
+        tree.links.new(acc, add.inputs[0])
+        tree.links.new(e, add.inputs[1])
+        acc = add.outputs[0]
+    tree.links.new(acc, into)
+
+
+def _wire_cycles_surface(tree, nodes, emissions, built: list[dict], out, into, unwired: list[str]) -> str:
+    """The surface Cycles renders: the shadowed one (``shadowed_surface``) where a wired lamp
+    casts a shadow on a node material, else the lamps' emissions (exact, and no light sampled);
+    returns the case in words."""
+    shadowed_surface.strip_cycles(tree)
+    if nodes[0].bl_idname == "ShaderNodeScript":
+        _emission_sum(tree, emissions, out, into)
+        return "Cycles shadows: traced by the OSL shader (Cycles on the CPU; on OptiX OSL's trace() finds nothing)"
+    if not any(b["shadows"] == NODE_SHADOWS for b in built):
+        _emission_sum(tree, emissions, out, into)
+        return "Cycles shadows: none (no wired lamp casts a shadow here)"
+    if not shadowed_surface.can_build(nodes):
+        _emission_sum(tree, emissions, out, into)
+        return "Cycles shadows: none (a group from an older version: Create Material again)"
+    loc = (into.node.location[0] - 200, into.node.location[1] - 300)
+    tree.links.new(shadowed_surface.cycles_surface(tree, nodes, loc), into)
+    case = shadowed_surface.case("Cycles", len(nodes))
+    return case + (_unwired_note(unwired) if unwired else "")
 
 
 def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, world_ambient: bool = True) -> list[str]:
@@ -316,6 +351,8 @@ def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, worl
     casters = shadow_casters(scene)
     emissions, built = [], []
     from . import node_group
+    if base.bl_idname == "ShaderNodeGroup":  # a group an older version built lacks outputs
+        node_group.refresh(base)
     for i, lamp in enumerate(lamp_objects):
         kind = LAMP_KIND[lamp.data.type]
         if i == 0:
@@ -349,25 +386,18 @@ def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, worl
         built.append(_wire_one(tree, node, lamp, casters))
         emissions.append(node.outputs["Emission"])
     ambient = _wire_ambient(base, record, scene.world, world_ambient)
-    acc = emissions[0]
-    for i, e in enumerate(emissions[1:], 1):
-        add = tree.nodes.new("ShaderNodeAddShader")
-        add[ROLE] = "sum"
-        add.location = (out.location[0] - 150, out.location[1] - 200 * i)
-        tree.links.new(acc, add.inputs[0])
-        tree.links.new(e, add.inputs[1])
-        acc = add.outputs[0]
     into = surface_input(tree, out)
-    tree.links.new(acc, into)
     unwired = [o.name for o in scene.objects if o.type == "LIGHT" and not o.hide_render and o not in lamp_objects]
-    eevee = _wire_eevee_shadows(tree, [e.node for e in emissions], built, out, into, unwired)
+    nodes = [e.node for e in emissions]
+    cycles = _wire_cycles_surface(tree, nodes, emissions, built, out, into, unwired)
+    eevee = _wire_eevee_shadows(tree, nodes, built, out, into, unwired)
     kinds = sorted({b["type"] for b in built})
     record["lamps"] = [lamp.name for lamp in lamp_objects]
     record["lighting"] = {
         "state": [lamp_state(lamp, bool(casters)) for lamp in lamp_objects],
         "lamps": built, "ambient": ambient, "world_ambient": bool(world_ambient),
         "world": world_state(scene, world_ambient),
-        "radiometry": record.get("radiometry", contract.DEFAULTS["Radiometry"]), "eevee": eevee,
+        "radiometry": record.get("radiometry", contract.DEFAULTS["Radiometry"]), "eevee": eevee, "cycles": cycles,
         "built": ("each lamp node evaluates only its own type's code (" + ", ".join(kinds) + ")"
                   + ("; no falloff code: only suns" if kinds == ["sun"] else ""))}
     mat[RECORD] = json.dumps(record)
@@ -389,6 +419,7 @@ def unwire_or_wire(mat: bpy.types.Material, lamp_objects: list, *, scene=None) -
     out = material_output(tree)
     tree.links.new(base.outputs["Emission"], surface_input(tree, out))
     eevee_shadow.strip(tree)  # no lamp light to shadow: EEVEE renders the material's own output
+    shadowed_surface.strip_cycles(tree)
     record["lamps"] = []
     record.setdefault("lighting", {})["state"] = []
     record["lighting"]["lamps"] = []

@@ -76,17 +76,19 @@ EDGES = {
 
 #: Material backends (``material.BACKENDS`` and Auto). Shadows are where they differ most.
 BACKENDS = {
-    "AUTO": ("Auto", "Nodes for EEVEE (with EEVEE's shadows) and GPU rendering (no shadows), OSL for Cycles on "
-                     "the CPU (traced shadows)"),
-    "osl": ("OSL", "The OSL script node: Cycles on the CPU, with traced shadows"),
-    "nodes": ("Nodes", "A node tree built for this material's choice: EEVEE with its shadows; Cycles SVM and the "
-                       "GPU without shadows"),
+    "AUTO": ("Auto", "Nodes for EEVEE and Cycles on a GPU (each engine's own shadows), OSL for Cycles on the "
+                     "CPU (traced shadows)"),
+    "osl": ("OSL", "The OSL script node: Cycles on the CPU, with traced shadows. No shadows on a GPU: OSL runs "
+                   "there only with OptiX, whose trace() finds nothing"),
+    "nodes": ("Nodes", "A node tree built for this material's choice: EEVEE, and Cycles on the CPU or any GPU, "
+                       "each shadowing it with its own lamps"),
     "nodes_generic": ("Nodes (switchable)", "The generic Perturbed BRDF group: every method and sine selectable "
                                             "on the node (shadows as Nodes)"),
 }
 #: What Create Material and Convert say of a node backend's shadows.
-NODE_SHADOWS_NOTE = ("node materials receive shadows in EEVEE (its shadow maps) but none in Cycles (SVM, which "
-                     "GPUs render with, cannot shadow them); the OSL backend on the CPU traces shadows")
+NODE_SHADOWS_NOTE = ("node materials receive the engine's own shadows: Cycles' shadow rays (on the CPU and every "
+                     "GPU) and EEVEE's shadow maps; the OSL backend traces its own, on the CPU only (OptiX's "
+                     "trace() finds nothing)")
 
 
 def items(table: dict[str, tuple[str, str]], names) -> list[tuple[str, str, str]]:

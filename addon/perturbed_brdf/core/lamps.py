@@ -127,14 +127,12 @@ def approximations(light_type: str, *, size: float = 0.0, size_y: float | None =
         sy = size if size_y is None else size_y
         out.append(f"area lamp {size:g} x {sy:g} m: shaded as a Lambert emitter at its centre, "
                    "P cos(e) / (pi d^2), exact only far from the lamp; native integrates the whole area")
+    # traced: the OSL backend's one shadow ray; a node material's shadows are Cycles' own, soft
+    hard = " and hard shadows" if shadows.startswith("traced") else ""
     if light_type in ("point", "spot") and radius > 0.0:
-        out.append(f"soft radius {radius:g} m: a point lamp's highlight and, where traced, hard shadows; "
-                   "native's are soft")
+        out.append(f"soft radius {radius:g} m: a point lamp's highlight{hard}; native's are soft")
     if light_type == "sun" and angle > 0.0:
-        out.append(f"angle {np.degrees(angle):.3g} degrees: a distant point's highlight and hard shadows; "
-                   "native's are soft")
-    if shadows.startswith("EEVEE only"):
-        out.append("no shadows in Cycles: a node material receives EEVEE's shadows only (SVM traces none for it)")
+        out.append(f"angle {np.degrees(angle):.3g} degrees: a distant point's highlight{hard}; native's are soft")
     if node_tree:
         out.append("its emission nodes are not read: colour and strength as the lamp's own settings give them")
     if bounces > 0:

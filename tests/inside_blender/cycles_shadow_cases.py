@@ -1,0 +1,128 @@
+"""Cycles shadow checks for ``tests/test_cycles_shadows.py``: the box on a relief plane of
+``eevee_shadow_cases``, rendered in Cycles (SVM, the shader program of every GPU, on the CPU).
+
+Per lamp type, shadows on (the lamp's Cast Shadow) and off:
+
+* ``ref``: Cycles' own Diffuse BSDF + Normal Map on the normal map (read Closest);
+* ``ours``: the node material, exact method, diffuse only, on the offset map baked from it;
+* ``spec``: the same with a highlight (specular 0.5, exponent 40), and ``osl``: the OSL backend
+  with that highlight (its own shadow rays, in Cycles OSL), the reference for it.
+
+The renders go to an ``.npz``; the test judges them (its masks and error measures are its own)."""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import bpy
+import numpy as np
+
+from inside_blender import eevee_shadow_cases as ee
+
+KS, EXPONENT = 0.5, 40.0
+
+
+def _scene(res: int, samples: int):
+    """The box scene in Cycles: ``samples`` a pixel, no bounces (direct light only, as the
+    material models), a black world (its Background node black too: a new world uses nodes
+    from 4.2 on, default grey), linear output."""
+    from perturbed_brdf.harness import scene as sc
+    scene, plane, img = ee._scene(res, 0.1)
+    sc.cycles_settings(scene, osl=False, samples=samples, width=res, height=res, filter_width=1.5)
+    if scene.world.node_tree is not None:
+        scene.world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    return scene, plane, img
+
+
+def _offset_image(normal_img):
+    """The offset map of the scene's normal map (the core's bake), as a float image."""
+    from perturbed_brdf.core import bake, contract
+    from perturbed_brdf.harness import scene as sc
+    n = ee.relief_normals(amplitude=0.1) * 2.0 - 1.0
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return sc.float_image("Relief offsets", bake.encode_layout(n, contract.DEFAULTS["Layout"]))
+
+
+def _ours(offset_img, lamp, backend: str = "nodes", ks: float = 0.0, exponent: float = 1.0):
+    """The exact method on ``offset_img``, wired to ``lamp``; the plane is scaled unevenly
+    (2, 2, 1), so the frame is Blender's Normal Map node's, as Create Material builds it."""
+    from perturbed_brdf.blender import material, wiring
+    plane = bpy.data.objects["Relief"]
+    sockets = material.settings_to_sockets("exact", layout=material.contract.DEFAULTS["Layout"],
+                                           light_type=lamp.data.type.lower(), Exponent=exponent, Ambient=0.0,
+                                           DiffuseColor=(ee.KD,) * 3, SpecularColor=(ks,) * 3,
+                                           ObjectScale=int(material.uneven_scale([plane])))
+    mat, node = material.shader_material(f"Perturbed BRDF ({backend})", backend=backend, offset_image=offset_img,
+                                         closest=True, sockets=sockets)
+    node[material.ROLE] = "lamp"
+    mat[material.RECORD] = json.dumps({"backend": backend, "method": "exact"})
+    wiring.wire_lights(mat, [lamp], scene=bpy.context.scene)
+    return mat
+
+
+def _render(scene, plane, mat, osl: bool = False):
+    from perturbed_brdf.harness import scene as sc
+    plane.data.materials.clear()
+    plane.data.materials.append(mat)
+    scene.cycles.shading_system = osl
+    return sc.render(scene)
+
+
+def box_on_plane(out: str, kinds=("sun", "point", "spot", "area"), res: int = 96, samples: int = 16) -> dict:
+    """Per lamp type, 'kind/{ref,ours,spec,osl}/{on,off}'; for the sun also 'sun/ours/stale'
+    (ours with the emission surface a material of before the Cycles surface had, the power
+    check). Writes ``out``/box_on_plane.npz; returns the wiring's Cycles cases."""
+    from perturbed_brdf.blender import wiring
+    scene, plane, img = _scene(res, samples)
+    offsets = _offset_image(img)
+    renders, cases, lamps = {}, {}, []
+    for kind in kinds:
+        for ob in lamps:
+            ob.hide_render = True
+        lamp = ee._lamp(scene, kind)
+        lamp.data.shadow_soft_size = 0.0 if kind != "area" else lamp.data.shadow_soft_size
+        if kind == "sun":
+            lamp.data.angle = 0.0
+        if kind == "area":
+            lamp.data.size = 0.05
+        lamps.append(lamp)
+        for shadow in (True, False):
+            lamp.data.use_shadow = shadow
+            mats = {"ref": ee._reference(img), "ours": _ours(offsets, lamp),
+                    "spec": _ours(offsets, lamp, ks=KS, exponent=EXPONENT),
+                    "osl": _ours(offsets, lamp, "osl", ks=KS, exponent=EXPONENT)}
+            if shadow:
+                cases[kind] = json.loads(mats["ours"][wiring.RECORD])["lighting"]["cycles"]
+            for name, mat in mats.items():
+                renders[f"{kind}/{name}/{'on' if shadow else 'off'}"] = _render(scene, plane, mat, name == "osl")
+        lamp.data.use_shadow = True
+        if kind == "sun":
+            stale = _ours(offsets, lamp)
+            ee.emission_surface(stale)
+            renders["sun/ours/stale"] = _render(scene, plane, stale)
+    np.savez(Path(out) / "box_on_plane.npz", **renders)
+    return {"npz": str(Path(out) / "box_on_plane.npz"), "cases": cases, "res": res, "half": ee.HALF,
+            "box": {"centre": ee.BOX_CENTRE, "edge": ee.EDGE}}
+
+
+def soft(out: str, res: int = 96, samples: int = 64) -> dict:
+    """Penumbrae: a sun of 5 degrees and a point lamp of radius 0.2 m, ours (nodes, with the
+    highlight) against the OSL backend with the same lamp; writes ``out``/soft.npz."""
+    scene, plane, img = _scene(res, samples)
+    offsets = _offset_image(img)
+    renders, lamps = {}, []
+    for kind, setting in (("sun", ("angle", math.radians(5.0))), ("point", ("shadow_soft_size", 0.2))):
+        for ob in lamps:
+            ob.hide_render = True
+        lamp = ee._lamp(scene, kind)
+        setattr(lamp.data, *setting)
+        lamps.append(lamp)
+        for shadow in (True, False):
+            lamp.data.use_shadow = shadow
+            for name, backend in (("spec", "nodes"), ("osl", "osl")):
+                mat = _ours(offsets, lamp, backend, ks=KS, exponent=EXPONENT)
+                renders[f"{kind}/{name}/{'on' if shadow else 'off'}"] = _render(scene, plane, mat, backend == "osl")
+    np.savez(Path(out) / "soft.npz", **renders)
+    return {"npz": str(Path(out) / "soft.npz"), "res": res, "half": ee.HALF,
+            "box": {"centre": ee.BOX_CENTRE, "edge": ee.EDGE}}
