@@ -3,11 +3,12 @@ CPU): a box on a relief plane, one lamp of each type (issue 42), measured as the
 test measures (``shadow_measures``). Two references: Cycles' own Diffuse BSDF + Normal Map for
 the node material diffuse only, and the OSL backend (which traces its own shadow rays) for the
 node material with a highlight. Runs on every supported Blender (Cycles' bump correction of
-a diffuse lobe changed between them)."""
+a diffuse lobe changed between them); the penumbrae, the re-wired group and the Khronos model on the
+newest only (what they check does not depend on the version)."""
 import numpy as np
 import pytest
 
-from conftest import call_in_blender
+from conftest import NEWEST, call_in_blender
 from shadow_measures import judge
 
 KINDS = ("sun", "point", "spot", "area")
@@ -52,3 +53,44 @@ def test_without_the_cycles_surface_the_shadow_is_missed(box):
     """The power check: the measures see the missing shadow of the emission surface."""
     m = judge(box, "sun", "sun/ours/stale", "sun/ref/on")
     assert m["iou"] < 0.05 and m["p99"] > 1.0, m
+
+
+@pytest.mark.skipif(not NEWEST, reason="Cycles' own soft shadows, version-independent: the newest Blender only")
+def test_soft_lamps_give_penumbrae_where_the_osl_backend_puts_its_shadow(tmp_path):
+    """A sun of 5 degrees and a point lamp of radius 0.2 m: Cycles samples the lamp's shape for
+    the node material; the OSL backend traces one ray to the lamp's centre. Their shadows, at
+    half the unshadowed light, still coincide."""
+    r = _load(call_in_blender("cycles_shadow_cases.soft", str(tmp_path), 96, 64, timeout=900))
+    for kind in ("sun", "point"):
+        m = judge(r, kind, f"{kind}/spec/on", f"{kind}/osl/on", pair="osl")
+        assert m["shadow_px"] > 100 and m["iou"] >= 0.95, (kind, m)
+
+
+@pytest.mark.skipif(not NEWEST, reason="the re-wiring's logic, version-independent: the newest Blender only")
+def test_a_group_built_before_the_cycles_surface_is_rebuilt_when_re_wired(tmp_path):
+    r = call_in_blender("cycles_shadow_cases.rebuilt", str(tmp_path))
+    assert r["has_output"] and r["case"].startswith("Cycles shadows: exact"), r
+
+
+@pytest.mark.skipif(not NEWEST, reason="a converted asset on the shadowed surface, version-independent once the "
+                                       "box test has passed on each Blender: the newest only")
+def test_a_converted_khronos_model_is_shadowed_as_the_osl_backend_shadows_it(tmp_path):
+    """NormalTangentTest converted to each backend, its sun casting shadows on the model itself:
+    the node material in Cycles SVM against the OSL backend's traced shadows."""
+    got = {}
+    for backend in ("nodes", "osl"):
+        r = call_in_blender("cycles_shadow_cases.khronos", str(tmp_path), backend, timeout=900)
+        with np.load(r["npz"]) as z:
+            got[backend] = {k: z[k].mean(axis=-1).astype(np.float64) for k in z.files}
+        got[backend]["case"] = r["case"]
+    assert got["nodes"]["case"].startswith("Cycles shadows: 2 lamps") and "OSL" in got["osl"]["case"], got
+    on, off = got["osl"]["on"], got["osl"]["off"]
+    lit = off > 0.02 * np.percentile(off, 99)
+    shadowed = lit & (on < 0.5 * off)
+    assert shadowed.sum() > 30, shadowed.sum()  # the sun's shadow is there to judge
+    for state in ("on", "off"):
+        ours, ref = got["nodes"][state], got["osl"][state]
+        rel = np.abs(ours - ref) / np.maximum(ref, 0.05 * np.median(ref[lit]))
+        assert np.percentile(rel[lit], 99) <= 0.01, (state, np.percentile(rel[lit], 99))
+    # the power check: the shadow the node material receives is the one the OSL backend traces
+    assert (got["nodes"]["on"] < 0.5 * got["nodes"]["off"])[shadowed].mean() > 0.9

@@ -126,3 +126,111 @@ def soft(out: str, res: int = 96, samples: int = 64) -> dict:
     np.savez(Path(out) / "soft.npz", **renders)
     return {"npz": str(Path(out) / "soft.npz"), "res": res, "half": ee.HALF,
             "box": {"centre": ee.BOX_CENTRE, "edge": ee.EDGE}}
+
+
+def two_lamps(out: str, res: int = 96, samples: int = 256) -> dict:
+    """A sun and a point lamp from opposite sides of the box (each one's shadow in the other's
+    light), ours with the highlight wired to both against the OSL backend wired to both, and
+    diffuse only against Cycles' Diffuse BSDF; ``samples`` a pixel (Cycles samples one lamp a
+    path for a BSDF). Writes ``out``/two_lamps.npz (keys 'two/{ref,ours,spec,osl}/{on,off}')."""
+    scene, plane, img = _scene(res, samples)
+    offsets = _offset_image(img)
+    sun, point = ee._lamp(scene, "sun"), ee._lamp(scene, "point")
+    sun.data.angle, point.data.shadow_soft_size = 0.0, 0.0
+    point.location = (-ee.LAMP_AT[0], -ee.LAMP_AT[1], ee.LAMP_AT[2])
+    renders, case = {}, ""
+    for shadow in (True, False):
+        sun.data.use_shadow = point.data.use_shadow = shadow
+        mats = {"ref": ee._reference(img), "ours": _ours(offsets, sun),
+                "spec": _ours(offsets, sun, ks=KS, exponent=EXPONENT),
+                "osl": _ours(offsets, sun, "osl", ks=KS, exponent=EXPONENT)}
+        for name in ("ours", "spec", "osl"):
+            _wire(mats[name], [sun, point])
+        if shadow:
+            case = json.loads(mats["spec"]["perturbed_brdf"])["lighting"]["cycles"]
+        for name, mat in mats.items():
+            renders[f"two/{name}/{'on' if shadow else 'off'}"] = _render(scene, plane, mat, name == "osl")
+    np.savez(Path(out) / "two_lamps.npz", **renders)
+    return {"npz": str(Path(out) / "two_lamps.npz"), "case": case, "res": res, "half": ee.HALF,
+            "box": {"centre": ee.BOX_CENTRE, "edge": ee.EDGE}}
+
+
+def _wire(mat, lamps, world_ambient: bool = True):
+    from perturbed_brdf.blender import wiring
+    wiring.wire_lights(mat, lamps, scene=bpy.context.scene, world_ambient=world_ambient)
+
+
+def world(out: str, res: int = 96, samples: int = 256, grey: float = 0.3) -> dict:
+    """A plain grey world (``grey``) and the sun: ours with its world-compensated Cycles surface
+    ('spec'), the same without the compensation ('naive': emission A alone), the OSL backend
+    ('osl', the world as a constant ambient), and diffuse only: ours ('ours') against Cycles'
+    Diffuse BSDF ('ref'), which the world lights with its occlusion as ours is. Shadows on and
+    off; writes ``out``/world.npz (keys 'world/{name}/{on,off}')."""
+    scene, plane, img = _scene(res, samples)
+    scene.world.node_tree.nodes["Background"].inputs["Color"].default_value = (grey, grey, grey, 1.0)
+    offsets = _offset_image(img)
+    sun = ee._lamp(scene, "sun")
+    sun.data.angle = 0.0
+    renders = {}
+    for shadow in (True, False):
+        sun.data.use_shadow = shadow
+        mats = {"ref": ee._reference(img), "ours": _ours(offsets, sun),
+                "spec": _ours(offsets, sun, ks=KS, exponent=EXPONENT),
+                "naive": _ours(offsets, sun, ks=KS, exponent=EXPONENT),
+                "osl": _ours(offsets, sun, "osl", ks=KS, exponent=EXPONENT)}
+        _uncompensated(mats["naive"])
+        for name, mat in mats.items():
+            renders[f"world/{name}/{'on' if shadow else 'off'}"] = _render(scene, plane, mat, name == "osl")
+    np.savez(Path(out) / "world.npz", **renders)
+    return {"npz": str(Path(out) / "world.npz"), "res": res, "half": ee.HALF,
+            "box": {"centre": ee.BOX_CENTRE, "edge": ee.EDGE}}
+
+
+def _uncompensated(mat) -> None:
+    """The Cycles surface's emission fed the material's ambient alone (no ``- r Aw``)."""
+    from perturbed_brdf.blender import shadowed_surface, wiring
+    tree = mat.node_tree
+    em = next((n for n in tree.nodes if n.get(wiring.ROLE) == shadowed_surface.CYCLES_ROLE
+               and n.bl_idname == "ShaderNodeEmission"), None)
+    if em is not None:
+        tree.links.new(wiring.managed(tree, "lamp")[0].outputs["AmbientLight"], em.inputs["Color"])
+
+
+def rebuilt(out: str) -> dict:
+    """A node material of a version before the Cycles surface (its group without the
+    ``CyclesIrradiance`` output), re-wired: the case before and after, and whether the group
+    has the output again."""
+    scene, plane, img = _scene(32, 1)
+    sun = ee._lamp(scene, "sun")
+    mat = _ours(_offset_image(img), sun)
+    group = next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeGroup").node_tree
+    group.interface.remove(next(i for i in group.interface.items_tree if i.name == "CyclesIrradiance"))
+    _wire(mat, [sun])  # wiring.refresh rebuilds it, as Wire Lights does after an upgrade
+    group = next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeGroup").node_tree
+    return {"case": json.loads(mat["perturbed_brdf"])["lighting"]["cycles"],
+            "has_output": any(i.name == "CyclesIrradiance" for i in group.interface.items_tree)}
+
+
+def khronos(out: str, backend: str, model: str = "NormalTangentTest") -> dict:
+    """A Khronos model (``tests/data/gltf``) converted to ``backend``, its test's sun casting
+    shadows (the point lamp not), rendered lamp by lamp and summed (one exact sample each,
+    ``convert_cases.khronos``), the sun's shadow on and off. Writes ``out``/khronos_BACKEND.npz
+    (keys 'on', 'off'); returns the wiring's Cycles case."""
+    from inside_blender import convert_cases as cc
+    scene, ob, s = cc.khronos(model, out, shadows=True)
+    sun, point = scene.objects["Sun"], scene.objects["Point"]
+    point.data.use_shadow = False
+    s.backend = backend
+    bpy.context.view_layer.objects.active = ob
+    bpy.ops.perturbed_brdf.convert_materials(object_names=ob.name, lights="Sun,Point")
+    twin = ob.material_slots[0].material
+    case = json.loads(twin["perturbed_brdf"])["lighting"]["cycles"]
+    scene.cycles.shading_system = backend == "osl"
+    renders = {}
+    for shadow in (True, False):
+        sun.data.use_shadow = shadow
+        bpy.context.view_layer.update()  # the lamp handler re-wires (lamp_sync)
+        renders["on" if shadow else "off"] = cc.native_sum(scene, [sun, point], f"{out}/{backend}_{shadow}.exr")
+    path = Path(out) / f"khronos_{backend}.npz"
+    np.savez(path, **renders)
+    return {"npz": str(path), "case": case}
