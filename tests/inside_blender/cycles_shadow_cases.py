@@ -16,6 +16,7 @@ import math
 from pathlib import Path
 
 import bpy
+import mathutils
 import numpy as np
 
 from inside_blender import eevee_shadow_cases as ee
@@ -234,3 +235,37 @@ def khronos(out: str, backend: str, model: str = "NormalTangentTest") -> dict:
     path = Path(out) / f"khronos_{backend}.npz"
     np.savez(path, **renders)
     return {"npz": str(path), "case": case}
+
+
+def cost(out: str, rounds: int = 5, res: int = 256, samples: int = 64, threads: int = 2) -> dict:
+    """Render times (s) of the box scene (its plane's scale applied) under the sun in Cycles SVM,
+    interleaved round by round:
+    ours shadowed (the Cycles surface) and unshadowed (its emission surface), diffuse only, and
+    Cycles' Diffuse BSDF + Normal Map; classic (Blender's Normal Map node in our lighting) shadowed
+    beside them, like for like. The first render of each is a warm-up, not timed."""
+    import time
+    from perturbed_brdf.blender import material
+    scene, plane, img = _scene(res, samples)
+    scene.render.threads_mode, scene.render.threads = "FIXED", threads
+    # the plane's scale applied, as an asset's usually is: no object-scale frame in the timing
+    plane.data.transform(mathutils.Matrix.Diagonal((*plane.scale, 1.0)))
+    plane.scale = (1.0, 1.0, 1.0)
+    offsets = _offset_image(img)
+    sun = ee._lamp(scene, "sun")
+    sun.data.angle = 0.0
+    classic = ee._ours(img, sun)  # classic on Blender's Normal Map node (eevee_shadow_cases)
+    unshadowed = _ours(offsets, sun)
+    ee.emission_surface(unshadowed)
+    mats = {"exact shadowed": _ours(offsets, sun), "exact unshadowed": unshadowed, "classic shadowed": classic,
+            "Diffuse BSDF + Normal Map": ee._reference(img)}
+    times = {k: [] for k in mats}
+    for r in range(rounds + 1):
+        for name, mat in mats.items():
+            plane.data.materials.clear()
+            plane.data.materials.append(mat)
+            t0 = time.perf_counter()
+            bpy.ops.render.render()
+            if r:
+                times[name].append(time.perf_counter() - t0)
+    return {"times_s": times, "res": res, "samples": samples, "threads": threads,
+            "case": json.loads(classic[material.RECORD])["lighting"]["cycles"]}

@@ -194,7 +194,8 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
         if scene.render.engine == "BLENDER_EEVEE" or scene.render.engine.startswith("BLENDER_EEVEE"):
             return "nodes", "the scene renders with EEVEE, which has no OSL"
         if scene.render.engine == "CYCLES" and scene.cycles.device == "GPU":
-            return "nodes", "Cycles renders on the GPU, where OSL is unavailable or limited"
+            return "nodes", ("Cycles renders on the GPU: OSL runs there only with OptiX, whose trace() finds no "
+                             "shadow; the node material takes Cycles' own shadows")
         return "osl", "Cycles on the CPU (or another engine: switched to Cycles when allowed)"
 
     @staticmethod
