@@ -194,3 +194,30 @@ def eevee_render(blend: str, out: str, width: int, height: int, samples: int) ->
                                                    for n in sl.material.node_tree.nodes)}
             for o in scene.objects if o.type == "MESH" for sl in o.material_slots if sl.material}
     return {"shadows": bool(scene.eevee.use_shadows), "materials": mats}
+
+
+def svm_render(blend: str, out: str, width: int, height: int, samples: int) -> dict:
+    """``blend`` rendered in Cycles SVM on the CPU as saved (lamps, world, bounces, pixel
+    filter), but for the size, ``samples`` with seed 0, no denoising or adaptive sampling, and a
+    linear EXR (set here by hand, not by the add-on's ``prepare``); returns, per material in a
+    mesh slot, whether it has an OSL Script node and Cycles' shadowed surface."""
+    from perturbed_brdf.blender import material, shadowed_surface
+    scene = _open(blend)
+    r, c = scene.render, scene.cycles
+    r.engine = "CYCLES"
+    c.device, c.shading_system, c.samples, c.seed = "CPU", False, samples, 0
+    c.use_adaptive_sampling = c.use_denoising = False
+    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
+    scene.view_settings.view_transform, scene.view_settings.look = "Standard", "None"
+    scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
+    scene.view_settings.use_curve_mapping = False
+    s = r.image_settings
+    s.file_format, s.color_depth, s.color_mode = "OPEN_EXR", "32", "RGB"
+    r.use_compositing = r.use_sequencer = False
+    r.filepath = out
+    bpy.ops.render.render(write_still=True)
+    mats = {sl.material.name: {"script": any(n.bl_idname == "ShaderNodeScript" for n in sl.material.node_tree.nodes),
+                               "cycles_surface": any(n.get(material.ROLE) == shadowed_surface.CYCLES_ROLE
+                                                     for n in sl.material.node_tree.nodes)}
+            for o in scene.objects if o.type == "MESH" for sl in o.material_slots if sl.material}
+    return {"materials": mats}

@@ -192,6 +192,38 @@ def bump_correction() -> str:
     return "chiang" if bpy.app.version < (4, 5, 0) else "ggx"
 
 
+#: Cycles' GPU device types, in the order a render prefers them (OptiX before CUDA on NVIDIA).
+GPU_TYPES = ("OPTIX", "CUDA", "HIP", "METAL", "ONEAPI")
+
+
+def gpu_devices() -> dict[str, list[str]]:
+    """The GPU devices this Blender's Cycles finds, by type (empty: none). Cycles lists the CPU
+    alone for a type it has no device of."""
+    import _cycles
+    found = {}
+    for kind in GPU_TYPES:
+        names = [d[0] for d in _cycles.available_devices(kind) if d[1] == kind]
+        if names:
+            found[kind] = names
+    return found
+
+
+def use_gpu(scene) -> str:
+    """Render ``scene`` in Cycles on every device of the first GPU type found; returns what, in
+    words. ``ValueError`` (one line) where Blender finds none."""
+    found = gpu_devices()
+    if not found:
+        raise ValueError("Blender finds no GPU here (" + ", ".join(GPU_TYPES) + ")")
+    kind = next(iter(found))
+    prefs = bpy.context.preferences.addons["cycles"].preferences
+    prefs.compute_device_type = kind
+    prefs.get_devices()  # fills the device list for the type
+    for d in prefs.devices:
+        d.use = d.type == kind
+    scene.cycles.device = "GPU"
+    return f"GPU ({kind}: {', '.join(found[kind])})"
+
+
 def single_layer_image(image_settings) -> None:
     """Image settings that write one image, not a multilayer file: Blender 5.0 moved the
     choice from ``file_format`` (``OPEN_EXR_MULTILAYER``) to ``media_type``."""

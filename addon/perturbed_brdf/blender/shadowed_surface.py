@@ -77,14 +77,15 @@ def strip_cycles(tree) -> None:
         tree.nodes.remove(n)
 
 
-def cycles_surface(tree, lamp_nodes, loc):
+def cycles_surface(tree, lamp_nodes, loc, world_ambient: bool):
     """Build the shadowed surface for Cycles from ``lamp_nodes`` (wired, in order; the first
     carries the ambient): ``Emission(A - r Aw) + Diffuse BSDF(r, N')``. Returns its shader socket.
 
-    ``A`` is the material's ambient and ``Aw`` the same light on a white surface: where the
-    world is the plain colour the ambient is driven by, Cycles lights the diffuse with
-    ``r Aw`` in the open, so the emission's ``- r Aw`` leaves ``A`` there, and under an
-    occluder the world's occlusion as Cycles traces it."""
+    ``A`` is the material's ambient and ``Aw`` the same light on a white surface. Where the
+    ambient is driven by the scene's plain world (``world_ambient``), Cycles lights the diffuse
+    with ``r Aw`` in the open, so the emission's ``- r Aw`` leaves ``A`` there, and under an
+    occluder the world's occlusion as Cycles traces it. Otherwise the ambient is the
+    material's own, not the world's: the emission is ``A``."""
     strip_cycles(tree)
     x, y, role = loc[0], loc[1], CYCLES_ROLE
     first = lamp_nodes[0]
@@ -95,8 +96,10 @@ def cycles_surface(tree, lamp_nodes, loc):
     diffuse = new_node(tree, "ShaderNodeBsdfDiffuse", role, (x - 250, y - 200))
     tree.links.new(ratio, diffuse.inputs["Color"])
     tree.links.new(first.outputs["ShadingNormal"], diffuse.inputs["Normal"])
-    world = vector_op(tree, role, "MULTIPLY", ratio, first.outputs["AmbientWhite"], (x - 400, y + 100))
-    ambient = vector_op(tree, role, "SUBTRACT", first.outputs["AmbientLight"], world, (x - 250, y + 100))
+    ambient = first.outputs["AmbientLight"]
+    if world_ambient:
+        world = vector_op(tree, role, "MULTIPLY", ratio, first.outputs["AmbientWhite"], (x - 400, y + 100))
+        ambient = vector_op(tree, role, "SUBTRACT", ambient, world, (x - 250, y + 100))
     emission = new_node(tree, "ShaderNodeEmission", role, (x - 250, y))
     tree.links.new(ambient, emission.inputs["Color"])
     emission.inputs["Strength"].default_value = 1.0

@@ -316,10 +316,11 @@ def _emission_sum(tree, emissions, out, into) -> None:
     tree.links.new(acc, into)
 
 
-def _wire_cycles_surface(tree, nodes, emissions, built: list[dict], out, into, unwired: list[str]) -> str:
+def _wire_cycles_surface(tree, nodes, emissions, built: list[dict], out, into, unwired: list[str],
+                         world_ambient: bool) -> str:
     """The surface Cycles renders: the shadowed one (``shadowed_surface``) where a wired lamp
     casts a shadow on a node material, else the lamps' emissions (exact, and no light sampled);
-    returns the case in words."""
+    ``world_ambient``: the ambient is driven by the scene's plain world. Returns the case in words."""
     shadowed_surface.strip_cycles(tree)
     if nodes[0].bl_idname == "ShaderNodeScript":
         _emission_sum(tree, emissions, out, into)
@@ -331,7 +332,7 @@ def _wire_cycles_surface(tree, nodes, emissions, built: list[dict], out, into, u
         _emission_sum(tree, emissions, out, into)
         return "Cycles shadows: none (a group from an older version: Create Material again)"
     loc = (into.node.location[0] - 200, into.node.location[1] - 300)
-    tree.links.new(shadowed_surface.cycles_surface(tree, nodes, loc), into)
+    tree.links.new(shadowed_surface.cycles_surface(tree, nodes, loc, world_ambient), into)
     case = shadowed_surface.case("Cycles", len(nodes))
     return case + (_unwired_note(unwired) if unwired else "")
 
@@ -389,7 +390,8 @@ def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, worl
     into = surface_input(tree, out)
     unwired = [o.name for o in scene.objects if o.type == "LIGHT" and not o.hide_render and o not in lamp_objects]
     nodes = [e.node for e in emissions]
-    cycles = _wire_cycles_surface(tree, nodes, emissions, built, out, into, unwired)
+    from_world = bool(world_ambient and world_colour(scene.world) is not None)
+    cycles = _wire_cycles_surface(tree, nodes, emissions, built, out, into, unwired, from_world)
     eevee = _wire_eevee_shadows(tree, nodes, built, out, into, unwired)
     kinds = sorted({b["type"] for b in built})
     record["lamps"] = [lamp.name for lamp in lamp_objects]

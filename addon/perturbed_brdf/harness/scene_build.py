@@ -182,15 +182,16 @@ def add_native(h: dict, name: str, exponent: float) -> bpy.types.Material:
 
 def use(h: dict, mat: bpy.types.Material, native: bool = False, engine: str = "cycles",
         shadows: bool = True) -> None:
-    """Show ``mat`` on the object in ``engine`` (cycles: OSL; eevee: its node material as it
-    is, EEVEE's ``shadows`` on or off); the native setup needs a bounce for its direct light in
-    Cycles."""
+    """Show ``mat`` on the object in ``engine`` (cycles: OSL; svm: Cycles' SVM; eevee: its node
+    material as it is, EEVEE's ``shadows`` on or off); the native setup needs a bounce for its
+    direct light in Cycles."""
+    from . import scenes
     ob = h["object"]
     ob.data.materials.clear()
     ob.data.materials.append(mat)
     scene = h["scene"]
     scene.cycles.max_bounces = 1 if native else 0
-    scene.cycles.shading_system = not native
+    scene.cycles.shading_system = scenes.osl_rows(engine) and not native
     set_engine(scene, engine, scene.cycles.samples, shadows)
 
 
@@ -220,14 +221,15 @@ def render_truth(h: dict, mat: bpy.types.Material, renders, samples: int) -> Non
     """``mat`` in Cycles at ``samples`` per pixel, once per ``(seed, path)`` of ``renders``:
     two seeds' agreement is the truth's own noise. The scene's engine and samples are restored."""
     scene = h["scene"]
-    engine, before, seed = scene.render.engine, scene.cycles.samples, scene.cycles.seed
+    engine, before, seed, device = scene.render.engine, scene.cycles.samples, scene.cycles.seed, scene.cycles.device
     try:
         use(h, mat, False, "cycles")
+        scene.cycles.device = "CPU"  # the truth is OSL on the CPU, wherever the rows render
         scene.cycles.samples = samples
         for s, path in renders:
             scene.cycles.seed = s
             scene.render.filepath = str(path)
             bpy.ops.render.render(write_still=True)
     finally:
-        scene.cycles.samples, scene.cycles.seed = before, seed
+        scene.cycles.samples, scene.cycles.seed, scene.cycles.device = before, seed, device
         scene.render.engine = engine

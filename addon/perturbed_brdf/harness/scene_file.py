@@ -15,6 +15,7 @@ import bpy
 
 from ..blender import convert, material, runtime, wiring
 from ..core import choice, lamps as core_lamps
+from . import scenes
 from .attribution import ID_BLUE, ID_GREEN
 
 #: Custom property on a twin: the variant it was made for.
@@ -68,7 +69,7 @@ def lamps_of(scene) -> list:
 
 #: The converter's backend for each engine the comparison renders in (the auto backend's choice:
 #: EEVEE runs no OSL).
-BACKEND = {"cycles": "osl", "eevee": "nodes"}
+BACKEND = scenes.ENGINE_BACKEND
 
 
 def convert_all(scene, variants: list[dict], folder: Path, engine: str = "cycles") -> dict:
@@ -202,7 +203,7 @@ def prepare(scene, *, camera: str | None = None, frame: int | None = None, resol
     return {"camera": cam.name, "frame": scene.frame_current, "resolution": list(resolution), "engine": file_engine,
             "samples": samples, "view_layer": active.name, "bounces": int(c.max_bounces),
             "shading_system": "OSL" if c.shading_system else "SVM", "view": view,
-            "rendered_in": "eevee" if eevee else "cycles", **({"eevee": eevee} if eevee else {})}
+            "rendered_in": engine, **({"eevee": eevee} if eevee else {})}
 
 
 #: The EEVEE settings a scene file keeps (where this Blender has them), as the report names them.

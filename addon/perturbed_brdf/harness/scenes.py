@@ -39,8 +39,18 @@ def tiles(n: int, count: int = 4) -> np.ndarray:
     return np.clip(edge / 0.08, 0, 1).astype(np.float32)
 
 
-#: The engines ``compare`` renders its rows in (``scene_build.set_engine``).
-ENGINES = ("cycles", "eevee")
+#: The engines ``compare`` renders its rows in (``scene_build.set_engine``), each with the
+#: backend the auto choice builds there: Cycles OSL (the CPU), EEVEE, and Cycles SVM, the shader
+#: program of every GPU (CUDA, HIP, Metal, OptiX), run here on the CPU.
+ENGINE_BACKEND = {"cycles": "osl", "eevee": "nodes", "svm": "nodes"}
+ENGINES = tuple(ENGINE_BACKEND)
+#: What shades the rows in each engine, as the reports name it.
+ENGINE_SHADING = {"cycles": "OSL", "eevee": "nodes (EEVEE)", "svm": "SVM (node materials: the GPU's shader program)"}
+
+
+def osl_rows(engine: str) -> bool:
+    """Whether ``engine``'s rows render with Cycles' OSL shading system (the truth always does)."""
+    return ENGINE_BACKEND[engine] == "osl"
 
 
 @dataclass(frozen=True)

@@ -89,10 +89,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "column beside the time (an instruction count, not time; about 50 s a variant and scene, "
                         "two at a time: narrow with --scene)")
     p.add_argument("--engine", choices=ENGINES, default="cycles",
-                   help="render the rows in Cycles (OSL) or EEVEE (node materials: the auto backend's choice "
-                        "there; EEVEE's shadows on where the scene can cast one, ray tracing off); the truth "
-                        "renders in Cycles either way. With --scene-file: every row in EEVEE with the file's "
-                        "own EEVEE settings (shadows, ray tracing as saved)")
+                   help="render the rows in Cycles OSL (the CPU), EEVEE (node materials: the auto backend's "
+                        "choice there; EEVEE's shadows on where the scene can cast one, ray tracing off) or "
+                        "Cycles SVM (node materials with Cycles' own shadows: the shader program of every GPU, "
+                        "run on the CPU); the truth renders in Cycles OSL either way. With --scene-file: every "
+                        "row in that engine (EEVEE with the file's own EEVEE settings: shadows, ray tracing as "
+                        "saved; native in SVM is the file's own Cycles SVM render)")
+    p.add_argument("--device", choices=("cpu", "gpu"), default="cpu",
+                   help="with --engine svm: render the rows on the CPU or on a GPU Blender finds (OptiX, CUDA, "
+                        "HIP, Metal, oneAPI: the first it finds); without one, refused before anything renders. The "
+                        "truth renders on the CPU either way")
     p.add_argument("--no-shadows", action="store_true",
                    help="with --engine eevee and a built-in scene: EEVEE's shadows off, as before they reached "
                         "the node materials (shadow maps cost time under software GL)")
@@ -128,15 +134,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(a glossy highlight far above 1 then dominates what the display clips)")
 
 
-def count_instructions(specs, exps, variants, work: Path, user_map=None) -> dict:
+def count_instructions(specs, exps, variants, work: Path, user_map=None, engine: str = "cycles") -> dict:
     """Every variant's instructions per pixel sample in every scene, at the scene's first exponent
-    (``harness.instructions``; the exponent does not change them): scene -> name -> record."""
+    (``harness.instructions``; the exponent does not change them), in Cycles ``engine`` (OSL or
+    SVM): scene -> name -> record."""
     from ..harness import instructions
     from . import compare_worker
     if not instructions.valgrind():
         print(f"compare: {instructions.MISSING}", file=sys.stderr)
     tasks = {(s.name, v["name"]): compare_worker.count_task(s.name, v, exps[s.name][0], size=instructions.SIZE,
-                                                            map_size=64, user_map=user_map)
+                                                            map_size=64, user_map=user_map, engine=engine)
              for s in specs for v in variants}
     pg = Progress(len(tasks), "counted (callgrind)", "variants")
     done = instructions.many(tasks, compare_worker.COUNT_COMMAND, work=work, jobs=2, on_done=lambda k, r: pg.step())
@@ -184,6 +191,16 @@ def run(args: argparse.Namespace) -> int:
         if v < 1:
             print(f"compare: --{name} must be at least 1", file=sys.stderr)
             return 2
+    if args.device == "gpu":
+        if args.engine != "svm":
+            print("compare: --device gpu renders Cycles SVM: give --engine svm (OSL runs on a GPU only with OptiX, "
+                  "without shadows; EEVEE uses the GPU it was started on)", file=sys.stderr)
+            return 2
+        from .runner import gpu_probe
+        if not gpu_probe():
+            print("compare: --device gpu: Blender finds no GPU here (OptiX, CUDA, HIP, Metal, oneAPI); nothing "
+                  "rendered", file=sys.stderr)
+            return 2
     if args.scene_file:
         if args.time_budget is None and not q:
             budget_s = compare_scene.TIME_BUDGET_S
@@ -216,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
                   threads=args.threads, strict=args.strict, resolution=tuple(res), samples=samples, budget=budget,
                   quick=q, stall_timeout=args.stall_timeout, instructions=args.instructions, engine=args.engine,
                   maps=args.maps, only=args.variants, truth_samples=truth, timed_phase=not args.no_timing,
-                  filtered=args.filtered, shadows=not args.no_shadows)
+                  filtered=args.filtered, shadows=not args.no_shadows, device=args.device)
     try:
         report = compare(Path(args.out), st)
     except (OSError, ValueError, RuntimeError) as e:
@@ -252,6 +269,7 @@ class Settings:
     timed_phase: bool = True
     filtered: bool = False
     shadows: bool = True  # EEVEE's (Cycles' OSL traces its own)
+    device: str = "cpu"  # where Cycles SVM renders the rows (the truth: the CPU)
 
     @property
     def filters(self) -> bool:
@@ -260,14 +278,14 @@ class Settings:
 
     def record(self) -> dict:
         """The settings as the report records them."""
-        from ..harness import timing
+        from ..harness import scenes, timing
         return {"resolution": list(self.resolution), "samples": self.samples, "repeats": self.repeats,
                 "time_budget_s": self.time_budget_s, "threads": self.threads, "jobs": self.jobs,
                 "quick": self.quick, "methods": list(self.methods), "sines": list(self.sines),
                 "budget": self.budget, "statistic": timing.STATISTIC, "order": timing.ORDER,
-                "shading_system": "OSL" if self.engine == "cycles" else "nodes (EEVEE)",
+                "shading_system": scenes.ENGINE_SHADING[self.engine],
                 "engine": self.engine, "maps": self.maps, "filters": self.filters,
-                "truth_samples": self.truth_samples, "timed": self.timed_phase, "device": "CPU",
+                "truth_samples": self.truth_samples, "timed": self.timed_phase, "device": self.device.upper(),
                 "eevee_shadows": self.engine == "eevee" and self.shadows}
 
 
@@ -294,7 +312,7 @@ def compare(out: Path, st: Settings) -> dict:
                     "samples": st.samples, "threads": thr, "repeats": st.repeats,
                     "map_size": 128 if st.quick else None, "time_budget_s": st.time_budget_s / max(1, len(specs)),
                     "result": str(tmp / f"{spec.name}_{mode}.json"), "user_map": st.user_map,
-                    "engine": st.engine, "shadows": st.shadows, "maps": st.maps,
+                    "engine": st.engine, "shadows": st.shadows, "maps": st.maps, "device": st.device,
                     "truth_samples": st.truth_samples if mode == "quality" else 0,
                     # EEVEE's frames cost seconds: --quick keeps to its budget there, pairs or none
                     "hard_budget": st.quick and st.engine == "eevee"}
@@ -319,7 +337,8 @@ def compare(out: Path, st: Settings) -> dict:
             timed[s.name] = run_worker(t, pg, stall_timeout=st.stall_timeout)
         pg.close()
         t_timed = time.perf_counter()
-        counts = count_instructions(specs, exps, variants, tmp / "count", st.user_map) if st.instructions else None
+        counts = count_instructions(specs, exps, variants, tmp / "count", st.user_map, st.engine) \
+            if st.instructions else None
         t2 = time.perf_counter()
     report = compare_report.build(out, specs, exps, variants, quality, timed, budget=st.budget,
                                   load_before=load_before, strict=st.strict, instructions=counts,

@@ -96,7 +96,8 @@ def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution
                                repeats=repeats, time_budget_s=budget_s, threads=args.threads, strict=args.strict,
                                resolution=resolution, samples=samples, quick=args.quick, tune=args.tune,
                                budget=budget, budget_space=space, stall_timeout=args.stall_timeout,
-                               timed_phase=timed_phase, engine=getattr(args, "engine", "cycles"))
+                               timed_phase=timed_phase, engine=getattr(args, "engine", "cycles"),
+                               device=getattr(args, "device", "cpu"))
     except (OSError, ValueError, RuntimeError) as e:
         return _refuse(str(e))
     extra = f"; tuned scene: {out / 'tuned.blend'}" if report.get("tuned", {}).get("status") == "ok" else ""
@@ -124,12 +125,13 @@ def _timed(base: dict, record: dict, spec, variants, quality: dict, repeats, tim
 def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeats, time_budget_s: float,
                   threads: int, strict: bool, resolution, samples: int, quick: bool, tune: bool,
                   budget: float, budget_space: str, stall_timeout: float, timed_phase: bool = True,
-                  engine: str = "cycles") -> dict:
+                  engine: str = "cycles", device: str = "cpu") -> dict:
     """The report on ``src`` (see the module's docstring); raises ``ValueError`` with one line
     when the file cannot be compared (no camera, nothing to convert). ``timed_phase`` False:
     errors only (the report has no time columns). ``engine`` "eevee": node twins, every row
-    rendered in EEVEE with the file's own EEVEE settings (the material-ID pass stays Cycles')."""
-    from ..harness import timing, tune as tuning
+    rendered in EEVEE with the file's own EEVEE settings (the material-ID pass stays Cycles');
+    "svm": node twins and native in Cycles SVM, the GPU's shader program."""
+    from ..harness import scenes, timing, tune as tuning
     from ..reports import compare_report, scene_report
 
     t0 = time.perf_counter()
@@ -147,7 +149,7 @@ def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeat
                 "camera": camera, "frame": frame, "resolution": list(resolution) if resolution else None,
                 "width": QUICK_WIDTH if quick and not resolution else None,
                 "samples": samples, "threads": threads, "repeats": repeats, "time_budget_s": time_budget_s,
-                "variants_file": str(tmp / "variants.blend"), "engine": engine,
+                "variants_file": str(tmp / "variants.blend"), "engine": engine, "device": device,
                 "hard_budget": quick and engine == "eevee"}
         pg = Progress(len(variants), "quality renders (the conversion first)")
         quality = run_worker(dict(base, mode="quality", scene_file=str(src), result=str(tmp / "quality.json")),
@@ -168,8 +170,8 @@ def compare_scene(out: Path, src: Path, *, camera, frame, methods, sines, repeat
         settings = {"resolution": record["prepared"]["resolution"], "samples": samples, "repeats": repeats,
                     "time_budget_s": time_budget_s, "threads": threads, "jobs": 1, "quick": quick,
                     "methods": list(methods), "sines": list(sines), "budget": budget, "budget_space": budget_space,
-                    "statistic": timing.STATISTIC, "order": timing.ORDER, "device": "CPU", "engine": engine,
-                    "shading_system": "OSL" if engine == "cycles" else "nodes (EEVEE)",
+                    "statistic": timing.STATISTIC, "order": timing.ORDER, "device": device.upper(), "engine": engine,
+                    "shading_system": scenes.ENGINE_SHADING[engine],
                     **({"eevee": record["prepared"]["eevee"]} if engine == "eevee" else {})}
         report = compare_report.build(out, [spec], {spec.name: [e]}, variants, {spec.name: quality},
                                       {spec.name: timed}, budget=budget, load_before=load_before, strict=strict,

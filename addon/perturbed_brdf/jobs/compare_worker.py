@@ -24,11 +24,12 @@ from pathlib import Path
 
 
 def count_task(scene: str, variant: dict, exponent: float, *, size: int, map_size: int,
-               user_map: dict | None = None) -> dict:
+               user_map: dict | None = None, engine: str = "cycles") -> dict:
     """The task of one counted render (``harness.instructions``): ``variant`` (a row of
-    ``compare.plan``) in a built-in scene, its counted renders on one thread."""
+    ``compare.plan``) in a built-in scene, its counted renders on one thread, in Cycles
+    ``engine`` (OSL or SVM)."""
     return {"mode": "count", "scene": scene, "variant": variant, "exponent": exponent, "size": size,
-            "map_size": map_size, "user_map": user_map}
+            "map_size": map_size, "user_map": user_map, "engine": engine}
 
 
 #: The counted process: this worker with a ``count`` task.
@@ -43,11 +44,13 @@ def _count(task: dict) -> int:
     with tempfile.TemporaryDirectory(prefix="pb_count_") as tmp:
         h = sb.build(spec, Path(tmp), resolution=(task["size"], task["size"]), samples=1, threads=1,
                      map_size=task["map_size"])
-        v, e = task["variant"], task["exponent"]
+        v, e, engine = task["variant"], task["exponent"], task.get("engine", "cycles")
         if v["method"] == "native":
-            sb.use(h, sb.add_native(h, "counted", e), True)
+            sb.use(h, sb.add_native(h, "counted", e), True, engine)
         else:
-            sb.use(h, sb.add_variant(h, "counted", v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout")), False)
+            mat = sb.add_variant(h, "counted", v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout"),
+                                 backend=scenes.ENGINE_BACKEND[engine])
+            sb.use(h, mat, False, engine)
         instructions.counted_renders(h["scene"], bpy.ops.render.render)
     return 0
 
@@ -58,9 +61,12 @@ def _builtin(task: dict) -> dict:
     from ..harness import scene_build as sb, scenes
     spec = scenes.get(task["scene"], task.get("user_map"))
     engine = task.get("engine", "cycles")
-    backend = "nodes" if engine == "eevee" else "osl"  # the auto backend's choice for the engine
+    backend = scenes.ENGINE_BACKEND[engine]  # the auto backend's choice for the engine
     h = sb.build(spec, Path(task["work"]), resolution=tuple(task["resolution"]), samples=task["samples"],
                  threads=task["threads"], map_size=task.get("map_size"), pack=task.get("maps", "packed") == "packed")
+    if task.get("device") == "gpu":  # the rows; the truth renders on the CPU (scene_build.render_truth)
+        from ..blender import runtime
+        runtime.use_gpu(h["scene"])
     by_name = {v["name"]: v for v in task["variants"]}
     timed = task["mode"] == "timing"
     uses, results = {}, {}
@@ -110,8 +116,13 @@ def _scene_file(task: dict) -> dict:
         twins = record["twins"]
     else:
         twins = task["twins"]
-    native_osl = bool(scene.cycles.shading_system)
+    # the file's own shading system for native (its own Cycles SVM render with --engine svm)
+    native_osl = bool(scene.cycles.shading_system) and task.get("engine", "cycles") != "svm"
+    twins_osl = scenes.osl_rows(task.get("engine", "cycles"))
     record["prepared"] = sf.prepare(scene, **prepared(task))
+    if task.get("device") == "gpu":
+        from ..blender import runtime
+        record["prepared"]["device"] = runtime.use_gpu(scene)
     uses, results = {}, {}
     failed = record.get("failed", task.get("failed", {}))
 
@@ -130,7 +141,7 @@ def _scene_file(task: dict) -> dict:
             uses[x.key] = (lambda: use({}, native_osl))
             results[x.key] = {"status": "ok"}
         elif v in twins:
-            uses[x.key] = (lambda t=twins[v]: use(t, True))
+            uses[x.key] = (lambda t=twins[v]: use(t, twins_osl))
             results[x.key] = {"status": "ok"}
     view = record["prepared"]["view"]
     return {"scene": scene, "uses": uses, "results": results, "record": record,

@@ -193,6 +193,19 @@ def budget_split(total_s: float, quality: dict, exps: dict) -> dict:
     return {name: total_s * c / whole for name, c in cost.items()}
 
 
+#: What ``gpu_probe`` runs in a bpy process: the GPU devices Cycles finds, as JSON.
+_PROBE = ("import json, bpy\nfrom perturbed_brdf.blender import runtime\nruntime.setup()\n"
+          "print('GPU-DEVICES ' + json.dumps(runtime.gpu_devices()))")
+
+
+def gpu_probe(timeout: float = 120) -> dict:
+    """The GPU devices Blender's Cycles finds on this machine, by type (``runtime.gpu_devices``),
+    asked of a bpy process of its own (the command's process imports no bpy)."""
+    p = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, timeout=timeout)
+    line = next((x for x in p.stdout.splitlines() if x.startswith("GPU-DEVICES ")), None)
+    return json.loads(line[len("GPU-DEVICES "):]) if line else {}
+
+
 def quiet_sample(seconds: float = 1.0) -> dict:
     """What other processes use of the machine just before the timed phase (we are idle)."""
     from ..harness import timing

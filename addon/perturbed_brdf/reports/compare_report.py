@@ -365,6 +365,11 @@ def engine_line(st: dict) -> str:
                 "frame times are a CPU's, not a GPU's")
     maps = (", file maps (OpenImageIO's texture system mip-maps them by ray differentials)"
             if st.get("maps") == "file" else ", packed maps (read texel by texel, no mip-maps)")
+    if st.get("engine") == "svm":
+        return (f"Cycles SVM ({st.get('device', 'CPU')}), node materials shadowed by Cycles' own lamps: the shader "
+                "program of every GPU (CUDA, HIP, Metal, OptiX); maps read by Image Texture nodes, Linear "
+                "(bilinear between texels, as an artist's node material reads them); the truth in Cycles OSL on "
+                "the CPU")
     return f"Cycles OSL (CPU){maps}"
 
 
@@ -386,7 +391,8 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
              f"{r['machine']['cpu']}, {st['threads']} threads for timed renders; {st['resolution'][0]}x{st['resolution'][1]} px, "
              f"{st['samples']} spp, {engine_line(st)}; bracketed pairs. "
              f"Durations: {_durations(r.get('durations', {}))}.", "", *timing_lines(r), "",
-             f"Errors against the classic normal-mapping render {'in EEVEE ' if st.get('engine') == 'eevee' else ''}"
+             f"Errors against the classic normal-mapping render "
+             f"{ {'eevee': 'in EEVEE ', 'svm': 'in Cycles SVM '}.get(st.get('engine'), '')}"
              "(same lamp, camera and samples): RMSE, PSNR (peak 1) "
              "and max abs on linear RGB; mean FLIP and the share of pixels whose 8-bit value differs on the "
              "display image. `native` is Blender's Principled BSDF + Normal Map node with the real lamp "

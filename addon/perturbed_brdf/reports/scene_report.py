@@ -122,11 +122,12 @@ def _view_line(r: dict) -> str:
 def intro_lines(r: dict) -> list[str]:
     f = r["scene_file"]
     p = f["prepared"]
-    eevee = p.get("rendered_in") == "eevee"
+    eevee, svm = p.get("rendered_in") == "eevee", p.get("rendered_in") == "svm"
     engine = f"; the file's engine is {p['engine']}" if p.get("engine", "CYCLES") != "CYCLES" and not eevee else ""
-    how = ("EEVEE with the file's own settings: " + cr.settings_list(p["eevee"])
-           if eevee else f"Cycles {p['shading_system']}" + engine)
-    twins = "the node backend's" if eevee else "OSL"
+    how = ("EEVEE with the file's own settings: " + cr.settings_list(p["eevee"]) if eevee
+           else "Cycles SVM on the CPU (the shader program of every GPU), every row" + engine if svm
+           else f"Cycles {p['shading_system']}" + engine)
+    twins = "the node backend's" if eevee or svm else "OSL"
     tres = r.get("timing", {}).get("per_scene", {}).get("file", {}).get("resolution")
     timed = (f" Timed renders show the same view at {tres[0]}x{tres[1]} px (the same mix of materials at a "
              "fraction of the cost); native is context and is not timed." if tres else "")
