@@ -94,3 +94,13 @@ def test_a_converted_khronos_model_is_shadowed_as_the_osl_backend_shadows_it(tmp
         assert np.percentile(rel[lit], 99) <= 0.01, (state, np.percentile(rel[lit], 99))
     # the power check: the shadow the node material receives is the one the OSL backend traces
     assert (got["nodes"]["on"] < 0.5 * got["nodes"]["off"])[shadowed].mean() > 0.9
+
+
+@pytest.mark.skipif(not NEWEST, reason="the wiring's refusal, version-independent: the newest Blender only")
+def test_a_light_linked_lamp_is_refused_in_one_line_and_nothing_changes(tmp_path):
+    """Light linking lets a lamp light some objects only; the material would count its light on
+    every object it is wired to. Until the wiring follows it, Wire Lights refuses such a lamp."""
+    r = call_in_blender("cycles_shadow_cases.light_linked", str(tmp_path))
+    assert r["linked"] and not r["sun_linked"], r
+    assert "point" in r["error"] and "light linking" in r["error"] and "\n" not in r["error"], r
+    assert r["unchanged"], r

@@ -269,3 +269,29 @@ def cost(out: str, rounds: int = 5, res: int = 256, samples: int = 64, threads: 
                 times[name].append(time.perf_counter() - t0)
     return {"times_s": times, "res": res, "samples": samples, "threads": threads,
             "case": json.loads(classic[material.RECORD])["lighting"]["cycles"]}
+
+
+def light_linked(out: str) -> dict:
+    """A material wired to the sun, then Wire Lights asked for a lamp with light linking (its
+    receiver collection set): the error, and whether the material changed (record, node names,
+    links)."""
+    from perturbed_brdf.blender import wiring
+    scene, plane, img = _scene(32, 1)
+    sun = ee._lamp(scene, "sun")
+    mat = _ours(_offset_image(img), sun)
+    point = ee._lamp(scene, "point")
+    point.light_linking.receiver_collection = bpy.data.collections.new("Lit by the point lamp")
+
+    def state():
+        t = mat.node_tree
+        return [mat["perturbed_brdf"], sorted(n.name for n in t.nodes),
+                sorted((lk.from_node.name, lk.from_socket.identifier, lk.to_node.name, lk.to_socket.identifier)
+                       for lk in t.links)]
+    before = state()
+    try:
+        wiring.wire_lights(mat, [sun, point], scene=scene)
+        error = ""
+    except ValueError as e:
+        error = str(e)
+    return {"error": error, "unchanged": state() == before, "linked": wiring.light_linked(point),
+            "sun_linked": wiring.light_linked(sun)}

@@ -59,14 +59,17 @@ def _unchanged(mat, scene, casters: bool) -> bool:
     return now == state and wiring.world_state(scene, world_ambient) == world
 
 
-def _remember(mat) -> None:
+def _remember(mat, refused_at: bool | None = None) -> None:
+    """What ``_unchanged`` compares with next time: the wiring's record, or where a re-wiring was
+    refused (``refused_at``: the casters then), the lamps' state as they are now."""
     rec = mat[material.RECORD]
     light = json.loads(rec).get("lighting", {})
     if light.get("state") is None or mat.node_tree is None:
         _seen.pop(mat.name, None)
         return
-    _seen[mat.name] = (rec, wiring.wired_lamps(mat), light["state"], light.get("world", ""),
-                       light.get("world_ambient", True))
+    found = wiring.wired_lamps(mat)
+    state = light["state"] if refused_at is None else [wiring.lamp_state(o, refused_at) for o in found]
+    _seen[mat.name] = (rec, found, state, light.get("world", ""), light.get("world_ambient", True))
 
 
 def sync(scene=None) -> list[str]:
@@ -89,7 +92,12 @@ def sync(scene=None) -> list[str]:
             change = stale(mat, scene, casters)
             if change is not None:
                 alive, gone = change
-                wiring.unwire_or_wire(mat, alive, scene=scene)
+                try:
+                    wiring.unwire_or_wire(mat, alive, scene=scene)
+                except ValueError as e:  # a lamp the wiring refuses (light linking): kept as it was,
+                    lines.append(f"{mat.name}: not re-wired: {e}")  # and not retried until the next change
+                    _remember(mat, casters)
+                    continue
                 lines.append(f"{mat.name}: re-wired {', '.join(o.name for o in alive) or 'no lamp'}"
                              + (f"; gone: {', '.join(gone)}" if gone else ""))
             _remember(mat)

@@ -144,7 +144,8 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
             # the material's image nodes interpolate Linear: every read averages texels
             filtered, fwhy = choice.choose_filtered(s.method, s.filtered,
                                                     max_texels_per_pixel=view["max_texels_per_pixel"])
-        except choice.ChoiceError as e:
+            wiring.refuse_linked(self._wired_before(ob)[0])  # the rebuild re-wires them: refused first
+        except ValueError as e:  # ChoiceError, or a lamp the wiring refuses
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
         why.update(backend=backend, backend_reason=backend_why, filtered=filtered,
@@ -239,7 +240,8 @@ class PERTURBED_BRDF_OT_wire_lights(_SceneOperator, bpy.types.Operator):
         try:
             mats = self._materials(context)
             lamps = self._lamps(context)
-        except choice.ChoiceError as e:
+            wiring.refuse_linked(lamps)
+        except ValueError as e:  # ChoiceError, or a lamp the wiring refuses: one line, nothing changed
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
         for mat in mats:
@@ -325,7 +327,8 @@ class PERTURBED_BRDF_OT_convert_materials(_SceneOperator, bpy.types.Operator):
             engine_msg = PERTURBED_BRDF_OT_create_material._engine_check(scene, s) if backend == "osl" else ""
             folder = baking.output_folder(s.output_dir, s.pack_map)
             lamps = PERTURBED_BRDF_OT_wire_lights._lamps(self, context, required=False)
-        except (choice.ChoiceError, baking.BakeInputError) as e:
+            wiring.refuse_linked(lamps)
+        except (ValueError, baking.BakeInputError) as e:  # ChoiceError, a lamp the wiring refuses
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
         done, left, slots = {}, {}, 0

@@ -337,12 +337,30 @@ def _wire_cycles_surface(tree, nodes, emissions, built: list[dict], out, into, u
     return case + (_unwired_note(unwired) if unwired else "")
 
 
+def light_linked(lamp) -> bool:
+    """Whether ``lamp`` uses light or shadow linking (Blender 4.0 on): a receiver or blocker
+    collection that chooses which objects it lights or which shadow it."""
+    links = getattr(lamp, "light_linking", None)
+    return links is not None and (links.receiver_collection is not None or links.blocker_collection is not None)
+
+
+def refuse_linked(lamp_objects) -> None:
+    """``ValueError`` (one line) where a lamp uses light linking, which the wiring does not
+    follow: the material would count that lamp's light on every object it is wired to, while
+    Cycles lets it light only some (``docs/cycles_shadows.md``)."""
+    linked = [o.name for o in lamp_objects if light_linked(o)]
+    if linked:
+        raise ValueError(f"lamp(s) {', '.join(linked)} use light linking, which Perturbed BRDF does not follow: "
+                         "clear their Light Linking (Object properties) or leave them out of Wire Lights")
+
+
 def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, world_ambient: bool = True) -> list[str]:
     """One shader node per lamp, driven by the lamp, summed into the output; the ambient
     term once, from the world's colour when it is plain (``world_ambient``). Idempotent: the
     nodes and drivers of a previous run are replaced. Records in ``mat["perturbed_brdf"]``
     what was built and why (``lamps``, ``lighting``). Returns the lamps wired."""
     scene = scene or bpy.context.scene
+    refuse_linked(lamp_objects)  # before anything changes
     tree = mat.node_tree
     base = _strip_wiring(tree)
     if base is None:
