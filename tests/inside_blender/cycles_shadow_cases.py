@@ -254,10 +254,16 @@ def cost(out: str, rounds: int = 5, res: int = 256, samples: int = 64, threads: 
     sun = ee._lamp(scene, "sun")
     sun.data.angle = 0.0
     classic = ee._ours(img, sun)  # classic on Blender's Normal Map node (eevee_shadow_cases)
-    unshadowed = _ours(offsets, sun)
+    unshadowed, plus_diffuse = _ours(offsets, sun), _ours(offsets, sun)
     ee.emission_surface(unshadowed)
+    ee.emission_surface(plus_diffuse)
+    _add_white_diffuse(plus_diffuse)
     mats = {"exact shadowed": _ours(offsets, sun), "exact unshadowed": unshadowed, "classic shadowed": classic,
-            "Diffuse BSDF + Normal Map": ee._reference(img)}
+            "Diffuse BSDF + Normal Map": ee._reference(img),
+            # where the time goes: the camera rays alone, Cycles' light sampling alone, and the
+            # unshadowed exact material beside a closure that makes Cycles sample the lamp
+            "constant emission": _plain("ShaderNodeEmission"), "white Diffuse BSDF": _plain("ShaderNodeBsdfDiffuse"),
+            "exact unshadowed + a white Diffuse BSDF": plus_diffuse}
     times = {k: [] for k in mats}
     for r in range(rounds + 1):
         for name, mat in mats.items():
@@ -269,6 +275,32 @@ def cost(out: str, rounds: int = 5, res: int = 256, samples: int = 64, threads: 
                 times[name].append(time.perf_counter() - t0)
     return {"times_s": times, "res": res, "samples": samples, "threads": threads,
             "case": json.loads(classic[material.RECORD])["lighting"]["cycles"]}
+
+
+def _plain(idname: str):
+    """A material of one shader node (white) into its output."""
+    mat = bpy.data.materials.new(idname)
+    if mat.node_tree is None:
+        mat.use_nodes = True
+    t = mat.node_tree
+    t.nodes.clear()
+    node, out = t.nodes.new(idname), t.nodes.new("ShaderNodeOutputMaterial")
+    t.links.new(node.outputs[0], out.inputs["Surface"])
+    return mat
+
+
+def _add_white_diffuse(mat) -> None:
+    """A nearly black Diffuse BSDF added to the material's surface: Cycles then samples the
+    lamp and traces its shadow ray, while the material's own nodes stay as they were."""
+    from perturbed_brdf.blender import wiring
+    t = mat.node_tree
+    into = wiring.surface_input(t, wiring.material_output(t))
+    before = into.links[0].from_socket
+    diffuse, add = t.nodes.new("ShaderNodeBsdfDiffuse"), t.nodes.new("ShaderNodeAddShader")
+    diffuse.inputs["Color"].default_value = (0.001, 0.001, 0.001, 1.0)
+    t.links.new(before, add.inputs[0])
+    t.links.new(diffuse.outputs["BSDF"], add.inputs[1])
+    t.links.new(add.outputs["Shader"], into)
 
 
 def light_linked(out: str) -> dict:
