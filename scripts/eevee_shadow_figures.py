@@ -16,6 +16,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from conftest import BPY_VERSION_STR, call_in_blender  # noqa: E402
+import shadow_measures as measures  # noqa: E402
 import test_eevee_shadows as judge  # noqa: E402
 
 BOX = {"centre": (0.2, 0.1, 0.4), "edge": 0.8}
@@ -40,12 +41,12 @@ def box(tmp):
     r["renders"] = _load(r["npz"])
     print(f"\nBox on plane, Blender {BPY_VERSION_STR}, {r['res']} px\n\n{HEAD}")
     for kind in judge.KINDS:
-        print(_row(f"{kind}, shadows on", judge._judge(r, kind, f"{kind}/ours/on", f"{kind}/ref/on")))
-        print(_row(f"{kind}, shadows off", judge._judge(r, kind, f"{kind}/ours/off", f"{kind}/ref/off")))
-    print(_row("sun, branch removed", judge._judge(r, "sun", "sun/ours/stripped", "sun/ref/on")))
+        print(_row(f"{kind}, shadows on", measures.judge(r, kind, f"{kind}/ours/on", f"{kind}/ref/on")))
+        print(_row(f"{kind}, shadows off", measures.judge(r, kind, f"{kind}/ours/off", f"{kind}/ref/off")))
+    print(_row("sun, branch removed", measures.judge(r, "sun", "sun/ours/stripped", "sun/ref/on")))
     for kind in judge.KINDS:  # against Principled + Normal Map (no specular): the error is its own
         r["renders"][f"{kind}/ref/on"] = r["renders"][f"{kind}/principled/on"]
-        print(_row(f"{kind}, shadows on, against Principled", judge._judge(r, kind, f"{kind}/ours/on",
+        print(_row(f"{kind}, shadows on, against Principled", measures.judge(r, kind, f"{kind}/ours/on",
                                                                             f"{kind}/ref/on")))
 
 
@@ -54,16 +55,16 @@ def two(tmp):
     img = _load(r["npz"])
     r.update(renders=img, res=img["two/ref/on"].shape[0], half=2.0, box=BOX)
     print(f"\nTwo lamps (sun + point), Blender {BPY_VERSION_STR}: {r['case']}\n\n{HEAD}")
-    print(_row("both, shadows on", judge._judge(r, "two", "two/ours/on", "two/ref/on")))
-    print(_row("both, shadows off", judge._judge(r, "two", "two/ours/off", "two/ref/off")))
+    print(_row("both, shadows on", measures.judge(r, "two", "two/ours/on", "two/ref/on")))
+    print(_row("both, shadows off", measures.judge(r, "two", "two/ours/off", "two/ref/off")))
     on, off, ours = img["two/ref/on"], img["two/ref/off"], img["two/ours/on"]
     ratio = on / np.maximum(off, 1e-9)
-    one = judge._plane(r) & (ratio > 0.1) & (ratio < 0.9)  # one lamp's shadow in the other's light
+    one = measures.plane(r) & (ratio > 0.1) & (ratio < 0.9)  # one lamp's shadow in the other's light
     rel = (ours - on)[one] / on[one]
     print(f"\npixels in one lamp's shadow only ({one.sum()}): signed error median {100 * np.median(rel):+.2f} %, "
           f"p1 {100 * np.percentile(rel, 1):+.2f} %, p99 {100 * np.percentile(rel, 99):+.2f} %")
     both, parts = img["spec/both"], img["spec/sun"] + img["spec/point"]
-    lit = judge._plane(r) & (parts > 0.02 * np.percentile(parts, 99))
+    lit = measures.plane(r) & (parts > 0.02 * np.percentile(parts, 99))
     rel = (both - parts) / np.maximum(parts, 0.05 * np.median(parts[lit]))
     print(f"with a specular lobe (ks 0.5, n 50), both lamps against the sum of one-lamp renders: p99 "
           f"{100 * np.percentile(np.abs(rel[lit]), 99):.2f} %, max {100 * np.abs(rel[lit]).max():.1f} %; "
@@ -73,7 +74,7 @@ def two(tmp):
 def point(tmp):
     r = call_in_blender("eevee_shadow_cases.point_lamp", tmp, timeout=900)
     img = _load(r["npz"])
-    plane = judge._plane({"res": img[next(iter(img))].shape[0], "half": 2.0, "box": BOX})
+    plane = measures.plane({"res": img[next(iter(img))].shape[0], "half": 2.0, "box": BOX})
     print(f"\nThe point lamp, EEVEE's shadows off, Blender {BPY_VERSION_STR}: p99 (mean signed) against EEVEE's "
           "Diffuse BSDF\n\n| light threshold | radius | soft falloff | ours, EEVEE branch | ours, no branch |\n"
           "|---|---|---|---|---|")
@@ -90,7 +91,7 @@ def point(tmp):
 def worlds(tmp):
     r = call_in_blender("eevee_shadow_cases.worlds", tmp, timeout=900)
     img = _load(r["npz"])
-    plane = judge._plane({"res": img[next(iter(img))].shape[0], "half": 2.0, "box": BOX})
+    plane = measures.plane({"res": img[next(iter(img))].shape[0], "half": 2.0, "box": BOX})
     print(f"\nThe branch against no branch, EEVEE's shadows off (its visibility should be 1), Blender "
           f"{BPY_VERSION_STR}; and the visibility in the box's shadow, shadows on (branch on / no branch)\n\n"
           "| world | p99 | mean signed | median visibility in the shadow | ours / EEVEE's Diffuse BSDF in the "
@@ -115,9 +116,24 @@ def khronos(tmp):
         img = _load(r["npz"])
         r["renders"] = img
         seen = img[f"{model}/ref/off"] > 0
-        print(_row(f"{model}, shadows on", judge._judge(r, model, f"{model}/ours/on", f"{model}/ref/on", seen)))
-        print(_row(f"{model}, shadows off", judge._judge(r, model, f"{model}/ours/off", f"{model}/ref/off", seen)))
+        print(_row(f"{model}, shadows on", measures.judge(r, model, f"{model}/ours/on", f"{model}/ref/on", seen)))
+        print(_row(f"{model}, shadows off", measures.judge(r, model, f"{model}/ours/off", f"{model}/ref/off", seen)))
     print(f"\n{r['case']}")
+
+
+def routes(tmp):
+    r = call_in_blender("eevee_shadow_cases.routes", tmp, timeout=900)
+    r["renders"] = img = _load(r["npz"])
+    print(f"\nWhich route serves EEVEE, the sun, Blender {BPY_VERSION_STR}: EEVEE's branch (shipped) against the "
+          f"Cycles surface rendered by EEVEE\n\n{HEAD}")
+    for name in ("branch", "route"):
+        print(_row(f"{name}, diffuse, against Diffuse BSDF", measures.judge(r, "sun", f"sun/{name}/on", "sun/ref/on")))
+    print(_row("route, highlight, against the branch", measures.judge(r, "sun", "sun/route spec/on",
+                                                                       "sun/branch spec/on", pair="branch spec")))
+    lit = measures.plane(r) & (img["sun/ref/off"] > 0.02 * np.percentile(img["sun/ref/off"], 99))
+    # r = Direct / E, and the white diffuse's light E is the reference's over its colour (0.8)
+    hi = lit & (img["sun/ref/on"] > 0) & (img["sun/branch spec/on"] > 8.0 * img["sun/ref/on"] / 0.8)
+    print(f"\npixels whose ratio to the diffuse exceeds 8 (EEVEE's G-buffer clamp): {int(hi.sum())} of {int(lit.sum())}")
 
 
 def cost(tmp):

@@ -46,7 +46,8 @@ def _rel(a, b):
 @pytest.fixture(scope="module")
 def builtin(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare_svm")
-    _compare("--quick", "--methods", "exact", "isotropic", "--sines", "exact", "--out", str(out))
+    # errors only: the timing phase is the engine's plumbing as test_compare checks it
+    _compare("--quick", "--no-timing", "--methods", "exact", "isotropic", "--sines", "exact", "--out", str(out))
     return out, json.loads((out / "results.json").read_text())
 
 

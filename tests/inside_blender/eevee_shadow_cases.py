@@ -352,3 +352,31 @@ def khronos(out: str, model: str = "NormalTangentMirrorTest") -> dict:
     np.savez(Path(out) / "khronos.npz", **renders)
     return {"npz": str(Path(out) / "khronos.npz"),
             "case": json.loads(twin[material.RECORD])["lighting"]["eevee"]}
+
+
+def routes(out: str, res: int = 96, samples: int = 8) -> dict:
+    """Which route serves EEVEE: the sun on the box scene, ours (classic, Blender's radiometry)
+    through EEVEE's branch ('branch', the shipped one) and through the Cycles surface that the
+    material's own output holds (the branch removed: 'route'), diffuse only and with a highlight
+    (ks 0.5, n 40: 'branch spec', 'route spec'), against EEVEE's Diffuse BSDF + Normal Map
+    ('ref'), EEVEE's shadows on (and off for the references). Writes ``out``/routes.npz."""
+    from perturbed_brdf.blender import eevee_shadow
+    from perturbed_brdf.harness import scene as sc
+    scene, plane, img = _scene(res, 0.1, samples)
+    lamp = _lamp(scene, "sun")
+    mats = {"ref": _reference(img), "branch": _ours(img, lamp), "route": _ours(img, lamp),
+            "branch spec": _ours(img, lamp, ks=0.5, exponent=40.0), "route spec": _ours(img, lamp, ks=0.5, exponent=40.0)}
+    for name in ("route", "route spec"):
+        eevee_shadow.strip(mats[name].node_tree)  # EEVEE renders the material's own output: the Cycles surface
+    renders = {}
+    for shadow in (True, False):
+        scene.eevee.use_shadows = shadow
+        for name, mat in mats.items():
+            if not shadow and name not in ("ref", "branch spec"):
+                continue
+            plane.data.materials.clear()
+            plane.data.materials.append(mat)
+            renders[f"sun/{name}/{'on' if shadow else 'off'}"] = sc.render(scene)
+    np.savez(Path(out) / "routes.npz", **renders)
+    return {"npz": str(Path(out) / "routes.npz"), "res": res, "half": HALF,
+            "box": {"centre": BOX_CENTRE, "edge": EDGE}}

@@ -87,9 +87,10 @@ def counted_renders(scene, render) -> None:
 
 def _checked(lo: int, hi: int) -> tuple[int, int]:
     """The two counts, or an error where the HIGH render cannot have rendered HIGH samples (a
-    render that kept its old samples counts about as much as the LOW one; a true pair differs
-    about HIGH / LOW times)."""
-    if hi < 2 * lo:
+    render that kept its old samples counts about as much as the LOW one). A true pair differs
+    by up to HIGH / LOW times, less where a render's fixed cost dominates a cheap shader: an
+    emission node material on the sphere counted 1.66 times, its fixed cost twenty samples'."""
+    if hi < 1.1 * lo:
         raise RuntimeError(f"the {HIGH}-sample render counted {hi} instructions against {lo} at {LOW}: "
                            "it did not render its samples")
     return lo, hi

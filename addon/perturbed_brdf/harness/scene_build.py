@@ -195,6 +195,14 @@ def use(h: dict, mat: bpy.types.Material, native: bool = False, engine: str = "c
     set_engine(scene, engine, scene.cycles.samples, shadows)
 
 
+def cast_shadows(h: dict, engine: str, shadows: bool) -> None:
+    """Without ``shadows`` in Cycles SVM the scene's lamp casts none (before the materials are
+    wired), so the node materials keep their emission surface; EEVEE turns its shadow maps off
+    instead (``set_engine``), and Cycles' OSL traces its own."""
+    if engine == "svm":
+        h["lamp"].data.use_shadow = shadows
+
+
 def set_engine(scene, engine: str, samples: int, shadows: bool = True) -> None:
     """Render with ``engine`` at ``samples`` per pixel (Cycles keeps its samples in
     ``scene.cycles``; EEVEE in ``runtime.eevee_render``'s settings, its ``shadows`` on where

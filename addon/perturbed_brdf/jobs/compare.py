@@ -100,8 +100,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "HIP, Metal, oneAPI: the first it finds); without one, refused before anything renders. The "
                         "truth renders on the CPU either way")
     p.add_argument("--no-shadows", action="store_true",
-                   help="with --engine eevee and a built-in scene: EEVEE's shadows off, as before they reached "
-                        "the node materials (shadow maps cost time under software GL)")
+                   help="with --engine eevee or svm and a built-in scene: no shadows, as before they reached the "
+                        "node materials (EEVEE's shadow maps off; in SVM the lamp casts none, so the node materials "
+                        "keep their emission surface)")
     p.add_argument("--maps", choices=("packed", "file"), default="packed",
                    help="packed maps (Cycles reads them texel by texel) or files (OSL's texture system "
                         "mip-maps them by ray differentials); the truth reads a packed map either way")
@@ -134,7 +135,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(a glossy highlight far above 1 then dominates what the display clips)")
 
 
-def count_instructions(specs, exps, variants, work: Path, user_map=None, engine: str = "cycles") -> dict:
+def count_instructions(specs, exps, variants, work: Path, user_map=None, engine: str = "cycles",
+                       shadows: bool = True) -> dict:
     """Every variant's instructions per pixel sample in every scene, at the scene's first exponent
     (``harness.instructions``; the exponent does not change them), in Cycles ``engine`` (OSL or
     SVM): scene -> name -> record."""
@@ -143,7 +145,8 @@ def count_instructions(specs, exps, variants, work: Path, user_map=None, engine:
     if not instructions.valgrind():
         print(f"compare: {instructions.MISSING}", file=sys.stderr)
     tasks = {(s.name, v["name"]): compare_worker.count_task(s.name, v, exps[s.name][0], size=instructions.SIZE,
-                                                            map_size=64, user_map=user_map, engine=engine)
+                                                            map_size=64, user_map=user_map, engine=engine,
+                                                            shadows=shadows)
              for s in specs for v in variants}
     pg = Progress(len(tasks), "counted (callgrind)", "variants")
     done = instructions.many(tasks, compare_worker.COUNT_COMMAND, work=work, jobs=2, on_done=lambda k, r: pg.step())
@@ -210,8 +213,9 @@ def run(args: argparse.Namespace) -> int:
         if getattr(args, name) not in (None, False):
             print(f"compare: --{name.replace('_', '-')} needs --scene-file", file=sys.stderr)
             return 2
-    if args.no_shadows and args.engine != "eevee":
-        print("compare: --no-shadows is for --engine eevee (Cycles' OSL traces its own shadow rays)", file=sys.stderr)
+    if args.no_shadows and args.engine == "cycles":
+        print("compare: --no-shadows is for --engine eevee or svm (Cycles' OSL traces its own shadow rays)",
+              file=sys.stderr)
         return 2
     if args.engine == "eevee" and args.instructions:
         print("compare: --instructions counts Cycles' renders; not with --engine eevee", file=sys.stderr)
@@ -286,7 +290,8 @@ class Settings:
                 "shading_system": scenes.ENGINE_SHADING[self.engine],
                 "engine": self.engine, "maps": self.maps, "filters": self.filters,
                 "truth_samples": self.truth_samples, "timed": self.timed_phase, "device": self.device.upper(),
-                "eevee_shadows": self.engine == "eevee" and self.shadows}
+                "eevee_shadows": self.engine == "eevee" and self.shadows,
+                **({"shadows": self.shadows} if self.engine == "svm" else {})}
 
 
 def compare(out: Path, st: Settings) -> dict:
@@ -337,7 +342,7 @@ def compare(out: Path, st: Settings) -> dict:
             timed[s.name] = run_worker(t, pg, stall_timeout=st.stall_timeout)
         pg.close()
         t_timed = time.perf_counter()
-        counts = count_instructions(specs, exps, variants, tmp / "count", st.user_map, st.engine) \
+        counts = count_instructions(specs, exps, variants, tmp / "count", st.user_map, st.engine, st.shadows) \
             if st.instructions else None
         t2 = time.perf_counter()
     report = compare_report.build(out, specs, exps, variants, quality, timed, budget=st.budget,

@@ -24,12 +24,12 @@ from pathlib import Path
 
 
 def count_task(scene: str, variant: dict, exponent: float, *, size: int, map_size: int,
-               user_map: dict | None = None, engine: str = "cycles") -> dict:
+               user_map: dict | None = None, engine: str = "cycles", shadows: bool = True) -> dict:
     """The task of one counted render (``harness.instructions``): ``variant`` (a row of
     ``compare.plan``) in a built-in scene, its counted renders on one thread, in Cycles
     ``engine`` (OSL or SVM)."""
     return {"mode": "count", "scene": scene, "variant": variant, "exponent": exponent, "size": size,
-            "map_size": map_size, "user_map": user_map, "engine": engine}
+            "map_size": map_size, "user_map": user_map, "engine": engine, "shadows": shadows}
 
 
 #: The counted process: this worker with a ``count`` task.
@@ -44,6 +44,7 @@ def _count(task: dict) -> int:
     with tempfile.TemporaryDirectory(prefix="pb_count_") as tmp:
         h = sb.build(spec, Path(tmp), resolution=(task["size"], task["size"]), samples=1, threads=1,
                      map_size=task["map_size"])
+        sb.cast_shadows(h, task.get("engine", "cycles"), task.get("shadows", True))
         v, e, engine = task["variant"], task["exponent"], task.get("engine", "cycles")
         if v["method"] == "native":
             sb.use(h, sb.add_native(h, "counted", e), True, engine)
@@ -64,6 +65,7 @@ def _builtin(task: dict) -> dict:
     backend = scenes.ENGINE_BACKEND[engine]  # the auto backend's choice for the engine
     h = sb.build(spec, Path(task["work"]), resolution=tuple(task["resolution"]), samples=task["samples"],
                  threads=task["threads"], map_size=task.get("map_size"), pack=task.get("maps", "packed") == "packed")
+    sb.cast_shadows(h, engine, task.get("shadows", True))
     if task.get("device") == "gpu":  # the rows; the truth renders on the CPU (scene_build.render_truth)
         from ..blender import runtime
         runtime.use_gpu(h["scene"])
