@@ -38,8 +38,9 @@ def shadow_line(s, mat) -> str:
     import json
     rec = json.loads(mat["perturbed_brdf"]) if mat is not None and "perturbed_brdf" in mat else {}
     light = rec.get("lighting", {})
-    if light.get("eevee"):  # a node material's Cycles case, where it was wired since it has one
-        return light["eevee"] + (f"; {light['cycles']}" if "cycles" in light and "OSL" not in light["cycles"] else "")
+    cases = [light[k] for k in ("cycles", "eevee") if light.get(k)]  # Cycles' from this version on
+    if cases:
+        return "; ".join(cases)
     if s.backend in ("nodes", "nodes_generic"):
         return "Shadows: the engine's own (Cycles on the CPU and GPU, EEVEE)"
     return ""

@@ -85,8 +85,8 @@ def cycles_surface(tree, lamp_nodes, loc, world_ambient: bool):
     ambient is driven by the scene's plain world (``world_ambient``), Cycles lights the diffuse
     with ``r Aw`` in the open, so the emission's ``- r Aw`` leaves ``A`` there, and under an
     occluder the world's occlusion as Cycles traces it. Otherwise the ambient is the
-    material's own, not the world's: the emission is ``A``."""
-    strip_cycles(tree)
+    material's own, not the world's: the emission is ``A``. The caller strips a previous one
+    (``strip_cycles``)."""
     x, y, role = loc[0], loc[1], CYCLES_ROLE
     first = lamp_nodes[0]
     radiance = lamp_sum(tree, [n.outputs["Radiance"] for n in lamp_nodes], role, (x - 700, y))

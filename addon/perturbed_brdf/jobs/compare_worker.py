@@ -44,8 +44,8 @@ def _count(task: dict) -> int:
     with tempfile.TemporaryDirectory(prefix="pb_count_") as tmp:
         h = sb.build(spec, Path(tmp), resolution=(task["size"], task["size"]), samples=1, threads=1,
                      map_size=task["map_size"])
-        sb.cast_shadows(h, task.get("engine", "cycles"), task.get("shadows", True))
         v, e, engine = task["variant"], task["exponent"], task.get("engine", "cycles")
+        sb.cast_shadows(h, engine, task.get("shadows", True))
         if v["method"] == "native":
             sb.use(h, sb.add_native(h, "counted", e), True, engine)
         else:
