@@ -8,6 +8,7 @@ import functools
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 #: Names whose use means a bpy process: the helpers that start one, and any subprocess (the CLI's
@@ -80,10 +81,38 @@ def refusing_popen(nodeid: str):
     return Refusing
 
 
+#: An ``alone`` test starts once the machine is this quiet (the busy share of its CPUs, the
+#: hypervisor's steal not counted), or after ``QUIET_WAIT_S`` whatever the load.
+QUIET_SHARE, QUIET_WAIT_S = 0.2, 30.0
+
+
+def _busy_share(seconds: float = 0.5) -> float:
+    """The share of the machine's CPU time spent busy over ``seconds`` (``/proc/stat``)."""
+    def read():
+        with open("/proc/stat") as f:
+            user, nice, system, idle, iowait, irq, softirq, steal = (int(x) for x in f.readline().split()[1:9])
+        return user + nice + system + irq + softirq, idle + iowait
+    b0, i0 = read()
+    time.sleep(seconds)
+    b1, i1 = read()
+    return (b1 - b0) / max(1, (b1 - b0) + (i1 - i0))
+
+
+def wait_until_quiet(share: float = QUIET_SHARE, wait_s: float = QUIET_WAIT_S) -> float:
+    """Wait while the machine is busier than ``share`` (a process the previous test started
+    may still be ending: a cancelled batch's workers and their Blenders), at most ``wait_s``;
+    returns the last share measured."""
+    t0 = time.monotonic()
+    while (last := _busy_share()) > share and time.monotonic() - t0 < wait_s:
+        pass
+    return last
+
+
 class Turnstile:
     """Reader-writer lock over files: every test holds ``data`` shared, an ``alone`` test holds
     it exclusive; both pass the ``turn`` lock first, so a waiting ``alone`` test is not starved
-    by a stream of shared ones. Without ``LOCK_ENV`` (a bare run) it does nothing."""
+    by a stream of shared ones. An ``alone`` test then waits for the machine to be quiet
+    (``wait_until_quiet``). Without ``LOCK_ENV`` (a bare run) it does nothing."""
 
     def __init__(self, alone: bool):
         self.alone, self.files = alone, []
@@ -98,6 +127,8 @@ class Turnstile:
         fcntl.flock(data, fcntl.LOCK_EX if self.alone else fcntl.LOCK_SH)
         if not self.alone:
             fcntl.flock(turn, fcntl.LOCK_UN)
+        else:
+            wait_until_quiet()
         return self
 
     def __exit__(self, *exc):

@@ -247,6 +247,14 @@ def _descendant(pid: int, word: str):
         return None
 
 
+def _with_cmdline(proc):
+    """(``proc``, its command line) while it runs, else None."""
+    try:
+        return (proc, proc.cmdline()) if proc is not None else None
+    except psutil.Error:
+        return None
+
+
 def _wait_for(predicate, timeout: float = 120.0):
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
@@ -281,9 +289,10 @@ def test_a_worker_killed_under_its_task_reruns_it_and_nothing_is_lost_or_written
     out = tmp_path / "out"
     inputs = [scenes / "scene.blend", GLTF / "NormalTangentTest.glb"]
     p = _start("convert", *inputs, "--out", out, "--workers", "1")
-    child = _wait_for(lambda: _descendant(p.pid, "perturbed_brdf.cli"))
+    # the command line read when the task's process is found (read later, a process that has
+    # ended has none)
+    child, cmd = _wait_for(lambda: _with_cmdline(_descendant(p.pid, "perturbed_brdf.cli")))
     time.sleep(0.5)  # the task is under way (a conversion takes seconds), not yet done
-    cmd = child.cmdline()
     which = Path(cmd[cmd.index("convert") + 1])
     target = out / f"{which.stem}.blend"
     assert not target.exists() and str(which) not in _recorded(out)

@@ -275,3 +275,21 @@ def test_a_hard_budget_begins_no_pair_past_it_and_says_so():
     ms, info = timing.run_pairs(keys, measure, lambda k: "ref", budget_s=0.2)
     assert min(info["pairs"].values()) >= timing.MIN_PAIRS and not info["hard_budget"]
     assert info["seconds"] > 0.2 + 0.15  # two pairs each cost more than the budget: the contrast is real
+
+
+@pytest.mark.alone  # measures the machine's load: no other test beside it
+@pytest.mark.skipif(not NEWEST, reason="the suite's own turnstile, version-independent: the newest Blender only")
+def test_an_alone_test_waits_for_a_process_still_ending_from_the_test_before():
+    """The turnstile's wait (``suite_plan.wait_until_quiet``): a process that spins for 2 s more
+    (as a cancelled batch's workers end after the batch) holds it until it ends, and no longer."""
+    import suite_plan
+    spinner = subprocess.Popen([sys.executable, "-c", "import time\nt = time.time() + 2\nwhile time.time() < t: pass"])
+    try:
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        last = suite_plan.wait_until_quiet(wait_s=20.0)
+        waited = time.monotonic() - t0
+    finally:
+        spinner.kill()
+        spinner.wait()
+    assert 1.0 < waited < 10.0 and last <= suite_plan.QUIET_SHARE, (waited, last)
