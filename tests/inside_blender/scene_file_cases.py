@@ -179,8 +179,18 @@ def eevee_render(blend: str, out: str, width: int, height: int, samples: int) ->
     scene = _open(blend)
     r = scene.render
     r.engine = runtime.eevee_engine()
-    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
     scene.eevee.taa_render_samples = samples
+    _render_linear(scene, out, width, height)
+    return {"shadows": bool(scene.eevee.use_shadows),
+            "materials": _materials(scene, lambda n: n.bl_idname == "ShaderNodeOutputMaterial" and n.target == "EEVEE",
+                                    "eevee_output")}
+
+
+def _render_linear(scene, out: str, width: int, height: int) -> None:
+    """Render ``scene`` as saved but for the size and a linear EXR at ``out`` (no view transform,
+    look, exposure or curves; no compositing)."""
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
     scene.view_settings.view_transform, scene.view_settings.look = "Standard", "None"
     scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
     scene.view_settings.use_curve_mapping = False
@@ -189,11 +199,14 @@ def eevee_render(blend: str, out: str, width: int, height: int, samples: int) ->
     r.use_compositing = r.use_sequencer = False
     r.filepath = out
     bpy.ops.render.render(write_still=True)
-    mats = {sl.material.name: {"script": any(n.bl_idname == "ShaderNodeScript" for n in sl.material.node_tree.nodes),
-                               "eevee_output": any(n.bl_idname == "ShaderNodeOutputMaterial" and n.target == "EEVEE"
-                                                   for n in sl.material.node_tree.nodes)}
+
+
+def _materials(scene, has, key: str) -> dict:
+    """Per material in a mesh slot: whether it has an OSL Script node, and (``key``) a node
+    for which ``has`` is true."""
+    return {sl.material.name: {"script": any(n.bl_idname == "ShaderNodeScript" for n in sl.material.node_tree.nodes),
+                               key: any(has(n) for n in sl.material.node_tree.nodes)}
             for o in scene.objects if o.type == "MESH" for sl in o.material_slots if sl.material}
-    return {"shadows": bool(scene.eevee.use_shadows), "materials": mats}
 
 
 def svm_render(blend: str, out: str, width: int, height: int, samples: int) -> dict:
@@ -207,17 +220,6 @@ def svm_render(blend: str, out: str, width: int, height: int, samples: int) -> d
     r.engine = "CYCLES"
     c.device, c.shading_system, c.samples, c.seed = "CPU", False, samples, 0
     c.use_adaptive_sampling = c.use_denoising = False
-    r.resolution_x, r.resolution_y, r.resolution_percentage = width, height, 100
-    scene.view_settings.view_transform, scene.view_settings.look = "Standard", "None"
-    scene.view_settings.exposure, scene.view_settings.gamma = 0.0, 1.0
-    scene.view_settings.use_curve_mapping = False
-    s = r.image_settings
-    s.file_format, s.color_depth, s.color_mode = "OPEN_EXR", "32", "RGB"
-    r.use_compositing = r.use_sequencer = False
-    r.filepath = out
-    bpy.ops.render.render(write_still=True)
-    mats = {sl.material.name: {"script": any(n.bl_idname == "ShaderNodeScript" for n in sl.material.node_tree.nodes),
-                               "cycles_surface": any(n.get(material.ROLE) == shadowed_surface.CYCLES_ROLE
-                                                     for n in sl.material.node_tree.nodes)}
-            for o in scene.objects if o.type == "MESH" for sl in o.material_slots if sl.material}
-    return {"materials": mats}
+    _render_linear(scene, out, width, height)
+    return {"materials": _materials(scene, lambda n: n.get(material.ROLE) == shadowed_surface.CYCLES_ROLE,
+                                    "cycles_surface")}
