@@ -40,6 +40,10 @@ def _new(tree, idname: str, loc, **props):
     return ss.new_node(tree, idname, OUTPUT_ROLE, loc, **props)
 
 
+def _op(tree, operation, a, b, loc):
+    return ss.vector_op(tree, OUTPUT_ROLE, operation, a, b, loc)
+
+
 def _sum(tree, sockets, loc):
     return ss.lamp_sum(tree, sockets, OUTPUT_ROLE, loc)
 
@@ -74,21 +78,13 @@ def _visibility(tree, lamp_nodes, x, y):
     tree.links.new(lamp_nodes[0].outputs["ShadingNormal"], diffuse.inputs["Normal"])
     to_rgb = _new(tree, "ShaderNodeShaderToRGB", (x - 900, y - 400))
     tree.links.new(diffuse.outputs["BSDF"], to_rgb.inputs["Shader"])
-    lamps_only = _new(tree, "ShaderNodeVectorMath", (x - 700, y - 400), operation="SUBTRACT")
-    tree.links.new(to_rgb.outputs["Color"], lamps_only.inputs[0])
-    tree.links.new(lamp_nodes[0].outputs["AmbientWhite"], lamps_only.inputs[1])
-    clip = _new(tree, "ShaderNodeVectorMath", (x - 550, y - 400), operation="MAXIMUM")
-    tree.links.new(lamps_only.outputs[0], clip.inputs[0])
-    clip.inputs[1].default_value = (0.0, 0.0, 0.0)
-    seen = _new(tree, "ShaderNodeVectorMath", (x - 400, y - 300), operation="DIVIDE")  # 0 where E is 0
-    tree.links.new(clip.outputs[0], seen.inputs[0])
-    tree.links.new(irradiance, seen.inputs[1])
+    lamps_only = _op(tree, "SUBTRACT", to_rgb.outputs["Color"], lamp_nodes[0].outputs["AmbientWhite"],
+                     (x - 700, y - 400))
+    clip = _op(tree, "MAXIMUM", lamps_only, (0.0, 0.0, 0.0), (x - 550, y - 400))
+    seen = _op(tree, "DIVIDE", clip, irradiance, (x - 400, y - 300))  # 0 where E is 0
     # at most 1: a world that is not a plain colour lights the white surface beyond the ambient
     # the material knows (AmbientWhite); in the open that light is not the lamps'
-    most = _new(tree, "ShaderNodeVectorMath", (x - 325, y - 250), operation="MINIMUM")
-    tree.links.new(seen.outputs[0], most.inputs[0])
-    most.inputs[1].default_value = (1.0, 1.0, 1.0)
-    return most.outputs[0]
+    return _op(tree, "MINIMUM", seen, (1.0, 1.0, 1.0), (x - 325, y - 250))
 
 
 def build(tree, lamp_nodes, out, surface_input, shadowed: bool = True) -> str:
@@ -101,15 +97,11 @@ def build(tree, lamp_nodes, out, surface_input, shadowed: bool = True) -> str:
     x, y = out.location[0], out.location[1] - 700
     light = _sum(tree, [n.outputs["Direct"] for n in lamp_nodes], (x - 900, y))
     if shadowed:
-        times = _new(tree, "ShaderNodeVectorMath", (x - 250, y - 200), operation="MULTIPLY")
-        tree.links.new(_visibility(tree, lamp_nodes, x, y), times.inputs[0])
-        tree.links.new(light, times.inputs[1])
-        light = times.outputs[0]
-    total = _new(tree, "ShaderNodeVectorMath", (x - 100, y - 150), operation="ADD")
-    tree.links.new(lamp_nodes[0].outputs["AmbientLight"], total.inputs[0])  # added once, by the first
-    tree.links.new(light, total.inputs[1])
+        light = _op(tree, "MULTIPLY", _visibility(tree, lamp_nodes, x, y), light, (x - 250, y - 200))
+    # the ambient added once, by the first lamp node
+    total = _op(tree, "ADD", lamp_nodes[0].outputs["AmbientLight"], light, (x - 100, y - 150))
     emission = _new(tree, "ShaderNodeEmission", (x + 50, y - 150))
-    tree.links.new(total.outputs[0], emission.inputs["Color"])
+    tree.links.new(total, emission.inputs["Color"])
     emission.inputs["Strength"].default_value = 1.0
     shader = emission.outputs["Emission"]
     for i, (node, k) in enumerate(_chain(tree, surface_input)):

@@ -20,7 +20,7 @@ shading normal faces away from every lamp there is nothing to divide by: the lig
   hidden lamps, transparent casters and shadow catchers as Cycles treats them
   (``cycles_surface``). The world and bounced light reach that diffuse too, scaled by ``r``;
   the constant ambient the material adds is compensated where the world is what it assumes
-  (docs/eevee_shadows.md measures the choice).
+  (docs/cycles_shadows.md measures the choice).
 * **EEVEE**: the same white diffuse through *Shader to RGB* gives ``S = sum V_i E_i + world``
   (``eevee_shadow``); EEVEE's G-buffer would clamp a closure colour above 8, so there the ratio
   is not a BSDF colour but ``V = min(max(S - A, 0) / sum E_i, 1)`` times ``sum Direct_i``.
