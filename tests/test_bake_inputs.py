@@ -124,8 +124,8 @@ def test_force_never_replaces_a_file_that_is_not_ours(tmp_path):
 def test_an_unwritable_output_names_the_output_and_the_reason(tmp_path):
     imageio.write_image(tmp_path / "height_ok.exr", heights(), "exr")
     p = cli("bake", tmp_path / "height_ok.exr", "-o", "/proc/x_offset.exr")
-    assert p.returncode != 0
-    assert p.stderr.strip().splitlines() == ["bake: error: /proc/x_offset.exr: cannot be written "
+    assert p.returncode == 2  # refused before any work
+    assert p.stderr.strip().splitlines() == ["perturbed-brdf bake: /proc/x_offset.exr: cannot be written "
                                              "(No such file or directory)"], p.stderr
 
 
@@ -197,7 +197,7 @@ def test_an_interrupt_is_its_own_line_and_leaves_nothing(tmp_path):
     assert p.wait(timeout=60) == 130
     t.join(timeout=10)
     err = "".join(got)
-    assert "%\nperturbed-brdf: interrupted" in err, repr(err[-200:])
+    assert "%\nperturbed-brdf bake: interrupted" in err, repr(err[-200:])
     assert files_in(tmp_path) == ["big.exr", "out.exr"]  # no map, no temporaries
 
 

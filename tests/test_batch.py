@@ -23,6 +23,7 @@ import pytest
 from conftest import NEWEST, ROOT, call_in_blender, run_bpy
 from perturbed_brdf.core import imageio
 from perturbed_brdf.jobs import batch, batch_plan, batch_run
+from perturbed_brdf.jobs.refusal import Refused
 from perturbed_brdf.reports import batch_report
 
 GLTF = ROOT / "tests" / "data" / "gltf"
@@ -62,10 +63,12 @@ def test_inputs_come_from_files_folders_globs_and_manifests_once_each(tmp_path):
     (maps / ".a.png.tmp.png").write_bytes(b"a temporary")  # hidden: never an input
     (maps / "notes.md").write_text("not an image")
     (tmp_path / "list.txt").write_text("# the library\nmaps/b.png\n\nmaps/a.png\n")
-    (tmp_path / "list.json").write_text(json.dumps(["maps/a.png"]))
+    (tmp_path / "list.json").write_text(json.dumps(["maps/a.png", "maps/missing.png"]))
     got = batch_plan.collect("bake", [str(maps), str(tmp_path / "*" / "b.png"), str(tmp_path / "list.txt"),
-                                      str(tmp_path / "list.json"), str(tmp_path / "missing.png")])
-    assert got == [a, b, tmp_path / "missing.png"]  # in order, once each; a missing file is its task's failure
+                                      str(tmp_path / "list.json")])
+    assert got == [a, b, maps / "missing.png"]  # in order, once each; a manifest's missing file is its task's failure
+    with pytest.raises(batch_plan.PlanError, match="missing.png: not found"):  # a missing path on the command line
+        batch_plan.collect("bake", [str(maps), str(tmp_path / "missing.png")])
     assert batch_plan.collect("convert", [str(GLTF)]) == sorted(GLTF.glob("*.glb"))
     for bad, why in (([str(tmp_path / "nothing*.png")], "matches no bake inputs"), ([str(GLTF)], "holds no bake inputs")):
         with pytest.raises(batch_plan.PlanError, match=why):
@@ -142,7 +145,9 @@ def test_a_timed_compare_never_shares_a_machine(tmp_path):
     p = argparse.ArgumentParser()
     batch.add_arguments(p)
     ns = p.parse_args(["compare", str(tmp_path / "s.blend"), "--out", str(tmp_path / "o"), "--workers", "2"])
-    assert batch.run(ns) == 2 and not (tmp_path / "o").exists()  # refused before any work
+    with pytest.raises(Refused, match="needs the machine to itself"):  # exit 2 (cli.main), before any work
+        batch.run(ns)
+    assert not (tmp_path / "o").exists()
     ns = p.parse_args(["compare", str(tmp_path / "s.blend"), "--out", str(tmp_path / "o"), "--workers", "2",
                        "--job-args=--no-timing"])
     assert batch.job_args("compare", ns.job_args)[1].no_timing

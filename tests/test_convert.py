@@ -57,6 +57,10 @@ def test_use_original_and_back_is_lossless_and_the_file_renders_without_the_add_
     assert r["twins"] == ["Material (Perturbed BRDF)"] and r["n_new"] == 1  # shared: converted once
     assert all(v == ["Material (Perturbed BRDF)", "Plain"] for v in r["slots"].values()), r["slots"]
     assert r["orig_slots"] == ["Material", "Plain"]
+    # a file saved with only its lamp selected: the selection switches nothing, object_names does
+    assert all(v[0] == "Material (Perturbed BRDF)" for v in r["selected"].values()), r["selected"]
+    assert all(v[0] == "Material" for v in r["named"].values()), r["named"]
+    assert r["r_missing"] == ["Error: no object named 'NoSuchObject'"], r["r_missing"]
     assert r["same_tree"] and r["kept_same"] and r["plain_same"]  # untouched, and in the saved file
     assert r["converted_vs_back"] == 0.0 and r["converted_vs_reopened"] == 0.0
     assert r["converted_vs_original"] > 1e-4 and r["converted_mean"] > 0.02  # the switch does something

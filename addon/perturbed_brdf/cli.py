@@ -6,12 +6,36 @@ from __future__ import annotations
 
 import argparse
 import re
+import signal
 import sys
+import textwrap
 from pathlib import Path
+
+from .jobs.refusal import CANCELLED, FAILED, INTERRUPTED, REFUSED, Cancelled, Refused
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Help text wrapped at spaces only: an option inside it ("--strength 8") stays whole."""
+
+    def _split_lines(self, text, width):
+        return textwrap.wrap(" ".join(text.split()), width, break_on_hyphens=False)
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument error is one line naming the subcommand (not argparse's usage block), exit 2."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Formatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message):
+        self.exit(REFUSED, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def _sine_report(args: argparse.Namespace) -> int:
+    from .jobs import refusal
     from .reports import sine_report
+    refusal.writable_folder(args.out)
     r = sine_report.write(Path(args.out), with_cost=not args.no_cost, grid=args.grid)
     bad = [c["id"] for c in r["claims"] if not c["reproduced"]]
     print(f"sine report written to {args.out}/sine_report.md (+ .json, sine_error.png, radiance_error.png)")
@@ -51,19 +75,19 @@ def _first_paragraph(doc: str) -> str:
 def _add_job(sub, name: str, job, help_: str) -> None:
     """A subcommand from a job module: its docstring's first paragraph, EPILOG, add_arguments, run."""
     p = sub.add_parser(name, help=help_, description=_first_paragraph(job.__doc__),
-                       epilog=plain(getattr(job, "EPILOG", None)), formatter_class=argparse.RawDescriptionHelpFormatter)
+                       epilog=plain(getattr(job, "EPILOG", None)))
     job.add_arguments(p)
     p.set_defaults(func=job.run)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="perturbed-brdf", description=_first_paragraph(__doc__))
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    ap = _Parser(prog="perturbed-brdf", description=_first_paragraph(__doc__))
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
     p = sub.add_parser("sine-report", help="the paper's accuracy table, plots and cost per evaluation",
                        description="Reproduce the paper's accuracy claims on dense grids; write "
                                    "sine_report.md/.json, sine_error.png and radiance_error.png.")
-    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--out", default="out/sine-report", help="output folder (created if missing; default out/sine-report)")
     p.add_argument("--no-cost", action="store_true", help="skip the compiled cost benchmark")
     p.add_argument("--grid", type=_grid_points, default=2_000_001,
                    help="points per dense error grid (default 2000001, what the README's numbers use)")
@@ -72,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .jobs import bake as bake_job
     p = sub.add_parser("bake", help="bake cosine-offset maps from height or normal maps",
                        description="Bake cosine-offset maps from height or normal maps.",
-                       epilog=plain(bake_job.EPILOG), formatter_class=argparse.RawDescriptionHelpFormatter)
+                       epilog=plain(bake_job.EPILOG))
     bake_job.add_arguments(p)
     p.set_defaults(func=bake_job.run)
 
@@ -130,16 +154,38 @@ def summary() -> str:
     return "\n".join(out)
 
 
+def _cancel(signum, frame):
+    raise Cancelled()
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    """The arguments; an unknown option is the subcommand's error, named by its own parser."""
+    ap = build_parser()
+    args, extra = ap.parse_known_args(argv)
+    if extra:
+        _subcommands(ap)[args.command][1].error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one subcommand; its exit status follows ``jobs.refusal``'s rule."""
+    args = _parse(argv)
+    prog = f"perturbed-brdf {args.command}"
+    signal.signal(signal.SIGTERM, _cancel)
     try:
         return int(args.func(args) or 0)
+    except Refused as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return REFUSED
+    except Cancelled:
+        print(f"{prog}: cancelled (SIGTERM)", file=sys.stderr)
+        return CANCELLED
     except KeyboardInterrupt:
-        print("perturbed-brdf: interrupted", file=sys.stderr)
-        return 130
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return INTERRUPTED
     except OSError as e:
-        print(f"perturbed-brdf: {e}", file=sys.stderr)
-        return 1
+        print(f"{prog}: {e}", file=sys.stderr)
+        return FAILED
 
 
 if __name__ == "__main__":

@@ -253,13 +253,24 @@ def round_trip(out: str, backend: str) -> dict:
     after = snapshot(original)
     bpy.ops.perturbed_brdf.use_material(which="perturbed")
     path = f"{out}/converted.blend"
-    name = original.name
+    name, obs = original.name, (ob.name, copy.name)  # the references die with the reopened file
     bpy.ops.wm.save_as_mainfile(filepath=path)
     bpy.ops.wm.open_mainfile(filepath=path)
     kept = bpy.data.materials.get(name)
     scene = bpy.context.scene
     reopened = render(scene, f"{out}/reopened.exr")
-    return {"r": [list(r), list(r_orig), list(r_back), list(r_orig2)], "twins": twins, "slots": slots,
+    for o in scene.objects:  # a file saved with its lamp selected: the selection holds no mesh
+        o.select_set(o.type == "LIGHT")
+    bpy.ops.perturbed_brdf.use_material(which="original")  # the selection (the lamp) decides: no slot
+    selected = {n: [sl.material.name for sl in scene.objects[n].material_slots] for n in obs}
+    r_named = bpy.ops.perturbed_brdf.use_material(which="original", object_names=obs[1])  # its mesh is shared
+    named = {n: [sl.material.name for sl in scene.objects[n].material_slots] for n in obs}
+    try:
+        r_missing = bpy.ops.perturbed_brdf.use_material(which="perturbed", object_names="NoSuchObject")
+    except RuntimeError as e:  # an ERROR report, as a script sees it
+        r_missing = [str(e).strip()]
+    return {"r": [list(r), list(r_orig), list(r_back), list(r_orig2), list(r_named)], "twins": twins, "slots": slots,
+            "named": named, "selected": selected, "r_missing": list(r_missing),
             "orig_slots": orig_slots, "n_new": len(bpy.data.materials) - n_mats,
             "same_tree": before == after, "plain_same": plain_before == snapshot(bpy.data.materials["Plain"]),
             "kept_same": kept is not None and snapshot(kept) == before,

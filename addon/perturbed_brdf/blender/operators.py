@@ -389,6 +389,8 @@ class PERTURBED_BRDF_OT_use_material(_SceneOperator, bpy.types.Operator):
     which: EnumProperty(name="Use", items=[("original", "Original", "The artist's material"),
                                            ("perturbed", "Perturbed", "The converted Perturbed BRDF twin")],
                         description="Which of the two materials the slots show")
+    object_names: StringProperty(name="Objects", description="Comma-separated object names (default: the "
+                                                             "selected objects, every object when none is selected)")
 
     @classmethod
     def description(cls, context, properties):
@@ -400,9 +402,17 @@ class PERTURBED_BRDF_OT_use_material(_SceneOperator, bpy.types.Operator):
 
     @reported
     def execute(self, context):
-        objects = [o for o in getattr(context, "selected_objects", []) or []] or list(context.scene.objects)
+        try:
+            objects = _named_objects(context, self.object_names) if self.object_names else None
+        except choice.ChoiceError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        selected = [o for o in getattr(context, "selected_objects", []) or []]
+        objects = objects or selected or list(context.scene.objects)
         n = convert.use(objects, self.which)
-        self.report({"INFO"}, f"{n} slot(s) now use the {self.which} material")
+        whose = ("the named objects" if self.object_names else "the selected objects" if selected
+                 else "every object in the scene")
+        self.report({"INFO"}, f"{n} slot(s) of {whose} now use the {self.which} material")
         return {"FINISHED"}
 
 

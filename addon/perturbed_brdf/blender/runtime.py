@@ -113,6 +113,22 @@ def _captured_fds():
             log.append(tmp.read().decode("utf-8", "replace"))
 
 
+def save_copy(path: Path, compress: bool = True) -> None:
+    """Save the open file as a copy at ``path`` (no .blend1 beside it), without Blender's
+    ``Saved copy as "…"`` line: the caller names the file it meant (the copy is often a hidden
+    temporary, renamed into place after)."""
+    bpy.context.preferences.filepaths.save_version = 0
+    with _captured_fds() as log:
+        try:
+            bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True, compress=compress)
+        except RuntimeError:
+            err = True
+        else:
+            err = False
+    if err:  # what Blender said, in one line
+        raise OSError(f"{path}: cannot be saved ({' '.join(log[0].split()) or 'Blender gave no reason'})")
+
+
 @dataclass
 class Compiled:
     ok: bool

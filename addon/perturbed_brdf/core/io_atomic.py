@@ -29,6 +29,14 @@ def temp_beside(target: Path, suffix: str) -> Path:
     return Path(tmp)
 
 
+def temp_folder_beside(target: Path, prefix: str) -> Path:
+    """A new empty hidden folder in ``target``'s folder, with a plain new folder's permissions
+    (mkdtemp's 0700 would survive the rename onto ``target``)."""
+    made = Path(tempfile.mkdtemp(prefix=prefix, dir=target.parent))
+    os.chmod(made, 0o777 & ~_umask())
+    return made
+
+
 def temporaries_of(target: Path) -> list[Path]:
     """The temporary files ``temp_beside`` made for ``target`` that are still there (what a
     writer killed mid-write leaves)."""

@@ -21,8 +21,10 @@ from ..core.bake import (CONVENTIONS, DEFAULT_LAYOUT, DEFAULT_STRENGTH, EDGES, F
                          NORMAL_ENCODINGS, BakeOptions, bake_file)
 from ..core.imageio import FORMATS, ImageError, Reader, native_stderr_silenced
 from ..core.io_atomic import temporaries_of
+from . import refusal
+from .refusal import IMAGE_SUFFIXES, Refused
 
-IMAGE_EXTENSIONS = {".png", ".exr", ".tif", ".tiff", ".jpg", ".jpeg", ".tga", ".bmp", ".hdr"}
+IMAGE_EXTENSIONS = set(IMAGE_SUFFIXES)
 PROGRESS_MIN_PIXELS = 4 * 1024 * 1024
 
 EPILOG = """examples:
@@ -37,7 +39,7 @@ layouts: """ + ", ".join(f"{k} ({' '.join(v)})" for k, v in LAYOUTS.items())
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="height or normal map file(s), or a folder")
     p.add_argument("-o", "--output", required=True,
-                   help="output file (one input) or an existing folder (several inputs or a folder)")
+                   help="required: the output file (one input) or an existing folder (several inputs or a folder)")
     p.add_argument("--from", dest="source", choices=("height", "normal"), default="height",
                    help="what the input holds: height (grey heights, the default) or normal (a tangent-space "
                         "normal map); a normal map given as a height map is warned about")
@@ -77,8 +79,8 @@ def _collect(inputs: list[str]) -> list[Path]:
             if not found:
                 raise ImageError(f"{p}: folder holds no images ({', '.join(sorted(IMAGE_EXTENSIONS))})")
             files += found
-        else:
-            files.append(p)
+        else:  # named: refused when it is missing or not an image, before any work
+            files.append(refusal.image_file(p))
     return files
 
 
@@ -316,9 +318,11 @@ def run(args: argparse.Namespace) -> int:
         plan = _targets([f for f in files if f not in skipped], Path(args.output), args.normal_out,
                         args.format, many)
         _check_plan(plan, args.force)
+        one_a_folder = {o.parent: o for _, *outs in plan for o in outs if o is not None}
+        for out in one_a_folder.values():  # a probe a folder, not a file: a folder of 10 000 maps
+            refusal.writable_file(out)
     except ImageError as e:
-        print(f"bake: error: {e}", file=sys.stderr)
-        return 2
+        raise Refused(str(e)) from None
     for why in skipped.values():
         print(f"bake: {why}", file=sys.stderr)
     if not plan:

@@ -14,11 +14,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import shlex
-import sys
 from pathlib import Path
 
-from . import batch_plan
+from . import batch_plan, refusal
 from .batch_plan import KINDS, PlanError
+from .refusal import Refused
 
 EPILOG = """examples:
   perturbed-brdf batch bake maps/ --out baked/ --job-args "--strength 8 --layout cos"
@@ -45,7 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("inputs", nargs="+", metavar="INPUT",
                    help="files, folders (their files of the kind), globs (a double star recurses), or manifests "
                         "(.txt: a path a line; .json: a list of paths; relative to the manifest)")
-    p.add_argument("--out", required=True, metavar="DIR", help="the output folder (created if missing)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="the output folder (created if missing; default out/batch-KIND, e.g. out/batch-bake)")
     p.add_argument("--job-args", default="", metavar="ARGS",
                    help="options for every task's job, as one string, e.g. \"--strength 8\" for bake "
                         "(see that command's --help; the batch sets the input and output)")
@@ -61,11 +62,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar, only the summary")
 
 
-def _refuse(msg: str) -> int:
-    print(f"perturbed-brdf batch: {msg}", file=sys.stderr)
-    return 2
-
-
 class _ArgError(Exception):
     pass
 
@@ -76,8 +72,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def job_args(kind: str, text: str) -> tuple[list[str], argparse.Namespace]:
-    """--job-args as the job's own parser reads them; ``PlanError`` names an option that is
-    unknown, malformed or the batch's own."""
+    """--job-args as the job's own parser reads them and checked as the job checks them, once
+    (a strength the bake refuses refuses the batch, not each task); ``PlanError`` names an
+    option that is unknown, malformed, out of range or the batch's own."""
     from .batch_tasks import job_parser
     try:
         words = shlex.split(text)
@@ -92,9 +89,28 @@ def job_args(kind: str, text: str) -> tuple[list[str], argparse.Namespace]:
     fixed = {"bake": ["IN", "-o", "OUT"], "convert": ["IN", "-o", "OUT.blend"], "compare": ["--out", "OUT"]}[kind]
     try:
         ns = p.parse_args(fixed + words)
+        _check_values(kind, ns)
     except _ArgError as e:
         raise PlanError(f"--job-args: {e}") from None
+    except Refused as e:
+        raise PlanError(f"--job-args: {e}") from None
     return words, ns
+
+
+def _check_values(kind: str, ns: argparse.Namespace) -> None:
+    """The job's own checks of its options, without its inputs (the batch has many)."""
+    if kind == "bake":
+        from ..core.imageio import ImageError
+        from .bake import options
+        try:
+            options(ns).validate()
+        except ImageError as e:
+            raise Refused(str(e)) from None
+    elif kind == "compare":
+        from . import compare
+        ns.scene_file = "each input.blend"  # what the batch sets; the file itself is each task's
+        compare.settings(ns, scene_checked=False)
+        ns.scene_file = None
 
 
 def _versions(kind: str) -> dict:
@@ -110,10 +126,13 @@ def _versions(kind: str) -> dict:
     return out
 
 
+LOCK_NAME = ".batch.lock"
+
+
 def _lock(out: Path):
     """One batch at a time in a folder: a second one would clean up the first one's work."""
     import fcntl
-    fh = open(out / ".batch.lock", "w")
+    fh = open(out / LOCK_NAME, "w")
     try:
         fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -122,31 +141,53 @@ def _lock(out: Path):
     return fh
 
 
+@contextlib.contextmanager
+def _locked(out: Path):
+    """The folder's lock for the batch's run, and no lock file after it, however it ends (the
+    file goes while this batch still holds it: another batch that opened it meanwhile was
+    refused)."""
+    lock = _lock(out)
+    try:
+        yield lock
+    finally:
+        with contextlib.suppress(OSError):
+            (out / LOCK_NAME).unlink()
+        lock.close()
+
+
+def _plan(args: argparse.Namespace, out: Path):
+    """Everything checked before the output folder is made: (words, tasks, timed)."""
+    words, ns = job_args(args.kind, args.job_args)
+    timed = args.kind == "compare" and not ns.no_timing
+    if args.workers is not None and args.workers < 1:
+        raise PlanError("--workers must be at least 1")
+    if timed and (args.workers or 1) > 1:
+        raise PlanError(f"--workers {args.workers}: a timed compare needs the machine to itself; give "
+                        f"--workers 1, or --job-args \"--no-timing\" to compare errors only, in parallel")
+    if not (args.timeout > 0 and args.retries >= 0):
+        raise PlanError("--timeout must be positive and --retries at least 0")
+    inputs = batch_plan.collect(args.kind, args.inputs)
+    tasks = batch_plan.tasks(args.kind, inputs, out.resolve(), getattr(ns, "format", None))
+    refusal.writable_folder(out)
+    return words, tasks, timed
+
+
 def run(args: argparse.Namespace) -> int:
     """Plan, skip what is done, run the rest on Dask, record, report; 0 when every input
-    succeeded, 1 when one failed, 2 when the batch was refused, 130 when interrupted."""
+    succeeded, 1 when one failed, 2 when the batch was refused (nothing written), 130 when
+    interrupted, 143 when cancelled."""
     from .batch_run import Runner
-    out = Path(args.out)
+    out = Path(args.out or f"out/batch-{args.kind}")
     try:
-        words, ns = job_args(args.kind, args.job_args)
-        timed = args.kind == "compare" and not ns.no_timing
-        if args.workers is not None and args.workers < 1:
-            raise PlanError("--workers must be at least 1")
-        if timed and (args.workers or 1) > 1:
-            raise PlanError(f"--workers {args.workers}: a timed compare needs the machine to itself; give "
-                            f"--workers 1, or --job-args \"--no-timing\" to compare errors only, in parallel")
-        if args.timeout <= 0 or args.retries < 0:
-            raise PlanError("--timeout must be positive and --retries at least 0")
-        inputs = batch_plan.collect(args.kind, args.inputs)
-        tasks = batch_plan.tasks(args.kind, inputs, out.resolve(), getattr(ns, "format", None))
-        if out.exists() and not out.is_dir():
-            raise PlanError(f"{out}: exists and is not a folder")
+        words, tasks, timed = _plan(args, out)
+    except PlanError as e:
+        raise Refused(str(e)) from None
+    with refusal.new_folder(out):
         out.mkdir(parents=True, exist_ok=True)
-        lock = _lock(out)
-        state = batch_plan.State(out)
-    except (PlanError, OSError) as e:
-        return _refuse(str(e))
-    with contextlib.closing(lock):
-        settings = batch_plan.settings_key(args.kind, words, _versions(args.kind))
-        runner = Runner(args, tasks, words, state, settings, timed)
-        return runner.run()
+        try:
+            with _locked(out):
+                state = batch_plan.State(out)
+                settings = batch_plan.settings_key(args.kind, words, _versions(args.kind))
+                return Runner(args, tasks, words, state, settings, timed).run()
+        except PlanError as e:
+            raise Refused(str(e)) from None

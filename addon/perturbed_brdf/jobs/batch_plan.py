@@ -22,10 +22,9 @@ from pathlib import Path
 
 from ..core.imageio import FORMATS
 from ..core.io_atomic import atomic_write_text
+from .refusal import IMAGE_SUFFIXES, SCENE_SUFFIXES
 
 KINDS = ("bake", "convert", "compare")
-IMAGE_SUFFIXES = (".png", ".exr", ".tif", ".tiff", ".jpg", ".jpeg", ".tga", ".bmp", ".hdr")
-SCENE_SUFFIXES = (".blend", ".glb", ".gltf")
 MANIFEST_SUFFIXES = (".txt", ".json")
 STATE_NAME = "batch.json"
 STATE_FORMAT = 1
@@ -78,10 +77,12 @@ def _folder(path: Path, kind: str) -> list[Path]:
     return found
 
 
-def collect(kind: str, inputs: list[str]) -> list[Path]:
+def collect(kind: str, inputs: list[str], listed: bool = False) -> list[Path]:
     """Every input, in order, once: files, folders (their files of the kind, not recursive),
-    globs (``**`` recursive) and manifests. A path that does not exist is kept (its task fails
-    with the reason); a folder, glob or manifest that gives nothing refuses the batch."""
+    globs (``**`` recursive) and manifests. A path on the command line that does not exist, or a
+    folder, glob or manifest that gives nothing, refuses the batch; a manifest's entry that does
+    not exist (``listed``) is kept, and its task fails with the reason, as a library's missing
+    file should not stop the rest."""
     out: list[Path] = []
     for s in inputs:
         p = Path(s)
@@ -91,15 +92,17 @@ def collect(kind: str, inputs: list[str]) -> list[Path]:
             items = _manifest(p)
             if not items:
                 raise PlanError(f"{p}: the manifest lists no inputs")
-            out += collect(kind, items)
+            out += collect(kind, items, listed=True)
         elif glob.has_magic(s):
             hits = sorted(Path(h) for h in glob.glob(s, recursive=True) if Path(h).is_file()
                           and Path(h).suffix.lower() in suffixes(kind))
             if not hits:
                 raise PlanError(f"{s}: matches no {kind} inputs ({', '.join(suffixes(kind))})")
             out += hits
-        else:
+        elif listed or p.exists():
             out.append(p)
+        else:
+            raise PlanError(f"{p}: not found")
     seen, unique = set(), []
     for p in out:
         k = os.path.realpath(p)

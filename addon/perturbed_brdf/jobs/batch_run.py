@@ -16,6 +16,7 @@ from collections import Counter
 
 from . import batch_plan, batch_tasks
 from .batch_plan import PlanError, State, Task
+from .refusal import CANCELLED, INTERRUPTED, Cancelled
 
 
 def _local_cluster(workers: int, retries: int):
@@ -76,15 +77,15 @@ class Runner:
         for t in self.todo:
             batch_tasks.clean(t)
         t0 = time.perf_counter()
-        interrupted = False
+        interrupted = None  # the KeyboardInterrupt (Ctrl-C) or Cancelled (SIGTERM) that stopped it
         if self.todo:
             try:
                 self._on_dask()
             except PlanError as e:
                 self._say(str(e))
                 return 2
-            except KeyboardInterrupt:
-                interrupted = True
+            except KeyboardInterrupt as e:
+                interrupted = e
             finally:
                 self.state.flush()
                 for t in self.todo:
@@ -102,9 +103,10 @@ class Runner:
         pending = f", {report['pending']} not done" if report["pending"] else ""
         self._say(f"{report['ok']} of {len(self.tasks)} ok ({len(self.results)} run, {skipped} unchanged), "
                   f"{len(failed)} failed{pending}, in {wall:.0f} s; report: {self.state.path.parent / 'report.html'}")
-        if interrupted:
-            self._say("interrupted: the finished inputs are recorded; run the same command again to resume")
-            return 130
+        if interrupted is not None:
+            how = "cancelled (SIGTERM)" if isinstance(interrupted, Cancelled) else "interrupted"
+            self._say(f"{how}: the finished inputs are recorded; run the same command again to resume")
+            return CANCELLED if isinstance(interrupted, Cancelled) else INTERRUPTED
         return 1 if failed or report["pending"] else 0
 
     @contextlib.contextmanager
@@ -140,9 +142,11 @@ class Runner:
                     t = futures[fut]
                     self._finished(t, self._result(fut, t))
                     bar.update()
+                    r = self.results[t.src]
                     if not self.args.quiet:
-                        r = self.results[t.src]
                         bar.write(f"batch: {'ok' if r['ok'] else 'FAILED'}: {r['message']}", file=sys.stderr)
+                    for w in (r.get("detail") or {}).get("warnings", ()):  # as the single bake, --quiet too
+                        bar.write(f"batch: warning: {t.src.name}: {w}", file=sys.stderr)
             finally:
                 bar.close()
                 for fut in futures:

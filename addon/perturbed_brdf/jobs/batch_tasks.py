@@ -24,7 +24,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from ..core.io_atomic import atomic_write_text, temporaries_of
+from ..core.io_atomic import atomic_write_text, temp_folder_beside, temporaries_of
 from .batch_plan import STAGING, Task
 
 
@@ -90,7 +90,7 @@ def _command(task: Task, job_args: list[str], work: Path) -> tuple[list[str], Pa
     if task.kind == "convert":
         return child + ["convert", str(task.src), "-o", str(task.out), "--maps", str(task.extra),
                         "--json", str(work / "record.json"), "--force", *job_args], task.out
-    stage = Path(tempfile.mkdtemp(prefix=STAGING.format(stem=task.stem), dir=task.out.parent))
+    stage = temp_folder_beside(task.out, STAGING.format(stem=task.stem))
     return child + ["compare", "--scene-file", str(task.src), "--out", str(stage), *job_args], stage
 
 

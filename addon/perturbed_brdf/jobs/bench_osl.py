@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import refusal
+from .refusal import Refused
 from ..core import choice
 from ..reports.machine import load_sentence, machine
 EPILOG = """\
@@ -67,7 +69,7 @@ class Variant:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..core import brdf, sines
-    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--out", default="out/bench-osl", help="output folder (created if missing; default out/bench-osl)")
     p.add_argument("--size", type=int, default=512, help="render width = height (default 512)")
     p.add_argument("--samples", type=int, default=16, help="samples per pixel (default 16)")
     p.add_argument("--repeats", type=int, default=None,
@@ -105,18 +107,18 @@ def run(args: argparse.Namespace) -> int:
         args.size, args.samples, args.repeats, args.map_size = 64, 4, 1, 128
     for name in ("size", "samples", "repeats", "threads", "map_size", "time_budget"):
         value = getattr(args, name)
-        if value is not None and value < 1:
-            print(f"bench-osl: --{name.replace('_', '-')} must be at least 1", file=sys.stderr)
-            return 2
+        if value is not None and not value >= 1:
+            raise Refused(f"--{name.replace('_', '-')} must be at least 1")
+    refusal.writable_folder(args.out)
     try:
         r = bench(Path(args.out), size=args.size, samples=args.samples, repeats=args.repeats,
                   time_budget_s=args.time_budget,
                   threads=args.threads, map_size=args.map_size, methods=args.methods,
                   sines=args.sines, formats=args.formats, stress=args.stress, svm=not args.no_svm,
                   eevee_compile=args.eevee_compile, lamp_cost=args.lamp_cost, instructions=args.instructions)
-    except (RuntimeError, OSError, ValueError) as e:
-        print(f"bench-osl: {e}", file=sys.stderr)
-        return 2
+    except (RuntimeError, OSError, ValueError) as e:  # the benchmark failed part-way
+        print(f"perturbed-brdf bench-osl: {e}", file=sys.stderr)
+        return refusal.FAILED
     print(f"bench-osl: {len(r['variants'])} variants, {r['timing']['rounds']} rounds of pairs in {r['seconds']:.0f} s; "
           f"wrote {args.out}/bench_osl.json, .md")
     if r["timing"]["load"]["busy"]:

@@ -15,6 +15,8 @@ import tempfile
 import tomllib
 from pathlib import Path
 
+from . import refusal
+
 PACKAGE = Path(__file__).resolve().parents[1]
 
 
@@ -71,11 +73,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    refusal.writable_folder(args.out)
     try:
         path, log = build(Path(args.out))
-    except (RuntimeError, OSError) as e:
-        print(f"build-extension: {e}", file=sys.stderr)
-        return 2
+    except (RuntimeError, OSError) as e:  # Blender's tool refused the package, or the copy failed
+        print(f"perturbed-brdf build-extension: {e}", file=sys.stderr)
+        return refusal.FAILED
     print(log.strip())
     print(f"build-extension: wrote {path} (validated by Blender's extension tool)")
     return 0

@@ -20,7 +20,8 @@ from pathlib import Path
 
 from ..harness.tune import DEFAULT_BUDGET_DB as TUNE_BUDGET_DB, DEFAULT_BUDGET_LEVELS as TUNE_BUDGET_LEVELS, SPACES
 from ..core.bake import DEFAULT_STRENGTH
-from . import compare_scene
+from . import compare_scene, refusal
+from .refusal import Refused
 from ..harness.scenes import ENGINES
 from ..reports.truth import FIRST_FACTOR, TRUTH_FACTOR
 from .runner import (DEFAULT_METHODS, DEFAULT_SINES, QUICK_SINES, QUICK_TIME_BUDGET_S, STALL_TIMEOUT_S,  # noqa: F401
@@ -33,9 +34,10 @@ _worker = run_worker  # the name the tests have used
 EPILOG = """\
 Writes DIR/report.html (opens from disk), DIR/report.md, DIR/results.json, DIR/speed_vs_error.png,
 and the images under DIR/images/ (the linear renders under DIR/renders/); with --scene-file --tune
-also DIR/tuned.blend. Exit 0 when the report was written (failed renders are in it), 2 on bad
-arguments or a scene file that cannot be compared, 3 with --strict when the machine was busy
-while timing (timings withheld).
+also DIR/tuned.blend. Exit 0 when every row rendered; 1 when a render failed (the report is
+written, and each failed row is one line); 2 on bad arguments, an input that cannot be read or a
+scene file that cannot be compared (one line, nothing written); 3 with --strict when the
+machine was busy while timing (timings withheld).
 
 examples:
   perturbed-brdf compare --out out                                  (the built-in scenes)
@@ -47,7 +49,7 @@ examples:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from ..core import sines
     from ..harness import scenes
-    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--out", default="out/compare", help="output folder (created if missing; default out/compare)")
     p.add_argument("--scene", nargs="+", default=list(scenes.SCENES), choices=list(scenes.SCENES), dest="scenes",
                    help="the built-in scenes to compare (default: all)")
     p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=DEFAULT_METHODS,
@@ -171,7 +173,54 @@ def parse_resolution(values) -> tuple[int, int] | None:
     return w, h
 
 
-def run(args: argparse.Namespace) -> int:
+def _check_counts(args: argparse.Namespace, repeats, budget_s: float, samples: int, truth: int) -> None:
+    if truth < 0:
+        raise Refused("--truth-samples must be at least 0")
+    for name, v in (("repeats", 1 if repeats is None else repeats), ("time-budget", budget_s), ("jobs", args.jobs),
+                    ("threads", args.threads), ("samples", samples), ("stall-timeout", args.stall_timeout)):
+        if not v >= 1:  # NaN too
+            raise Refused(f"--{name} must be at least 1")
+
+
+def _check_device(args: argparse.Namespace) -> None:
+    if args.device != "gpu":
+        return
+    if args.engine != "svm":
+        raise Refused("--device gpu renders Cycles SVM: give --engine svm (OSL runs on a GPU only with OptiX, "
+                      "without shadows; EEVEE uses the GPU it was started on)")
+    from .runner import gpu_probe
+    if not gpu_probe():
+        raise Refused("--device gpu: Blender finds no GPU here (OptiX, CUDA, HIP, Metal, oneAPI); nothing rendered")
+
+
+def _check_built_in(args: argparse.Namespace) -> dict | None:
+    """The options only the built-in scenes take, and the user's map (checked: a readable image,
+    a strength the bake takes); returns the user map's record or None."""
+    for name in ("camera", "frame", "tune", "budget_space"):
+        if getattr(args, name) not in (None, False):
+            raise Refused(f"--{name.replace('_', '-')} needs --scene-file")
+    if args.no_shadows and args.engine == "cycles":
+        raise Refused("--no-shadows is for --engine eevee or svm (Cycles' OSL traces its own shadow rays)")
+    if args.engine == "eevee" and args.instructions:
+        raise Refused("--instructions counts Cycles' renders; not with --engine eevee")
+    if args.height and args.normal:
+        raise Refused("give --height or --normal, not both")
+    if not (args.height or args.normal):
+        return None
+    from ..core.bake import BakeOptions
+    from ..core.imageio import ImageError
+    try:
+        BakeOptions(source="height", strength=args.strength).validate()
+    except ImageError as e:
+        raise Refused(f"--strength: {e}") from None
+    path = refusal.image_file(args.height or args.normal)
+    return {"path": str(path.resolve()), "kind": "height" if args.height else "normal", "strength": args.strength}
+
+
+def settings(args: argparse.Namespace, scene_checked: bool = True) -> Settings | dict:
+    """The run's settings from its command line, checked: ``Settings`` for the built-in scenes,
+    the keyword arguments of ``compare_scene.run`` with ``--scene-file`` (whose first bytes are
+    read unless ``scene_checked`` is False: ``batch`` checks its options once, for every file)."""
     q = args.quick
     sines = args.sines or list(QUICK_SINES if q else DEFAULT_SINES)
     repeats = args.repeats  # None: adaptive
@@ -179,70 +228,42 @@ def run(args: argparse.Namespace) -> int:
     try:
         res = parse_resolution(args.resolution)
     except ValueError as e:
-        print(f"compare: {e}", file=sys.stderr)
-        return 2
+        raise Refused(str(e)) from None
     samples = args.samples if args.samples is not None else (4 if q else 16)
     truth = args.truth_samples if args.truth_samples is not None else TRUTH_FACTOR * samples
-    if truth < 0:
-        print("compare: --truth-samples must be at least 0", file=sys.stderr)
-        return 2
-    if args.no_cache:  # the workers inherit it
-        from ..harness import cache
-        os.environ[cache.ENV_OFF] = "1"
-    for name, v in (("repeats", 1 if repeats is None else repeats), ("time-budget", budget_s), ("jobs", args.jobs), ("threads", args.threads), ("samples", samples),
-                    ("stall-timeout", args.stall_timeout)):
-        if v < 1:
-            print(f"compare: --{name} must be at least 1", file=sys.stderr)
-            return 2
-    if args.device == "gpu":
-        if args.engine != "svm":
-            print("compare: --device gpu renders Cycles SVM: give --engine svm (OSL runs on a GPU only with OptiX, "
-                  "without shadows; EEVEE uses the GPU it was started on)", file=sys.stderr)
-            return 2
-        from .runner import gpu_probe
-        if not gpu_probe():
-            print("compare: --device gpu: Blender finds no GPU here (OptiX, CUDA, HIP, Metal, oneAPI); nothing "
-                  "rendered", file=sys.stderr)
-            return 2
+    _check_counts(args, repeats, budget_s, samples, truth)
+    _check_device(args)
+    refusal.writable_folder(args.out)
     if args.scene_file:
         if args.time_budget is None and not q:
             budget_s = compare_scene.TIME_BUDGET_S
-        return compare_scene.run(args, sines=sines, repeats=repeats, budget_s=budget_s, resolution=res,
-                                 samples=samples)
-    for name in ("camera", "frame", "tune", "budget_space"):
-        if getattr(args, name) not in (None, False):
-            print(f"compare: --{name.replace('_', '-')} needs --scene-file", file=sys.stderr)
-            return 2
-    if args.no_shadows and args.engine == "cycles":
-        print("compare: --no-shadows is for --engine eevee or svm (Cycles' OSL traces its own shadow rays)",
-              file=sys.stderr)
-        return 2
-    if args.engine == "eevee" and args.instructions:
-        print("compare: --instructions counts Cycles' renders; not with --engine eevee", file=sys.stderr)
-        return 2
+        return compare_scene.check(args, sines=sines, repeats=repeats, budget_s=budget_s, resolution=res,
+                                   samples=samples, scene_checked=scene_checked)
+    user = _check_built_in(args)
     res = res or ((128, 96) if q else (320, 240))
     budget = args.budget if args.budget is not None else 0.5 / 255
-    user = None
-    if args.height and args.normal:
-        print("compare: give --height or --normal, not both", file=sys.stderr)
-        return 2
-    if args.height or args.normal:
-        path = Path(args.height or args.normal)
-        if not path.is_file():
-            print(f"compare: {path} not found", file=sys.stderr)
-            return 2
-        user = {"path": str(path.resolve()), "kind": "height" if args.height else "normal", "strength": args.strength}
-    st = Settings(scene_names=list(args.scenes), user_map=user, methods=list(args.methods), sines=list(sines),
-                  exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
-                  threads=args.threads, strict=args.strict, resolution=tuple(res), samples=samples, budget=budget,
-                  quick=q, stall_timeout=args.stall_timeout, instructions=args.instructions, engine=args.engine,
-                  maps=args.maps, only=args.variants, truth_samples=truth, timed_phase=not args.no_timing,
-                  filtered=args.filtered, shadows=not args.no_shadows, device=args.device)
-    try:
-        report = compare(Path(args.out), st)
-    except (OSError, ValueError, RuntimeError) as e:
-        print(f"compare: {e}", file=sys.stderr)
-        return 2
+    return Settings(scene_names=list(args.scenes), user_map=user, methods=list(args.methods), sines=list(sines),
+                    exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
+                    threads=args.threads, strict=args.strict, resolution=tuple(res), samples=samples, budget=budget,
+                    quick=q, stall_timeout=args.stall_timeout, instructions=args.instructions, engine=args.engine,
+                    maps=args.maps, only=args.variants, truth_samples=truth, timed_phase=not args.no_timing,
+                    filtered=args.filtered, shadows=not args.no_shadows, device=args.device)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Check every argument (``Refused``: one line, exit 2, nothing written), compare, report;
+    exit 1 when a render failed (each named)."""
+    st = settings(args)
+    if args.no_cache:  # the workers inherit it
+        from ..harness import cache
+        os.environ[cache.ENV_OFF] = "1"
+    if isinstance(st, dict):
+        return compare_scene.run(args, st)
+    with refusal.new_folder(Path(args.out)):
+        try:
+            report = compare(Path(args.out), st)
+        except (ValueError, RuntimeError) as e:
+            raise Refused(str(e)) from None
     return finish(report, Path(args.out), args.strict)
 
 

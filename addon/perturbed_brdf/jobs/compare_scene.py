@@ -13,13 +13,13 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
-import sys
 import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .convert import SCENE_SUFFIXES as SUFFIXES
+from . import refusal
+from .refusal import Refused
 from .runner import Progress, finish, plan, quiet_sample, race_errors, run_worker
 
 QUICK_WIDTH = 128
@@ -51,19 +51,12 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _refuse(msg: str) -> int:
-    print(f"compare: {msg}", file=sys.stderr)
-    return 2
-
-
-def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution, samples: int) -> int:
-    """Check the arguments (exit 2 with one line), compare, write the report; see ``compare``."""
+def check(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution, samples: int,
+          scene_checked: bool = True) -> dict:
+    """Check the arguments (``Refused``: one line) and return ``compare_scene``'s keyword
+    arguments; see ``compare`` (and its ``settings`` for ``scene_checked``)."""
     from ..harness import scenes, tune
-    src = Path(args.scene_file)
-    if src.suffix.lower() not in SUFFIXES:
-        return _refuse(f"{src}: not a scene file ({', '.join(SUFFIXES)})")
-    if not src.is_file():
-        return _refuse(f"{src}: not found")
+    src = refusal.scene_file(args.scene_file) if scene_checked else Path(args.scene_file)
     for name, given in (("scene", args.scenes != list(scenes.SCENES)), ("height", args.height),
                         ("normal", args.normal), ("instructions", args.instructions),
                         ("exponents", args.exponents), ("no-shadows", getattr(args, "no_shadows", False)),
@@ -73,33 +66,39 @@ def run(args: argparse.Namespace, *, sines, repeats, budget_s: float, resolution
         if given:
             why = {"exponents": " (each material's roughness gives its exponent)",
                    "no-shadows": " (EEVEE renders with the file's own settings, its shadows as saved)"}.get(name, "")
-            return _refuse(f"--{name} does not apply with --scene-file{why}")
+            raise Refused(f"--{name} does not apply with --scene-file{why}")
     space = args.budget_space or "display"
     budget = tune.default_budget(space) if args.budget is None else args.budget
-    if space == "linear" and budget < 1.0:
-        return _refuse(f"--budget in the linear space is a PSNR in dB against classic (for example "
-                       f"{tune.DEFAULT_BUDGET_DB:g}), not {budget:g}")
+    if space == "linear" and not budget >= 1.0:
+        raise Refused(f"--budget in the linear space is a PSNR in dB against classic (for example "
+                      f"{tune.DEFAULT_BUDGET_DB:g}), not {budget:g}")
     if space == "display" and not 0 <= budget < 255:
-        return _refuse(f"--budget in the display space is in 8-bit levels, 0 to 254 (for example "
-                       f"{tune.DEFAULT_BUDGET_LEVELS:g}), not {budget:g}")
+        raise Refused(f"--budget in the display space is in 8-bit levels, 0 to 254 (for example "
+                      f"{tune.DEFAULT_BUDGET_LEVELS:g}), not {budget:g}")
     timed_phase = not getattr(args, "no_timing", False)
     if args.tune and not timed_phase:
-        return _refuse("--tune picks the cheapest variant within the budget, which needs the timed phase; "
-                       "drop --no-timing")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        return _refuse(f"{out}: exists and is not a folder")
+        raise Refused("--tune picks the cheapest variant within the budget, which needs the timed phase; "
+                      "drop --no-timing")
+    out = refusal.writable_folder(args.out)
     if os.path.realpath(out / "tuned.blend") == os.path.realpath(src):
-        return _refuse(f"{src}: the tuned scene would be written over it; choose another --out")
-    try:
-        report = compare_scene(out, src, camera=args.camera, frame=args.frame, methods=args.methods, sines=sines,
-                               repeats=repeats, time_budget_s=budget_s, threads=args.threads, strict=args.strict,
-                               resolution=resolution, samples=samples, quick=args.quick, tune=args.tune,
-                               budget=budget, budget_space=space, stall_timeout=args.stall_timeout,
-                               timed_phase=timed_phase, engine=getattr(args, "engine", "cycles"),
-                               device=getattr(args, "device", "cpu"))
-    except (OSError, ValueError, RuntimeError) as e:
-        return _refuse(str(e))
+        raise Refused(f"{src}: the tuned scene would be written over it; choose another --out")
+    return dict(src=src, camera=args.camera, frame=args.frame, methods=args.methods, sines=sines,
+                repeats=repeats, time_budget_s=budget_s, threads=args.threads, strict=args.strict,
+                resolution=resolution, samples=samples, quick=args.quick, tune=args.tune,
+                budget=budget, budget_space=space, stall_timeout=args.stall_timeout,
+                timed_phase=timed_phase, engine=getattr(args, "engine", "cycles"),
+                device=getattr(args, "device", "cpu"))
+
+
+def run(args: argparse.Namespace, kw: dict) -> int:
+    """Compare and write the report with ``check``'s arguments; a file that cannot be compared
+    (no camera, nothing to convert) is refused, and the folder this run made goes again."""
+    out = Path(args.out)
+    with refusal.new_folder(out):
+        try:
+            report = compare_scene(out, **kw)
+        except (ValueError, RuntimeError) as e:
+            raise Refused(str(e)) from None
     extra = f"; tuned scene: {out / 'tuned.blend'}" if report.get("tuned", {}).get("status") == "ok" else ""
     return finish(report, out, args.strict, extra)
 

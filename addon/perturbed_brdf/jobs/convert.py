@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from pathlib import Path
 
 from ..core.bake import DEFAULT_LAYOUT, LAYOUTS
+from ..core.brdf import METHODS
 from ..core.imageio import FORMATS
+from . import refusal
+from .refusal import Refused
 
 EPILOG = """examples:
   perturbed-brdf convert scene.blend -o scene_pb.blend
@@ -24,15 +26,14 @@ EPILOG = """examples:
   perturbed-brdf convert scene.blend -o scene_pb.blend --force      (replace our earlier output)
 The original materials stay in OUT (Use Original in the add-on's panel switches back)."""
 
-SCENE_SUFFIXES = (".blend", ".glb", ".gltf")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", metavar="IN", help="the scene file: .blend, .glb or .gltf")
-    p.add_argument("-o", "--output", required=True, metavar="OUT", help="the converted .blend (maps beside it)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="required: the converted .blend (maps beside it)")
     p.add_argument("--objects", nargs="+", metavar="NAME", help="only these objects (default: every mesh)")
     p.add_argument("--lights", nargs="+", metavar="NAME", help="wire these lamps (default: every lamp)")
-    p.add_argument("--method", default="exact", help="the material's method (default exact)")
+    p.add_argument("--method", default="exact", choices=METHODS, help="the material's method (default exact)")
     p.add_argument("--backend", choices=("auto", "osl", "nodes"), default="auto",
                    help="auto: nodes for EEVEE and GPU scenes, OSL for Cycles on the CPU (default)")
     p.add_argument("--layout", choices=tuple(LAYOUTS), default=DEFAULT_LAYOUT,
@@ -43,11 +44,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE", default=None,
                    help="also write what was converted and what was left, with the reasons, as JSON")
     p.add_argument("--force", action="store_true", help="replace our own earlier outputs (never the input)")
-
-
-def _refuse(msg: str) -> int:
-    print(f"perturbed-brdf convert: {msg}", file=sys.stderr)
-    return 2
 
 
 def _ours_blend(path: Path) -> bool:
@@ -108,20 +104,17 @@ def _record(mats: list, left: dict, src: Path, out: Path) -> dict:
 def run(args: argparse.Namespace) -> int:
     """Plan, convert and save (see the module's docstring); 0 when every convertible material
     was converted, 1 when one failed, 2 when the run was refused."""
-    src, out = Path(args.input), Path(args.output)
-    if src.suffix.lower() not in SCENE_SUFFIXES:
-        return _refuse(f"{src}: not a scene file ({', '.join(SCENE_SUFFIXES)})")
-    if not src.is_file():
-        return _refuse(f"{src}: not found")
+    src, out = refusal.scene_file(args.input), Path(args.output)
     if out.suffix.lower() != ".blend":
-        return _refuse(f"{out}: the output must be a .blend")
+        raise Refused(f"{out}: the output must be a .blend")
     if out.exists() and os.path.realpath(out) == os.path.realpath(src):
-        return _refuse(f"{out}: is the input; refusing to overwrite it")
+        raise Refused(f"{out}: is the input; refusing to overwrite it")
     if not out.parent.is_dir():
-        return _refuse(f"{out.parent}: no such folder")
-    maps = Path(args.maps) if getattr(args, "maps", None) else out.parent
-    if maps.exists() and not maps.is_dir():
-        return _refuse(f"{maps}: exists and is not a folder")
+        raise Refused(f"{out.parent}: no such folder")
+    refusal.writable_file(out)
+    maps = refusal.writable_folder(Path(args.maps) if getattr(args, "maps", None) else out.parent)
+    if getattr(args, "json", None):
+        refusal.writable_file(args.json)
     from ..blender import runtime  # noqa: F401 - bpy's paths first
     import bpy
 
@@ -129,29 +122,26 @@ def run(args: argparse.Namespace) -> int:
     from ..blender import baking, convert
     if out.exists():
         if not _ours_blend(out):
-            return _refuse(f"{out}: exists and was not written by perturbed-brdf convert; refusing to replace it")
+            raise Refused(f"{out}: exists and was not written by perturbed-brdf convert; refusing to replace it")
         if not args.force:
-            return _refuse(f"{out}: exists (an earlier conversion); use --force to replace it")
+            raise Refused(f"{out}: exists (an earlier conversion); use --force to replace it")
     t0 = time.monotonic()
     from ..harness import scene_file
     try:
         scene_file.open_scene(src)
     except scene_file.SceneFileError as e:
-        return _refuse(str(e))
+        raise Refused(str(e))
     perturbed_brdf.register()
     scene = bpy.context.scene
     obs = [o for o in scene.objects if o.type == "MESH"]
     if args.objects:
         missing = [n for n in args.objects if n not in scene.objects]
         if missing:
-            return _refuse(f"no object named {', '.join(repr(n) for n in missing)} in {src.name}")
+            raise Refused(f"no object named {', '.join(repr(n) for n in missing)} in {src.name}")
         obs = [scene.objects[n] for n in args.objects]
     s = scene.perturbed_brdf
-    try:
-        s.method, s.layout, s.format = args.method, args.layout, args.format
-        s.backend = "AUTO" if args.backend == "auto" else args.backend
-    except TypeError as e:
-        return _refuse(str(e))
+    s.method, s.layout, s.format = args.method, args.layout, args.format
+    s.backend = "AUTO" if args.backend == "auto" else args.backend
     s.output_dir, s.pack_map = str(maps), True
 
     # the plan: every map this run writes, checked before any work
@@ -166,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
             left[m.name] = str(e)
     why = _check_maps(plans, baking.options_from_settings(s, source="normal"), maps, src, args.force)
     if why:
-        return _refuse(why)
+        raise Refused(why)
 
     maps.mkdir(parents=True, exist_ok=True)
     lights = ",".join(args.lights) if args.lights else ""
@@ -177,9 +167,8 @@ def run(args: argparse.Namespace) -> int:
     record = _record(mats, left, src, out)
     done = len(record["converted"])
     from ..core.io_atomic import atomic_path, atomic_write_text
-    bpy.context.preferences.filepaths.save_version = 0  # no .blend1 of the temporary file
     with atomic_path(out) as tmp:
-        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=True)
+        runtime.save_copy(tmp)
     if getattr(args, "json", None):
         import json
         atomic_write_text(Path(args.json), json.dumps(record, indent=1))

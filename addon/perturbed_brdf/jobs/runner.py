@@ -214,18 +214,34 @@ def quiet_sample(seconds: float = 1.0) -> dict:
     return meter.stop()
 
 
+def failed_rows(report: dict) -> list[str]:
+    """Every row that did not render (the reference row too), one line each: scene, exponent,
+    variant and the last line of its error."""
+    out = []
+    for s in report["scenes"]:
+        for x in s["exponents"]:
+            for v in [x["reference"], *x["variants"]]:
+                if v["status"] != "ok":
+                    why = [ln for ln in str(v.get("error") or "no reason recorded").splitlines() if ln.strip()]
+                    out.append(f"{s['name']} {x['label']} {v['name']}: {why[-1].strip() if why else '?'}")
+    return out
+
+
 def finish(report: dict, out: Path, strict: bool, extra: str = "") -> int:
-    """The job's last lines (where the report is, what failed, whether the machine was busy)
-    and its exit status: 0, or 3 with ``strict`` when the timings were withheld."""
-    failed = sum(1 for s in report["scenes"] for x in s["exponents"] for v in x["variants"] if v["status"] != "ok")
+    """The job's last lines (where the report is, which renders failed, whether the machine was
+    busy) and its exit status: 0; 1 when a render failed (each named, one line); 3 with
+    ``strict`` when the timings were withheld."""
+    failed = failed_rows(report)
     print(f"compare: report written to {out}/report.html (+ report.md, results.json, speed_vs_error.png) "
-          f"in {report['durations']['total_s']:.0f} s" + (f"; {failed} renders failed" if failed else "") + extra)
+          f"in {report['durations']['total_s']:.0f} s" + (f"; {len(failed)} renders failed" if failed else "") + extra)
+    for line in failed:
+        print(f"compare: FAILED {line}", file=sys.stderr)
     load = report["timing"]["load"]
     if load["busy"] and report.get("settings", {}).get("timed") is not False:
         print(f"compare: the machine was busy while timing (others used up to "
               f"{100 * load['others_share_max']:.0f} % of the CPUs)"
               + ("; --strict: timings withheld" if strict else "; timings are not ratios of shading cost"),
               file=sys.stderr)
-        if strict:
+        if strict and not failed:
             return 3
-    return 0
+    return 1 if failed else 0

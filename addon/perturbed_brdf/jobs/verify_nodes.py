@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
+from . import refusal
 from . import verify_osl
 
 EPILOG = """\
@@ -23,22 +23,22 @@ EEVEE_MAX_ABS = 4e-3
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    verify_osl.add_arguments(p)
+    verify_osl.add_arguments(p, out="out/verify-nodes")
     p.add_argument("--no-eevee", action="store_true", help="skip the EEVEE check (software GL is slow)")
     p.add_argument("--generic", action="store_true",
                    help="check the switchable Perturbed BRDF group instead of the trees built per case")
 
 
 def run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
+    out = refusal.writable_folder(args.out)
     try:
         report = verify_osl.verify(out, backend="nodes_generic" if args.generic else "nodes", methods=args.methods, sines=args.sines,
                                    exponents=args.exponents, views=args.views, quick=args.quick,
                                    stem="verify_nodes", tol_abs=TOL_ABS, tol_per_n=TOL_PER_N,
                                    extra=lambda: extra(not args.no_eevee))
-    except (RuntimeError, OSError, ValueError) as e:
-        print(f"verify-nodes: {e}", file=sys.stderr)
-        return 2
+    except (RuntimeError, OSError, ValueError) as e:  # a render failed part-way
+        print(f"perturbed-brdf verify-nodes: {e}", file=sys.stderr)
+        return refusal.FAILED
     bad = [c for c in report["cases"] if not c["pass"]]
     ee = report.get("eevee") or {}
     print(f"verify-nodes: {len(report['cases']) - len(bad)}/{len(report['cases'])} cases within tolerance, "

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import refusal
 from ..reports import verify_report
 
 EPILOG = """\
@@ -58,10 +59,10 @@ def case_list(methods, sines) -> list[tuple[str, str, str, str, str]]:
     return out + [c for c in FILTERED_CASES if c[0] in methods and (c[1] in sines or c[1] == "exact")]
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser, out: str = "out/verify-osl") -> None:
     from ..core import brdf, sines
     from ..harness import patterns
-    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--out", default=out, help=f"output folder (created if missing; default {out})")
     p.add_argument("--methods", nargs="+", default=list(brdf.METHODS), choices=brdf.METHODS,
                    help="the methods to check (default: all)")
     p.add_argument("--sines", nargs="+", default=list(sines.SINE_NAMES), choices=sines.SINE_NAMES,
@@ -76,13 +77,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of the subcommand (runs bpy in this process)."""
-    out = Path(args.out)
+    out = refusal.writable_folder(args.out)
     try:
         report = verify(out, backend="osl", methods=args.methods, sines=args.sines,
                         exponents=args.exponents, views=args.views, quick=args.quick)
-    except (RuntimeError, OSError, ValueError) as e:
-        print(f"verify-osl: {e}", file=sys.stderr)
-        return 2
+    except (RuntimeError, OSError, ValueError) as e:  # a render failed part-way
+        print(f"perturbed-brdf verify-osl: {e}", file=sys.stderr)
+        return refusal.FAILED
     bad = [c for c in report["cases"] if not c["pass"]]
     print(f"verify-osl: {len(report['cases']) - len(bad)}/{len(report['cases'])} cases within "
           f"tolerance, max abs error {report['max_abs_error']:.3g}; wrote {out}/verify_osl.json, .md")
