@@ -103,12 +103,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.quick:  # a few samples: the per-sample figure needs more than the 1-sample render
-        args.size, args.samples, args.repeats, args.map_size = 64, 4, 1, 128
     for name in ("size", "samples", "repeats", "threads", "map_size", "time_budget"):
         value = getattr(args, name)
         if value is not None and not value >= 1:
             raise Refused(f"--{name.replace('_', '-')} must be at least 1")
+    if args.quick:  # a few samples: the per-sample figure needs more than the 1-sample render
+        args.size, args.samples, args.repeats, args.map_size = 64, 4, 1, 128
     refusal.writable_folder(args.out)
     try:
         r = bench(Path(args.out), size=args.size, samples=args.samples, repeats=args.repeats,
