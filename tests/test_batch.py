@@ -47,7 +47,7 @@ def _height(path: Path, seed: int, size: int = 64) -> Path:
 
 def _hidden(folder: Path) -> list[str]:
     """What an interrupted writer of ours would leave: hidden files and folders (the lock apart)."""
-    return sorted(str(p.relative_to(folder)) for p in folder.rglob(".*") if p.name != ".batch.lock")
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob(".*"))  # .batch.lock too: gone when it ends
 
 
 def _rows(out: Path) -> dict:
@@ -367,6 +367,8 @@ def test_batch_compare_equals_the_serial_command_per_material(tmp_path, scenes):
         assert rows[f.name]["detail"]["per_material"]["Floor"]["exact/map"]["levels_p99"] == \
             want["exact/map"]["Floor"]["display"]["levels_p99"]
         assert (out / f.stem / "report.html").is_file()
+        mode = (out / f.stem).stat().st_mode & 0o777  # the umask's, as the serial command's folder
+        assert mode == (tmp_path / f"serial_{f.stem}").stat().st_mode & 0o777 and mode & 0o055, oct(mode)
     assert (out / "library.png").is_file() and _hidden(out) == []
     report = (out / "report.md").read_text()
     assert "one.blend" in report and "two.glb" in report and "(closest; not tuned)" in report

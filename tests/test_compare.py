@@ -1,5 +1,7 @@
 """The comparison report (quick): structure, numbers consistent with the saved images, the
 auto choice and the Pareto front marked, and the page in a real headless browser."""
+import contextlib
+import io
 import json
 import math
 import subprocess
@@ -223,6 +225,18 @@ def test_a_failed_variant_and_a_crashed_worker_are_results_not_the_end(tmp_path)
     assert rows["bogus/exact"]["status"] == "error" and rows["exact/map"]["status"] == "ok"
     assert "bogus/exact | error" in (tmp_path / "report.md").read_text()
     assert (tmp_path / "report.html").is_file()
+    # and the job's exit status says so: 1, and the failed row named in one line
+    r["durations"] = {"total_s": 1.0}
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()) as out:
+        assert compare.finish(r, tmp_path, strict=False) == 1
+    failed = [ln for ln in err.getvalue().splitlines() if ln.startswith("compare: FAILED")]
+    assert failed == [f"compare: FAILED disk n = 20 bogus/exact: {rows['bogus/exact']['error'].splitlines()[-1].strip()}"], err.getvalue()
+    assert "; 1 renders failed" in out.getvalue()
+    r["scenes"][0]["exponents"][0]["variants"] = [v for v in r["scenes"][0]["exponents"][0]["variants"]
+                                                  if v["status"] == "ok"]
+    with contextlib.redirect_stderr(io.StringIO()), contextlib.redirect_stdout(io.StringIO()):
+        assert compare.finish(r, tmp_path, strict=False) == 0
 
 
 def _synthetic_report(n_scenes):

@@ -36,7 +36,7 @@ each machine, and refuses a cluster with two workers on one machine."""
 #: Options the batch sets for each task, which --job-args may not.
 _OWN = {"bake": ("-o", "--output", "--normal-out", "--jobs", "--force"),
         "convert": ("-o", "--output", "--maps", "--json", "--force"),
-        "compare": ("--out", "--scene-file", "--scene", "--height", "--normal")}
+        "compare": ("--out", "--scene-file", "--scene", "--height", "--normal", "--dry-run")}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -60,6 +60,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--retries", type=int, default=2,
                    help="times a task is rerun when its worker died under it (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, only the summary")
+    p.add_argument("--dry-run", action="store_true",
+                   help="check the options and the inputs, say how many tasks there are, and stop (nothing written)")
 
 
 class _ArgError(Exception):
@@ -82,7 +84,7 @@ def job_args(kind: str, text: str) -> tuple[list[str], argparse.Namespace]:
         raise PlanError(f"--job-args: {e}") from None
     own = [w for w in words if w.split("=")[0] in _OWN[kind]]
     if own:
-        raise PlanError(f"--job-args: {own[0]} is set by the batch for each input (see --out)")
+        raise PlanError(f"--job-args: {own[0]} is set by the batch for each input (see --out and --dry-run)")
     p = _Parser(prog=kind, allow_abbrev=False, add_help=False)
     for action in job_parser(kind)._actions:
         p._add_action(action)
@@ -182,6 +184,10 @@ def run(args: argparse.Namespace) -> int:
         words, tasks, timed = _plan(args, out)
     except PlanError as e:
         raise Refused(str(e)) from None
+    if args.dry_run:
+        print(f"batch: would {args.kind} {len(tasks)} input(s) into {out}" + (f" with {shlex.join(words)}" if words else "")
+              + "; --dry-run: nothing done or written")
+        return 0
     with refusal.new_folder(out):
         out.mkdir(parents=True, exist_ok=True)
         try:

@@ -123,6 +123,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-timing", action="store_true",
                    help="errors only: skip the timed phase (the report has no time columns)")
     p.add_argument("--quick", action="store_true", help="small and fast (what the tests run)")
+    p.add_argument("--dry-run", action="store_true",
+                   help="check every option and input, say what would be compared, and stop (nothing written)")
     f = p.add_argument_group("your scene file", "compare on your own .blend, .glb or .gltf: its camera, lamps "
                                                 "and materials (every material the converter can convert)")
     f.add_argument("--scene-file", metavar="FILE", help="the scene file (replaces --scene, --height, --normal)")
@@ -242,6 +244,11 @@ def settings(args: argparse.Namespace, scene_checked: bool = True) -> Settings |
     user = _check_built_in(args)
     res = res or ((128, 96) if q else (320, 240))
     budget = args.budget if args.budget is not None else 0.5 / 255
+    filters = args.engine == "eevee" or args.maps == "file"
+    try:  # an unknown --variants name, now rather than after the renders
+        plan(args.methods, sines, filtered=filters or args.filtered, only=args.variants, auto_row=True)
+    except ValueError as e:
+        raise Refused(str(e)) from None
     return Settings(scene_names=list(args.scenes), user_map=user, methods=list(args.methods), sines=list(sines),
                     exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
                     threads=args.threads, strict=args.strict, resolution=tuple(res), samples=samples, budget=budget,
@@ -250,10 +257,24 @@ def settings(args: argparse.Namespace, scene_checked: bool = True) -> Settings |
                     filtered=args.filtered, shadows=not args.no_shadows, device=args.device)
 
 
+def _what_would_run(st) -> str:
+    if isinstance(st, dict):
+        n = len(plan(st["methods"], st["sines"]))
+        return (f"would compare {st['src']} in {st['engine']}: {n} rows per material"
+                + (", tuned" if st["tune"] else "") + ("" if st["timed_phase"] else ", without timing"))
+    n = len(plan(st.methods, st.sines, filtered=st.filters or st.filtered, only=st.only, auto_row=True))
+    user = f" and your {st.user_map['kind']} map {st.user_map['path']}" if st.user_map else ""
+    return (f"would compare {', '.join(st.scene_names)}{user} in {st.engine} at {st.resolution[0]}x{st.resolution[1]}, "
+            f"{st.samples} spp: {n} rows a scene and exponent" + ("" if st.timed_phase else ", without timing"))
+
+
 def run(args: argparse.Namespace) -> int:
     """Check every argument (``Refused``: one line, exit 2, nothing written), compare, report;
     exit 1 when a render failed (each named)."""
     st = settings(args)
+    if args.dry_run:
+        print(f"compare: {_what_would_run(st)}; --dry-run: nothing rendered or written")
+        return 0
     if args.no_cache:  # the workers inherit it
         from ..harness import cache
         os.environ[cache.ENV_OFF] = "1"
