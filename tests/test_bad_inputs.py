@@ -16,8 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import ROOT
+from conftest import NEWEST, ROOT
 from perturbed_brdf.core import imageio
+
+pytestmark = pytest.mark.skipif(not NEWEST, reason="refused before Blender starts: version-independent, the newest "
+                                                   "Blender only")
 
 GLB = ROOT / "tests" / "data" / "gltf" / "NormalTangentTest.glb"
 OUT = "OUT"  # stands for the output folder, which must not exist after a refusal

@@ -220,9 +220,11 @@ def _snapshot(folder):
 
 
 def _bad(tmp_path, args, message):
+    """Refused (exit 2) before any work; what only the pixels show fails the bake (exit 1)."""
     before = _snapshot(tmp_path)
     p = cli("bake", *args)
-    assert p.returncode != 0
+    pixels = any(w in message for w in ("trunc", "at least 2x2", "NaN or Inf"))
+    assert p.returncode == (1 if pixels else 2), (args, p.returncode, p.stderr)
     err = p.stderr.strip().splitlines()
     assert err and "Traceback" not in p.stderr and message in p.stderr, p.stderr
     assert _snapshot(tmp_path) == before, "no file written or changed"
@@ -250,7 +252,7 @@ def test_bad_inputs(tmp_path):
     os.chmod(ro, 0o555)
     try:
         cases = [
-            ([tmp_path / "missing.png", "-o", tmp_path / "x.exr"], "missing.png: no such file"),
+            ([tmp_path / "missing.png", "-o", tmp_path / "x.exr"], "missing.png: not found"),
             ([tmp_path / "dir", "-o", tmp_path / "x.exr"], "folder holds no images"),
             ([tmp_path / "notimage.png", "-o", tmp_path / "x.exr"], "notimage.png: cannot be read"),
             ([tmp_path / "empty.png", "-o", tmp_path / "x.exr"], "empty.png: cannot be read"),
@@ -259,7 +261,7 @@ def test_bad_inputs(tmp_path):
             ([tmp_path / "nan.exr", "-o", tmp_path / "x.exr"], "nan.exr: height has NaN or Inf"),
             ([tmp_path / "inf.exr", "-o", tmp_path / "x.exr"], "inf.exr: height has NaN or Inf"),
             ([good, "-o", good], "output path is the input file"),
-            ([good, "-o", tmp_path / "nofolder" / "x.exr"], "does not exist"),
+            ([good, "-o", tmp_path / "nofolder" / "x.exr"], "output folder"),
             ([good, "-o", tmp_path / "x.jpg"], "cannot tell the format"),
             ([good, "-o", tmp_path / "x.png", "--format", "exr"], "writes .exr files"),
             ([good, "-o", tmp_path / "x.exr", "--strength", "-1"], "strength must be a positive"),

@@ -189,10 +189,16 @@ def test_batch_bake_equals_the_serial_command_and_a_second_run_redoes_only_what_
     for i in range(3):
         _height(maps / f"h{i}.png", i)
     (maps / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\n not an image")
+    shutil.copy(ROOT / "tests" / "data" / "ntp" / "r_normal_map.png", maps / "nm.png")  # a normal map baked as heights
     p = _batch("bake", maps, "--out", out, "--workers", "2", "--job-args", "--strength 8 --layout cos")
     assert p.returncode == 1, p.stderr
     rows = _rows(out)
     assert [n for n, r in rows.items() if not r["ok"]] == ["broken.png"]
+    # its warning reaches the console as the single bake's does
+    s = _cli("bake", maps / "nm.png", "-o", serial / "nm.exr", "--strength", "8", "--layout", "cos")
+    warned = [ln.split("warning: ", 1)[1] for ln in s.stderr.splitlines() if "warning:" in ln]
+    assert warned and "looks like a tangent-space normal map" in warned[0], s.stderr
+    assert [ln.split("warning: ", 1)[1] for ln in p.stderr.splitlines() if "batch: warning:" in ln] == warned
     assert "broken.png" in rows["broken.png"]["message"] and "\n" not in rows["broken.png"]["message"]
     for i in range(3):
         s = _cli("bake", maps / f"h{i}.png", "-o", serial / f"h{i}.exr", "--strength", "8", "--layout", "cos")
@@ -202,16 +208,16 @@ def test_batch_bake_equals_the_serial_command_and_a_second_run_redoes_only_what_
     before = {i: (out / f"h{i}_offset.exr").stat().st_mtime_ns for i in range(3)}
     (maps / "broken.png").unlink()
     p = _batch("bake", maps, "--out", out, "--job-args", "--strength 8 --layout cos")
-    assert p.returncode == 0 and "3 done and unchanged, 0 to do" in p.stderr, p.stderr
+    assert p.returncode == 0 and "4 done and unchanged, 0 to do" in p.stderr, p.stderr
     _height(maps / "h1.png", 99)  # changed
     p = _batch("bake", maps, "--out", out, "--job-args", "--strength 8 --layout cos")
-    assert p.returncode == 0 and "2 done and unchanged, 1 to do" in p.stderr, p.stderr
+    assert p.returncode == 0 and "3 done and unchanged, 1 to do" in p.stderr, p.stderr
     after = {i: (out / f"h{i}_offset.exr").stat().st_mtime_ns for i in range(3)}
     assert after[0] == before[0] and after[2] == before[2] and after[1] != before[1]
     s = _cli("bake", maps / "h1.png", "-o", serial / "h1_new.exr", "--strength", "8", "--layout", "cos")
     assert (out / "h1_offset.exr").read_bytes() == (serial / "h1_new.exr").read_bytes()
     p = _batch("bake", maps, "--out", out, "--job-args", "--strength 9 --layout cos")  # other options: all redone
-    assert "0 done and unchanged, 3 to do" in p.stderr, p.stderr
+    assert "0 done and unchanged, 4 to do" in p.stderr, p.stderr
 
 
 @pytest.mark.skipif(not NEWEST, reason="the batch's own code runs no Blender; the conversion it calls runs on every "
@@ -316,7 +322,8 @@ def test_a_worker_killed_under_its_task_reruns_it_and_nothing_is_lost_or_written
 
 
 @pytest.mark.skipif(not NEWEST, reason="signals and resuming, version-independent: the newest Blender only")
-def test_ctrl_c_leaves_no_half_written_output_and_the_next_run_resumes(tmp_path, scenes):
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_ctrl_c_or_sigterm_leaves_no_half_written_output_and_the_next_run_resumes(tmp_path, scenes, how):
     out = tmp_path / "out"
     inputs = [scenes / "scene.blend"]
     for i in range(4):  # enough that, whatever the machine's load, tasks are still to come at Ctrl-C
@@ -328,15 +335,20 @@ def test_ctrl_c_leaves_no_half_written_output_and_the_next_run_resumes(tmp_path,
     second = _wait_for(lambda: (c := _descendant(p.pid, "perturbed_brdf.cli")) and c.pid != first.pid and c)
     time.sleep(0.3)
     assert p.poll() is None and second.is_running() and len(_recorded(out)) < len(inputs) - 1
-    os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole group
+    if how == "ctrl-c":
+        os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole group
+    else:
+        p.send_signal(signal.SIGTERM)  # what a farm's cancel or systemd sends the job
     _, err = p.communicate(timeout=120)
-    assert p.returncode == 130 and "run the same command again to resume" in err, err
-    assert "Traceback" not in err, err
-    assert _hidden(out) == []
+    assert p.returncode == {"ctrl-c": 130, "sigterm": 143}[how], err
+    assert "run the same command again to resume" in err and "Traceback" not in err, err
+    assert _hidden(out) == []  # .batch.lock too
     done = _recorded(out)
     assert 1 <= len(done) < len(inputs)
     for f in out.glob("*.blend"):  # whatever is there is whole: it opens
         assert call_in_blender("batch_cases.contents", str(f))["materials"]
+    if how == "sigterm":  # the run after it is the Ctrl-C case's (the same record either way)
+        return
     p = _batch("convert", *inputs, "--out", out, "--workers", "2")
     n = len(inputs)
     assert p.returncode == 0 and f"{len(done)} done and unchanged, {n - len(done)} to do" in p.stderr, p.stderr

@@ -19,7 +19,7 @@ from typing import Callable
 
 from ..core.bake import (CONVENTIONS, DEFAULT_LAYOUT, DEFAULT_STRENGTH, EDGES, FILTERS, LAYOUTS,
                          NORMAL_ENCODINGS, BakeOptions, bake_file)
-from ..core.imageio import FORMATS, ImageError, Reader, native_stderr_silenced
+from ..core.imageio import FORMATS, ImageError, Reader, format_for, native_stderr_silenced
 from ..core.io_atomic import temporaries_of
 from . import refusal
 from .refusal import IMAGE_SUFFIXES, Refused
@@ -318,8 +318,12 @@ def run(args: argparse.Namespace) -> int:
         plan = _targets([f for f in files if f not in skipped], Path(args.output), args.normal_out,
                         args.format, many)
         _check_plan(plan, args.force)
+        for _, dst, _ in plan:  # the storage its name and --format give, now rather than after the bake
+            format_for(dst, args.format)
         one_a_folder = {o.parent: o for _, *outs in plan for o in outs if o is not None}
         for out in one_a_folder.values():  # a probe a folder, not a file: a folder of 10 000 maps
+            if not out.parent.is_dir():
+                raise Refused(f"{out}: output folder {out.parent} does not exist")
             refusal.writable_file(out)
     except ImageError as e:
         raise Refused(str(e)) from None

@@ -80,10 +80,7 @@ class Runner:
         interrupted = None  # the KeyboardInterrupt (Ctrl-C) or Cancelled (SIGTERM) that stopped it
         if self.todo:
             try:
-                self._on_dask()
-            except PlanError as e:
-                self._say(str(e))
-                return 2
+                self._on_dask()  # a PlanError (no workers, a shared machine) refuses the batch: batch.run
             except KeyboardInterrupt as e:
                 interrupted = e
             finally:
@@ -146,7 +143,7 @@ class Runner:
                     if not self.args.quiet:
                         bar.write(f"batch: {'ok' if r['ok'] else 'FAILED'}: {r['message']}", file=sys.stderr)
                     for w in (r.get("detail") or {}).get("warnings", ()):  # as the single bake, --quiet too
-                        bar.write(f"batch: warning: {t.src.name}: {w}", file=sys.stderr)
+                        bar.write(f"batch: warning: {w}", file=sys.stderr)  # w names the file
             finally:
                 bar.close()
                 for fut in futures:
