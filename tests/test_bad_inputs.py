@@ -2,8 +2,8 @@
 no traceback, and nothing written (not even an empty folder). bpy-free: the CLI runs in a
 process of its own, and every one of these is refused before Blender would start.
 
-The power check: the same command lines with the input made good run past the checks (they are
-stopped by the test, or finish), so each refusal is the input's, not the command line's.
+The power check: the same command lines with the input made good pass every check (``--dry-run``)
+or run, so each refusal is the input's, not the command line's.
 """
 from __future__ import annotations
 
@@ -110,30 +110,24 @@ def test_a_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, name, argv
     assert _tree(tmp_path) == before  # no output, no empty folder, no probe left
 
 
-#: The power check's good forms: the same commands past their checks (the first lines a real
-#: run prints); each is stopped there, so only the start is paid for.
+#: The power check's good forms: the same commands with the input made good pass every check
+#: (compare and batch with --dry-run: checked, nothing rendered; bake runs, it takes a second).
 GOOD = [
-    (["bake", "GOOD.png", "-o", f"{OUT}.exr"], None),
-    (["compare", "--quick", "--height", "GOOD.png", "--no-timing", "--out", OUT], "quality renders"),
-    (["batch", "bake", "GOOD.png", "--out", OUT, "--job-args", "--strength 4"], None),
+    ["bake", "GOOD.png", "-o", f"{OUT}.exr"],
+    ["compare", "--quick", "--height", "GOOD.png", "--out", OUT, "--dry-run"],
+    ["compare", "--quick", "--scene-file", "GOOD.glb", "--out", OUT, "--dry-run"],
+    ["batch", "bake", "GOOD.png", "--out", OUT, "--job-args", "--strength 4", "--dry-run"],
+    ["batch", "convert", "GOOD.glb", "--out", OUT, "--job-args", "--method exact", "--dry-run"],
 ]
 
 
-@pytest.mark.parametrize("argv,started", GOOD, ids=[g[0][0] for g in GOOD])
-def test_the_refused_command_lines_run_with_good_inputs(tmp_path, argv, started):
+@pytest.mark.parametrize("argv", GOOD, ids=[" ".join(g[:2]) + (" dry-run" if "--dry-run" in g else "") for g in GOOD])
+def test_the_refused_command_lines_pass_their_checks_with_good_inputs(tmp_path, argv):
     _inputs(tmp_path)
     p = _cli(argv, tmp_path)
-    if started is None:
-        out, err = p.communicate(timeout=120)
-        assert p.returncode == 0, err[-2000:]
-        assert (tmp_path / f"{OUT}.exr").is_file() or (tmp_path / OUT / "GOOD_offset.exr").is_file()
-        assert not (tmp_path / OUT / ".batch.lock").exists()  # a batch that ended leaves no lock
-        return
-    seen = ""
-    deadline = time.monotonic() + 120
-    while started not in seen and time.monotonic() < deadline and p.poll() is None:
-        seen += p.stderr.read(1)
-    p.terminate()
-    p.communicate(timeout=60)
-    assert started in seen, seen[-2000:]
-    assert p.returncode == 143  # SIGTERM is a cancel, not a crash
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err[-2000:]
+    if "--dry-run" in argv:
+        assert "--dry-run: nothing" in out and not (tmp_path / OUT).exists(), out
+    else:
+        assert (tmp_path / f"{OUT}.exr").is_file()

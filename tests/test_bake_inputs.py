@@ -178,7 +178,9 @@ def test_messages_say_what_is_wrong(tmp_path):
     assert p.returncode == 0 and "1 texel is not normals" in p.stderr and "1 texels" not in p.stderr
 
 
-def test_an_interrupt_is_its_own_line_and_leaves_nothing(tmp_path):
+@pytest.mark.parametrize("sig,status,said", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "cancelled (SIGTERM)")],
+                         ids=["ctrl-c", "sigterm"])
+def test_an_interrupt_is_its_own_line_and_leaves_nothing(tmp_path, sig, status, said):
     imageio.write_image(tmp_path / "big.exr", np.random.default_rng(0).random((2600, 2600, 1)).astype(np.float32), "exr")
     (tmp_path / "out.exr").write_bytes(b"")
     # Ctrl-C as a terminal sends it: with SIGINT's default action, even when the suite itself
@@ -193,11 +195,11 @@ def test_an_interrupt_is_its_own_line_and_leaves_nothing(tmp_path):
     while "%" not in "".join(got) and time.time() < deadline and p.poll() is None:
         time.sleep(0.02)
     assert "%" in "".join(got), "".join(got)  # a progress line is open
-    p.send_signal(signal.SIGINT)
-    assert p.wait(timeout=60) == 130
+    p.send_signal(sig)
+    assert p.wait(timeout=60) == status
     t.join(timeout=10)
     err = "".join(got)
-    assert "%\nperturbed-brdf bake: interrupted" in err, repr(err[-200:])
+    assert f"%\nperturbed-brdf bake: {said}" in err and "Traceback" not in err, repr(err[-200:])
     assert files_in(tmp_path) == ["big.exr", "out.exr"]  # no map, no temporaries
 
 
