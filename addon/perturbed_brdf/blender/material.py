@@ -128,7 +128,7 @@ def shader_material(name: str, *, backend: str = "osl", offset_image=None, norma
     if backend == "osl" and (sockets or {}).get("ObjectScale"):
         # an unevenly scaled object: the frame Blender's Normal Map node applies the map in
         from .node_expr import E
-        from .node_group import object_scale_frame
+        from .node_lamps import object_scale_frame
         e = E(tree)
         e.stage("The frame of an unevenly scaled object (Blender's Normal Map node)")
         t_frame, b_frame, n_frame = object_scale_frame(e, uv_map)

@@ -1,0 +1,214 @@
+"""The lobes as nodes: the offset map decoded (``pb_decode_offset``), the perturbed cosines
+(``pb_perturb``), Toksvig's filtered exponent and the bump correction of the Lambert lobe
+(``pb_bump_shadowing``), each mirroring ``osl/perturbed_brdf.osl``.
+
+``b`` is the tree's builder (``node_group._Builder``); ``perturbed`` sets what the lighting stage
+reads on it (``offset_len``, ``cos_np``)."""
+from __future__ import annotations
+
+import bpy
+
+from ..core import brdf, contract
+from .node_expr import E
+from .node_spec import PREFIX, default
+from .node_tree import finish, is_, new_group
+
+def perturb(e: E, method, cos_a, A, T, B, cos_dg, sin_dg, dx, dy, sine_g, iso_sign, sine_of):
+    """``pb_perturb``: the effective cosine between the perturbed normal and A (H or L).
+
+    ``method`` and ``sine_g`` are core names (a specialized tree: only that method's nodes)
+    or selector sockets (the generic group: every method, chosen by Mix nodes).
+    ``sin_dg`` may be the number 1.0 (a scaled layout's exact method: no multiplication).
+    """
+    d_dot_a = e.add(e.mul(dx, e.dot(A, T)), e.mul(dy, e.dot(A, B)))
+
+    def exact():
+        term = d_dot_a if isinstance(sin_dg, float) and sin_dg == 1.0 else e.mul(sin_dg, d_dot_a)
+        return e.add(e.mul(cos_a, cos_dg), term)
+
+    def angle(sign):
+        sin_a = sine_of(cos_a, sine_g)
+        return e.add(e.mul(cos_a, cos_dg), e.mul(e.mul(sign, sin_a), sin_dg))
+
+    def signed():
+        return e.sub(1.0, e.mul(2.0, e.lt(d_dot_a, 0.0)))
+    if isinstance(method, str):
+        if method == "exact":
+            return exact()
+        return angle(signed() if method == "signed" else iso_sign)
+    sign = e.select(is_(e, method, "Method", "signed"), signed(), iso_sign)
+    return e.select(is_(e, method, "Method", "exact"), exact(), angle(sign))
+
+
+def perturb_group(sine: bpy.types.NodeTree) -> bpy.types.NodeTree:
+    """``pb_perturb`` with every method, for the generic group."""
+    ins = [("Method", "NodeSocketInt", default("Method")), ("CosA", "NodeSocketFloat", 1.0), ("A", "NodeSocketVector"),
+           ("T", "NodeSocketVector"), ("B", "NodeSocketVector"), ("CosDg", "NodeSocketFloat", 1.0),
+           ("SinDg", "NodeSocketFloat", 0.0), ("Dx", "NodeSocketFloat", 1.0), ("Dy", "NodeSocketFloat", 0.0),
+           ("SineG", "NodeSocketInt", default("SineG")), ("IsoSign", "NodeSocketFloat", 1.0)]
+    g, gi, go = new_group(f"{PREFIX}perturb", ins, [("Cos", "NodeSocketFloat")])
+    e = E(g)
+
+    def sine_of(c, method):
+        return e.group(sine, "sin a", Cos=c, Method=method).outputs["Sine"]
+    e.set(go["Cos"], perturb(e, gi["Method"], gi["CosA"], gi["A"], gi["T"], gi["B"], gi["CosDg"],
+                              gi["SinDg"], gi["Dx"], gi["Dy"], gi["SineG"], gi["IsoSign"], sine_of))
+    finish(g, e)
+    return g
+
+
+# ------------------------------------------------------------------------------- the BRDF
+
+def decode(e: E, lay: contract.LayoutDecode, rgb, alpha, exact_sine, want_sin: bool = True):
+    """``pb_decode_offset`` for one layout: (cos dg, sin dg as the map gives it, dx, dy);
+    without ``want_sin`` no node computes the sine (None in its place)."""
+    def ch(i):
+        return alpha if i == contract.ALPHA_CHANNEL else rgb[i]
+    cos_dg = e.clamp(ch(lay.cos), -1.0, 1.0)
+    if lay.tilt is None:
+        dx, dy = 1.0, 0.0
+    else:
+        dx, dy = (e.sub(e.mul(2.0, ch(i)), 1.0) for i in lay.tilt)
+    if lay.scaled:
+        return cos_dg, e.sqrt(e.add(e.mul(dx, dx), e.mul(dy, dy))) if want_sin else None, dx, dy
+    if lay.tilt is not None:
+        length = e.max(e.sqrt(e.add(e.mul(dx, dx), e.mul(dy, dy))), 1e-12)
+        dx, dy = e.div(dx, length), e.div(dy, length)
+    if not want_sin:
+        return cos_dg, None, dx, dy
+    return cos_dg, (ch(lay.sin) if lay.sin is not None else exact_sine(e.abs(cos_dg))), dx, dy
+
+
+def perturbed(b, method, Nn, T, B, L, H):
+    e, gi, spec = b.e, b.gi, b.spec
+    e.stage("Offset map: cos dg, sin dg, tilt")
+    r, gch, bch = e.xyz(gi["OffsetMap"])
+    alpha = gi["OffsetMapAlpha"] if spec is None or spec.uses("OffsetMapAlpha") else None
+    if spec is not None:
+        lay = contract.layout_decode(spec.layout)
+        from_map = spec.sine_dg == brdf.SINE_DG_FROM_MAP
+        # the map's sine is needed when sin dg is read from it (or the scaled layout's
+        # non-exact methods, which need sin dg itself)
+        want = from_map and not (lay.scaled and spec.method == "exact")
+        cos_dg, sin_map, dx, dy = decode(e, lay, (r, gch, bch), alpha, b.exact_sine, want)
+        scaled = 1.0 if lay.scaled else 0.0
+    else:
+        parts = None
+        for lay in contract.layouts():
+            d = decode(e, lay, (r, gch, bch), alpha, b.exact_sine) + (1.0 if lay.scaled else 0.0,)
+            if parts is None:
+                parts = list(d)
+                continue
+            here = is_(e, gi["Layout"], "Layout", lay.name)
+            parts = [e.select(here, new, old) for new, old in zip(d, parts)]
+        cos_dg, sin_map, dx, dy, scaled = parts
+    sine_dg = b.choice("SineDg", "sine_dg")
+    if isinstance(sine_dg, str):
+        sin_dg = sin_map if sine_dg == brdf.SINE_DG_FROM_MAP else b.sine(cos_dg, sine_dg)
+    else:
+        approx = b.sine(cos_dg, sine_dg)
+        sin_dg = e.select(is_(e, sine_dg, "SineDg", brdf.SINE_DG_FROM_MAP), sin_map, approx)
+    # a scaled layout's (dx, dy) already holds sin dg d: exact multiplies by nothing
+    if isinstance(scaled, float):
+        sin_exact = 1.0 if scaled else sin_dg
+    else:
+        sin_exact = e.select(scaled, 1.0, sin_dg)
+    if isinstance(method, str):
+        sin_used = sin_exact if method == "exact" else sin_dg
+    else:
+        sin_used = e.select(is_(e, method, "Method", "exact"), sin_exact, sin_dg)
+
+    e.stage("Perturbed angles: g (with H) and q (with L)")
+    sine_g = b.choice("SineG", "sine_g")
+    iso = gi["IsotropicSign"] if spec is None or spec.uses("IsotropicSign") else 1.0
+    args = dict(T=T, B=B, CosDg=cos_dg, SinDg=sin_used, Dx=dx, Dy=dy, SineG=sine_g, IsoSign=iso)
+
+    def perturbed(cos_a, A):
+        if spec is None:
+            return e.group(b.perturb, "g" if A is H else "q", Method=method, CosA=cos_a, A=A,
+                           **args).outputs["Cos"]
+        return perturb(e, method, cos_a, A, T, B, cos_dg, sin_used, dx, dy, sine_g, iso, b.sine)
+    tilt = e.vadd(e.scale(T, dx), e.scale(B, dy))
+    if not (isinstance(sin_exact, float) and sin_exact == 1.0):  # a scaled tilt is sin dg d already
+        tilt = e.scale(tilt, sin_exact)
+    Nf = b.frame_normal
+    n_raw = e.vadd(e.scale(Nf, cos_dg), tilt)
+    normal = e.normalize(n_raw)
+    # an unevenly scaled frame is not orthonormal: N' is no longer of unit length
+    scale = b.choice("ObjectScale", "object_scale")
+    filtered = b.choice("Filtered", "filtered")
+    inv = None
+    if filtered != "none":  # a filtered map: |m| in the tangent frame, ``brdf.shade``
+        s_t = sin_exact  # as n_raw: 1 where the layout's tilt is sin dg d already
+        tx, ty = (dx, dy) if isinstance(s_t, float) and s_t == 1.0 else (e.mul(s_t, dx), e.mul(s_t, dy))
+        b.offset_len = e.sqrt(e.add(e.mul(cos_dg, cos_dg), e.add(e.mul(tx, tx), e.mul(ty, ty))))
+        inv = e.div(1.0, b.offset_len)
+        if not isinstance(filtered, str):
+            inv = e.select(is_(e, filtered, "Filtered", "none"), 1.0, inv)
+    if scale is not False:
+        by_frame = e.div(1.0, e.length(n_raw))
+        inv = by_frame if scale is True else e.select(scale, by_frame, 1.0 if inv is None else inv)
+
+    def unit(c):
+        return c if inv is None else e.mul(c, inv)
+    cg = unit(perturbed(e.dot(Nf, H), H))
+    cq0 = e.dot(Nf, L)
+    diffuse = b.choice("PerturbDiffuse", "perturb_diffuse")
+    # N . N' for the diffuse lobe's bump correction: cos dg, but for a scaled (skew) frame
+    cos_np = cos_dg if inv is None else e.mul(e.dot(Nn, n_raw), inv)
+    if diffuse is True:
+        cq = unit(perturbed(cq0, L))
+    elif diffuse is False:
+        cq, cos_np = cq0, 1.0
+    else:
+        cq, cos_np = e.select(diffuse, unit(perturbed(cq0, L)), cq0), e.select(diffuse, cos_np, 1.0)
+    b.cos_np = cos_np  # N . N' for the diffuse lobe's bump correction
+    return cg, cq, normal
+
+
+def toksvig(b, method, classic_only):
+    """(the exponent, the specular's scale or None): Toksvig's from the filtered normal's
+    length where ``Filtered`` asks (``brdf.toksvig``), else the Exponent as it is."""
+    e, gi = b.e, b.gi
+    filtered = b.choice("Filtered", "filtered")
+    if filtered in ("none", "renormalize"):
+        return gi["Exponent"], None
+    if classic_only:
+        length = b.classic_len
+    elif b.spec is not None or isinstance(b.classic_len, float):
+        length = b.offset_len
+    else:  # the generic group: classic's length or the offset's, by Method
+        length = e.select(is_(e, method, "Method", "classic"), b.classic_len, b.offset_len)
+    if isinstance(length, float):
+        return gi["Exponent"], None
+    n = gi["Exponent"]
+    m = e.min(length, 1.0)
+    n_eff = e.mul(e.div(m, e.add(m, e.mul(n, e.sub(1.0, m)))), n)
+    scale = e.div(e.add(1.0, n_eff), e.add(1.0, n))
+    if filtered != "toksvig":  # the selector
+        is_t = is_(e, filtered, "Filtered", "toksvig")
+        return e.select(is_t, n_eff, n), e.select(is_t, scale, 1.0)
+    return n_eff, scale
+
+
+def bump_shadowing(e, kind, cos_nl, cos_np, cos_pl):
+    """``pb_bump_shadowing`` (core.lamps.bump_shadowing) for a named kind or the selector.
+    The edge cases need no branch here: a2 = 0 gives 1, and cos i = 0 is unlit anyway."""
+    if isinstance(cos_np, float) and cos_np == 1.0:
+        return 1.0
+
+    def ggx():
+        cos_i, cos_d = e.abs(cos_nl), e.abs(cos_np)
+        a2 = e.clamp01(e.mul(e.sub(e.div(1.0, e.mul(cos_d, cos_d)), 1.0), 0.125))
+        ci2 = e.mul(cos_i, cos_i)
+        tan2 = e.div(e.sub(1.0, ci2), ci2)
+        return e.div(2.0, e.add(1.0, e.sqrt(e.add(1.0, e.mul(a2, tan2)))))
+
+    def chiang():
+        g = e.clamp01(e.div(cos_nl, e.mul(cos_pl, cos_np)))  # 0 / 0 is 0 in a Math node
+        g2 = e.mul(g, g)
+        return e.sub(e.add(g, g2), e.mul(g2, g))
+    if isinstance(kind, str):
+        return ggx() if kind == "ggx" else chiang()
+    out = e.select(is_(e, kind, "BumpCorrection", "chiang"), chiang(), 1.0)
+    return e.select(is_(e, kind, "BumpCorrection", "ggx"), ggx(), out)
