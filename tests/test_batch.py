@@ -266,6 +266,13 @@ def _with_cmdline(proc):
         return None
 
 
+def _alive(proc: psutil.Process) -> bool:
+    try:
+        return proc.is_running() and proc.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
 def _wait_for(predicate, timeout: float = 120.0):
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
@@ -322,7 +329,7 @@ def test_a_worker_killed_under_its_task_reruns_it_and_nothing_is_lost_or_written
 
 
 @pytest.mark.skipif(not NEWEST, reason="signals and resuming, version-independent: the newest Blender only")
-@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm", "sigterm-group"])
 def test_ctrl_c_or_sigterm_leaves_no_half_written_output_and_the_next_run_resumes(tmp_path, scenes, how):
     out = tmp_path / "out"
     inputs = [scenes / "scene.blend"]
@@ -335,19 +342,23 @@ def test_ctrl_c_or_sigterm_leaves_no_half_written_output_and_the_next_run_resume
     second = _wait_for(lambda: (c := _descendant(p.pid, "perturbed_brdf.cli")) and c.pid != first.pid and c)
     time.sleep(0.3)
     assert p.poll() is None and second.is_running() and len(_recorded(out)) < len(inputs) - 1
+    tree = psutil.Process(p.pid).children(recursive=True)  # the cluster's workers and the tasks' Blenders
     if how == "ctrl-c":
         os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: the whole group
+    elif how == "sigterm":
+        p.send_signal(signal.SIGTERM)  # kill PID
     else:
-        p.send_signal(signal.SIGTERM)  # what a farm's cancel or systemd sends the job
+        os.killpg(p.pid, signal.SIGTERM)  # what a farm's cancel or systemd sends: every process of the job
     _, err = p.communicate(timeout=120)
-    assert p.returncode == {"ctrl-c": 130, "sigterm": 143}[how], err
-    assert "run the same command again to resume" in err and "Traceback" not in err, err
+    assert p.returncode == {"ctrl-c": 130, "sigterm": 143, "sigterm-group": 143}[how], err
+    _wait_for(lambda: not [c for c in tree if _alive(c)], 10.0)  # no orphan left running
+    assert "run the same command again to resume" in err and "Traceback" not in err and "leaked" not in err, err
     assert _hidden(out) == []  # .batch.lock too
     done = _recorded(out)
     assert 1 <= len(done) < len(inputs)
     for f in out.glob("*.blend"):  # whatever is there is whole: it opens
         assert call_in_blender("batch_cases.contents", str(f))["materials"]
-    if how == "sigterm":  # the run after it is the Ctrl-C case's (the same record either way)
+    if how != "ctrl-c":  # the run after it is the Ctrl-C case's (the same record either way)
         return
     p = _batch("convert", *inputs, "--out", out, "--workers", "2")
     n = len(inputs)
