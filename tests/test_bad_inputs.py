@@ -131,3 +131,14 @@ def test_the_refused_command_lines_pass_their_checks_with_good_inputs(tmp_path, 
         assert "--dry-run: nothing" in out and not (tmp_path / OUT).exists(), out
     else:
         assert (tmp_path / f"{OUT}.exr").is_file()
+
+
+def test_a_batch_compares_job_args_are_checked_without_writing_where_the_batch_runs(tmp_path):
+    """The compare's options are checked once for the batch, and its own --out check (a probe
+    folder) is the compare run's, not the batch's: a batch started where nothing can be written
+    (here /proc) is not refused for it."""
+    _inputs(tmp_path)
+    p = _cli(["batch", "compare", str(tmp_path / "GOOD.glb"), "--out", str(tmp_path / OUT), "--job-args",
+              "--quick --no-timing", "--dry-run"], Path("/proc"))
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 0 and "--dry-run: nothing" in out, err

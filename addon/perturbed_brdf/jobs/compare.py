@@ -235,7 +235,6 @@ def settings(args: argparse.Namespace, scene_checked: bool = True) -> Settings |
     truth = args.truth_samples if args.truth_samples is not None else TRUTH_FACTOR * samples
     _check_counts(args, repeats, budget_s, samples, truth)
     _check_device(args)
-    refusal.writable_folder(args.out)
     if args.scene_file:
         if args.time_budget is None and not q:
             budget_s = compare_scene.TIME_BUDGET_S
@@ -244,17 +243,17 @@ def settings(args: argparse.Namespace, scene_checked: bool = True) -> Settings |
     user = _check_built_in(args)
     res = res or ((128, 96) if q else (320, 240))
     budget = args.budget if args.budget is not None else 0.5 / 255
-    filters = args.engine == "eevee" or args.maps == "file"
+    st = Settings(scene_names=list(args.scenes), user_map=user, methods=list(args.methods), sines=list(sines),
+                  exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
+                  threads=args.threads, strict=args.strict, resolution=tuple(res), samples=samples, budget=budget,
+                  quick=q, stall_timeout=args.stall_timeout, instructions=args.instructions, engine=args.engine,
+                  maps=args.maps, only=args.variants, truth_samples=truth, timed_phase=not args.no_timing,
+                  filtered=args.filtered, shadows=not args.no_shadows, device=args.device)
     try:  # an unknown --variants name, now rather than after the renders
-        plan(args.methods, sines, filtered=filters or args.filtered, only=args.variants, auto_row=True)
+        st.variants()
     except ValueError as e:
         raise Refused(str(e)) from None
-    return Settings(scene_names=list(args.scenes), user_map=user, methods=list(args.methods), sines=list(sines),
-                    exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
-                    threads=args.threads, strict=args.strict, resolution=tuple(res), samples=samples, budget=budget,
-                    quick=q, stall_timeout=args.stall_timeout, instructions=args.instructions, engine=args.engine,
-                    maps=args.maps, only=args.variants, truth_samples=truth, timed_phase=not args.no_timing,
-                    filtered=args.filtered, shadows=not args.no_shadows, device=args.device)
+    return st
 
 
 def _what_would_run(st) -> str:
@@ -262,7 +261,7 @@ def _what_would_run(st) -> str:
         n = len(plan(st["methods"], st["sines"]))
         return (f"would compare {st['src']} in {st['engine']}: {n} rows per material"
                 + (", tuned" if st["tune"] else "") + ("" if st["timed_phase"] else ", without timing"))
-    n = len(plan(st.methods, st.sines, filtered=st.filters or st.filtered, only=st.only, auto_row=True))
+    n = len(st.variants())
     user = f" and your {st.user_map['kind']} map {st.user_map['path']}" if st.user_map else ""
     return (f"would compare {', '.join(st.scene_names)}{user} in {st.engine} at {st.resolution[0]}x{st.resolution[1]}, "
             f"{st.samples} spp: {n} rows a scene and exponent" + ("" if st.timed_phase else ", without timing"))
@@ -272,6 +271,7 @@ def run(args: argparse.Namespace) -> int:
     """Check every argument (``Refused``: one line, exit 2, nothing written), compare, report;
     exit 1 when a render failed (each named)."""
     st = settings(args)
+    refusal.writable_folder(args.out)  # here, not in settings: batch checks its --job-args there
     if args.dry_run:
         print(f"compare: {_what_would_run(st)}; --dry-run: nothing rendered or written")
         return 0
@@ -322,6 +322,11 @@ class Settings:
         """Whether the renderer mip-maps the maps (EEVEE, OSL's file textures)."""
         return self.engine == "eevee" or self.maps == "file"
 
+    def variants(self) -> list[dict]:
+        """The rows of every scene and exponent (``runner.plan``); ``ValueError`` for an unknown
+        ``only`` name."""
+        return plan(self.methods, self.sines, filtered=self.filters or self.filtered, only=self.only, auto_row=True)
+
     def record(self) -> dict:
         """The settings as the report records them."""
         from ..harness import scenes, timing
@@ -344,7 +349,7 @@ def compare(out: Path, st: Settings) -> dict:
 
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
-    variants = plan(st.methods, st.sines, filtered=st.filters or st.filtered, only=st.only, auto_row=True)
+    variants = st.variants()
     specs = [scenes.SCENES[n] for n in st.scene_names] + ([scenes.get("user", st.user_map)] if st.user_map else [])
     exps = {s.name: list(st.exponents) if st.exponents else list(s.exponents[:1] if st.quick else s.exponents)
             for s in specs}

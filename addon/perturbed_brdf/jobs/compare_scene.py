@@ -79,7 +79,7 @@ def check(args: argparse.Namespace, *, sines, repeats, budget_s: float, resoluti
     if args.tune and not timed_phase:
         raise Refused("--tune picks the cheapest variant within the budget, which needs the timed phase; "
                       "drop --no-timing")
-    out = refusal.writable_folder(args.out)
+    out = Path(args.out)  # writable: compare.run checks it
     if os.path.realpath(out / "tuned.blend") == os.path.realpath(src):
         raise Refused(f"{src}: the tuned scene would be written over it; choose another --out")
     return dict(src=src, camera=args.camera, frame=args.frame, methods=args.methods, sines=sines,
