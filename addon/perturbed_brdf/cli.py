@@ -11,7 +11,7 @@ import sys
 import textwrap
 from pathlib import Path
 
-from .jobs.refusal import CANCELLED, FAILED, INTERRUPTED, REFUSED, Cancelled, Refused
+from .jobs.refusal import CANCELLED, FAILED, INTERRUPTED, REFUSED, Cancelled, Failed, Refused
 
 
 class _Formatter(argparse.RawDescriptionHelpFormatter):
@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return INTERRUPTED
-    except OSError as e:
+    except (Failed, OSError) as e:
         print(f"{prog}: {e}", file=sys.stderr)
         return FAILED
 

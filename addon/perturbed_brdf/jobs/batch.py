@@ -92,9 +92,7 @@ def job_args(kind: str, text: str) -> tuple[list[str], argparse.Namespace]:
     try:
         ns = p.parse_args(fixed + words)
         _check_values(kind, ns)
-    except _ArgError as e:
-        raise PlanError(f"--job-args: {e}") from None
-    except Refused as e:
+    except (_ArgError, Refused) as e:
         raise PlanError(f"--job-args: {e}") from None
     return words, ns
 

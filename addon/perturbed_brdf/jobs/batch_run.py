@@ -101,9 +101,10 @@ class Runner:
         self._say(f"{report['ok']} of {len(self.tasks)} ok ({len(self.results)} run, {skipped} unchanged), "
                   f"{len(failed)} failed{pending}, in {wall:.0f} s; report: {self.state.path.parent / 'report.html'}")
         if interrupted is not None:
-            how = "cancelled (SIGTERM)" if isinstance(interrupted, Cancelled) else "interrupted"
-            self._say(f"{how}: the finished inputs are recorded; run the same command again to resume")
-            return CANCELLED if isinstance(interrupted, Cancelled) else INTERRUPTED
+            cancelled = isinstance(interrupted, Cancelled)
+            self._say(f"{'cancelled (SIGTERM)' if cancelled else 'interrupted'}: the finished inputs are recorded; "
+                      f"run the same command again to resume")
+            return CANCELLED if cancelled else INTERRUPTED
         return 1 if failed or report["pending"] else 0
 
     @contextlib.contextmanager

@@ -116,9 +116,8 @@ def run(args: argparse.Namespace) -> int:
                   threads=args.threads, map_size=args.map_size, methods=args.methods,
                   sines=args.sines, formats=args.formats, stress=args.stress, svm=not args.no_svm,
                   eevee_compile=args.eevee_compile, lamp_cost=args.lamp_cost, instructions=args.instructions)
-    except (RuntimeError, OSError, ValueError) as e:  # the benchmark failed part-way
-        print(f"perturbed-brdf bench-osl: {e}", file=sys.stderr)
-        return refusal.FAILED
+    except (RuntimeError, ValueError) as e:  # the benchmark failed part-way
+        raise refusal.Failed(str(e)) from None
     print(f"bench-osl: {len(r['variants'])} variants, {r['timing']['rounds']} rounds of pairs in {r['seconds']:.0f} s; "
           f"wrote {args.out}/bench_osl.json, .md")
     if r["timing"]["load"]["busy"]:

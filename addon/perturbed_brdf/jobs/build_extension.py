@@ -76,9 +76,8 @@ def run(args: argparse.Namespace) -> int:
     refusal.writable_folder(args.out)
     try:
         path, log = build(Path(args.out))
-    except (RuntimeError, OSError) as e:  # Blender's tool refused the package, or the copy failed
-        print(f"perturbed-brdf build-extension: {e}", file=sys.stderr)
-        return refusal.FAILED
+    except RuntimeError as e:  # Blender's tool refused the package
+        raise refusal.Failed(str(e)) from None
     print(log.strip())
     print(f"build-extension: wrote {path} (validated by Blender's extension tool)")
     return 0

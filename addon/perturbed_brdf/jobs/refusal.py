@@ -33,6 +33,10 @@ class Refused(Exception):
     """The command will not run with this input: its one-line reason (exit 2, nothing written)."""
 
 
+class Failed(Exception):
+    """The job ran and failed part-way (a render, Blender's tool): its one-line reason (exit 1)."""
+
+
 class Cancelled(KeyboardInterrupt):
     """SIGTERM: stopped as Ctrl-C stops a job (the same clean-up runs), then exit 143."""
 

@@ -8,7 +8,6 @@ GPU devices Cycles sees (a GPU check runs only where there is one).
 from __future__ import annotations
 
 import argparse
-import sys
 
 from . import refusal
 from . import verify_osl
@@ -36,9 +35,8 @@ def run(args: argparse.Namespace) -> int:
                                    exponents=args.exponents, views=args.views, quick=args.quick,
                                    stem="verify_nodes", tol_abs=TOL_ABS, tol_per_n=TOL_PER_N,
                                    extra=lambda: extra(not args.no_eevee))
-    except (RuntimeError, OSError, ValueError) as e:  # a render failed part-way
-        print(f"perturbed-brdf verify-nodes: {e}", file=sys.stderr)
-        return refusal.FAILED
+    except (RuntimeError, ValueError) as e:  # a render failed part-way
+        raise refusal.Failed(str(e)) from None
     bad = [c for c in report["cases"] if not c["pass"]]
     ee = report.get("eevee") or {}
     print(f"verify-nodes: {len(report['cases']) - len(bad)}/{len(report['cases'])} cases within tolerance, "

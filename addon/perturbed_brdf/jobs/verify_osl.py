@@ -81,9 +81,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         report = verify(out, backend="osl", methods=args.methods, sines=args.sines,
                         exponents=args.exponents, views=args.views, quick=args.quick)
-    except (RuntimeError, OSError, ValueError) as e:  # a render failed part-way
-        print(f"perturbed-brdf verify-osl: {e}", file=sys.stderr)
-        return refusal.FAILED
+    except (RuntimeError, ValueError) as e:  # a render failed part-way
+        raise refusal.Failed(str(e)) from None
     bad = [c for c in report["cases"] if not c["pass"]]
     print(f"verify-osl: {len(report['cases']) - len(bad)}/{len(report['cases'])} cases within "
           f"tolerance, max abs error {report['max_abs_error']:.3g}; wrote {out}/verify_osl.json, .md")
