@@ -118,15 +118,11 @@ def save_copy(path: Path, compress: bool = True) -> None:
     ``Saved copy as "…"`` line: the caller names the file it meant (the copy is often a hidden
     temporary, renamed into place after)."""
     bpy.context.preferences.filepaths.save_version = 0
-    with _captured_fds() as log:
-        try:
+    try:
+        with _captured_fds() as log:
             bpy.ops.wm.save_as_mainfile(filepath=str(path), copy=True, compress=compress)
-        except RuntimeError:
-            err = True
-        else:
-            err = False
-    if err:  # what Blender said, in one line
-        raise OSError(f"{path}: cannot be saved ({' '.join(log[0].split()) or 'Blender gave no reason'})")
+    except RuntimeError:  # what Blender said (captured by then), in one line
+        raise OSError(f"{path}: cannot be saved ({' '.join(log[0].split()) or 'Blender gave no reason'})") from None
 
 
 @dataclass

@@ -105,7 +105,7 @@ def prepared(task: dict) -> dict:
 def _scene_file(task: dict) -> dict:
     """A user's scene file (``harness.scene_file``): in the quality phase opened and converted
     for every variant, then saved as the variants file the later phases open (no second bake)."""
-    import bpy
+    from ..blender import runtime
     from ..harness import scene_file as sf, scenes
     scene = sf.open_scene(Path(task["scene_file"]))
     sf.ensure_registered()
@@ -113,8 +113,7 @@ def _scene_file(task: dict) -> dict:
     record = {}
     if task["mode"] == "quality":
         record = sf.convert_all(scene, task["variants"], Path(task["work"]) / "maps", task.get("engine", "cycles"))
-        bpy.context.preferences.filepaths.save_version = 0
-        bpy.ops.wm.save_as_mainfile(filepath=task["variants_file"], copy=True, compress=False)
+        runtime.save_copy(Path(task["variants_file"]), compress=False)
         twins = record["twins"]
     else:
         twins = task["twins"]
@@ -123,7 +122,6 @@ def _scene_file(task: dict) -> dict:
     twins_osl = scenes.osl_rows(task.get("engine", "cycles"))
     record["prepared"] = sf.prepare(scene, **prepared(task))
     if task.get("device") == "gpu":
-        from ..blender import runtime
         record["prepared"]["device"] = runtime.use_gpu(scene)
     uses, results = {}, {}
     failed = record.get("failed", task.get("failed", {}))
@@ -270,6 +268,7 @@ def _tune(task: dict) -> dict:
     """The tuned scene: the variants file with each material's chosen twin only, saved as
     ``task["tuned_file"]`` before any render setting changes, then rendered once."""
     import bpy
+    from ..blender import runtime
     from ..core.io_atomic import atomic_path
     from ..harness import scene_file as sf
     scene = sf.open_scene(Path(task["scene_file"]))
@@ -278,9 +277,8 @@ def _tune(task: dict) -> dict:
     sf.keep_only(scene, chosen)
     # the tuned file's own record of what was chosen per material and the rule that decided it
     scene[TUNE_RECORD] = json.dumps(task.get("rules", {}), sort_keys=True)
-    bpy.context.preferences.filepaths.save_version = 0
     with atomic_path(Path(task["tuned_file"])) as tmp:
-        bpy.ops.wm.save_as_mainfile(filepath=str(tmp), copy=True, compress=True)
+        runtime.save_copy(tmp)
     view = sf.prepare(scene, **prepared(task))["view"]
     scene.cycles.shading_system = True  # the twins' OSL in Cycles (no matter in EEVEE)
     path = Path(task["out"]) / "tuned.exr"
