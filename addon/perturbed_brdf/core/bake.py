@@ -317,6 +317,9 @@ def _check_paths(src: Path, dst: Path, extra: Path | None) -> None:
 def _prefetched(read: Callable, spans: list[tuple[int, int]]):
     """Yield ``read(*span)`` for each span, reading the next band while this one is used
     (OpenImageIO decodes outside the GIL, so I/O and numpy overlap on two cores)."""
+    if len(spans) == 1:  # one band (a small map): nothing to overlap, and a thread costs more than its read
+        yield read(*spans[0])
+        return
     with ThreadPoolExecutor(max_workers=1) as pool:
         fut = pool.submit(read, *spans[0]) if spans else None
         for i in range(len(spans)):
@@ -334,13 +337,13 @@ class _HaloBands:
     the last row, read once up front (a full decode for PNG, a seek for EXR/TIFF).
     """
 
-    def __init__(self, r: Reader, edges: str, ch: tuple[int, int]):
+    def __init__(self, r: Reader, edges: str, ch: tuple[int, int], band_rows: int):
         self.r, self.ch, self.wrap = r, ch, edges == "wrap"
         self.next = 0
         self.tail = None
         self.first = None
         self.last = None
-        if self.wrap:  # read beside the first band, on the other core
+        if self.wrap and r.info.height > band_rows:  # read beside the first band, on the other core
             pool = ThreadPoolExecutor(max_workers=1)
             self.last = pool.submit(self._read_last)
             pool.shutdown(wait=False)
@@ -362,7 +365,8 @@ class _HaloBands:
         rows = [raw]
         if y0 == 0:
             self.first = raw[:1]
-            rows.insert(0, self.last.result() if self.wrap else raw[:1])
+            # wrap: the last row, read beside the first band, or this band's own when it is the only one
+            rows.insert(0, (self.last.result() if self.last is not None else raw[-1:]) if self.wrap else raw[:1])
         if y1 == h:
             rows.append(self.first if self.wrap else raw[-1:])
         return np.concatenate(rows) if len(rows) > 1 else raw
@@ -413,7 +417,7 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
                                                   "signed_encoding": "(v+1)/2"}) as wn:
             if opts.source == "height":
                 ch, average = _height_channels(info, opts.channel)
-                read = _HaloBands(r, opts.edges, ch).band
+                read = _HaloBands(r, opts.edges, ch, band_rows).band
             else:
                 read = lambda y0, y1: r.rows(y0, y1, 0, min(3, info.nchannels))  # noqa: E731
             spans = [(y0, min(info.height, y0 + band_rows)) for y0 in range(0, info.height, band_rows)]
