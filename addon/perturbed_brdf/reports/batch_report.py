@@ -12,7 +12,7 @@ import html
 import json
 from pathlib import Path
 
-from ..core.io_atomic import atomic_write_text
+from ..core.io_atomic import atomic_write_text, shallow_json
 from .compare_report import _clean, md_html
 
 TITLES = {"bake": "Batch bake", "convert": "Batch convert", "compare": "Batch compare"}
@@ -91,6 +91,10 @@ def to_markdown(r: dict) -> str:
              + (f", {r['pending']} not done (interrupted)" if r["pending"] else "") + f"; {r['ran']} run now, "
              f"{r['skipped']} unchanged since an earlier run (their rows are from it). "
              f"{r['wall_s']:g} s on {r['workers'] or 'no workers (nothing to do)'}.", ""]
+    c = r.get("client") or {}
+    if c.get("before_first_task_s") is not None:
+        lines += [f"The client (this command): {c['before_first_task_s']:.2f} s from its start to the first task "
+                  f"sent, {c['record_s']:.2f} s recording results.", ""]
     if r["job_args"]:
         lines += [f"Job options: {' '.join(r['job_args'])}", ""]
     if r["kind"] == "compare" and any(x["ok"] for x in r["rows"]):
@@ -137,12 +141,37 @@ def plot(r: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def to_html(r: dict) -> str:
+def _cells(line: str) -> list[str]:
+    return [html.escape(c.strip()) for c in line.strip()[1:-1].split(" | ")]
+
+
+def _block_html(block: list[str]) -> str:
+    """A table (a row an input) or a list of failures written as HTML directly, as Python-Markdown
+    writes them but in linear time and without reading a file name as markup (a library of ten
+    thousand inputs took seconds through Markdown); anything else through Markdown."""
+    if len(block) > 1 and all(ln.startswith("|") for ln in block) and block[1].startswith("|---"):
+        head = "".join(f"<th>{c}</th>" for c in _cells(block[0]))
+        body = "\n".join("<tr>" + "".join(f"<td>{c}</td>" for c in _cells(ln)) + "</tr>" for ln in block[2:])
+        return f"<table>\n<thead>\n<tr>{head}</tr>\n</thead>\n<tbody>\n{body}\n</tbody>\n</table>"
+    if all(ln.startswith("- ") for ln in block):
+        return "<ul>\n" + "\n".join(f"<li>{html.escape(ln[2:])}</li>" for ln in block) + "\n</ul>"
+    return md_html("\n".join(block))
+
+
+def to_html(r: dict, md: str | None = None) -> str:
+    """The page; ``md``: the report's Markdown when it is made already."""
+    blocks, cur = [], []
+    for line in (md if md is not None else to_markdown(r)).split("\n") + [""]:
+        if line:
+            cur.append(line)
+        elif cur:
+            blocks.append(cur)
+            cur = []
     return ("<!doctype html><html><head><meta charset='utf-8'>"
             f"<title>perturbed_brdf: {html.escape(TITLES[r['kind']].lower())}</title>"
             "<style>body{font-family:sans-serif;margin:1.5em;max-width:1400px}table{border-collapse:collapse;font-size:13px}"
             "td,th{border:1px solid #ccc;padding:2px 6px}img{max-width:100%}</style></head><body>"
-            + md_html(to_markdown(r)) + "</body></html>")
+            + "\n".join(_block_html(b) for b in blocks) + "</body></html>")
 
 
 def write(out: Path, r: dict) -> None:
@@ -153,6 +182,7 @@ def write(out: Path, r: dict) -> None:
             plot(r, out / "library.png")
         except Exception as ex:  # noqa: BLE001 - the tables must survive a plotting bug
             r["plot_error"] = f"{type(ex).__name__}: {ex}"
-    atomic_write_text(out / "report.json", json.dumps(_clean(r), indent=1))
-    atomic_write_text(out / "report.md", to_markdown(r))
-    atomic_write_text(out / "report.html", to_html(r))
+    atomic_write_text(out / "report.json", shallow_json(_clean(r), 2))  # a row a line
+    md = to_markdown(r)
+    atomic_write_text(out / "report.md", md)
+    atomic_write_text(out / "report.html", to_html(r, md))
