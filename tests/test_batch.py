@@ -7,8 +7,10 @@ arithmetic are tested without a process (the newest Blender only: they never tou
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -22,9 +24,10 @@ import pytest
 
 from conftest import NEWEST, ROOT, call_in_blender, run_bpy
 from perturbed_brdf.core import imageio
-from perturbed_brdf.jobs import batch, batch_plan, batch_run
+from perturbed_brdf.jobs import batch, batch_keys, batch_plan, batch_record, batch_run, batch_tasks
 from perturbed_brdf.jobs.refusal import Refused
 from perturbed_brdf.reports import batch_report
+from perturbed_brdf.reports.compare_report import md_html
 
 GLTF = ROOT / "tests" / "data" / "gltf"
 COMPARE_ARGS = "--quick --no-timing --resolution 48x36 --methods exact --sines exact"  # 5 rows, not 10
@@ -64,8 +67,11 @@ def test_inputs_come_from_files_folders_globs_and_manifests_once_each(tmp_path):
     (maps / "notes.md").write_text("not an image")
     (tmp_path / "list.txt").write_text("# the library\nmaps/b.png\n\nmaps/a.png\n")
     (tmp_path / "list.json").write_text(json.dumps(["maps/a.png", "maps/missing.png"]))
+    (tmp_path / "alias.png").symlink_to(a)  # another name for a.png: still once
+    (tmp_path / "linked").symlink_to(maps)
     got = batch_plan.collect("bake", [str(maps), str(tmp_path / "*" / "b.png"), str(tmp_path / "list.txt"),
-                                      str(tmp_path / "list.json")])
+                                      str(tmp_path / "list.json"), str(tmp_path / "alias.png"),
+                                      str(tmp_path / "linked" / "b.png")])
     assert got == [a, b, maps / "missing.png"]  # in order, once each; a manifest's missing file is its task's failure
     with pytest.raises(batch_plan.PlanError, match="missing.png: not found"):  # a missing path on the command line
         batch_plan.collect("bake", [str(maps), str(tmp_path / "missing.png")])
@@ -90,35 +96,118 @@ def test_outputs_are_named_by_stem_and_a_batch_writing_one_twice_or_over_an_inpu
         batch_plan.tasks("convert", [tmp_path / "x" / "a.glb", tmp_path / "y" / "a.blend"], tmp_path / "out")
     with pytest.raises(batch_plan.PlanError, match="would replace the input"):
         batch_plan.tasks("convert", [tmp_path / "a.glb", tmp_path / "a.blend"], tmp_path)
+    (tmp_path / "maps").mkdir()
+    (tmp_path / "maps" / "h.png").write_bytes(b"")
+    (tmp_path / "h_offset.exr").symlink_to(tmp_path / "maps" / "h.png")  # an output that is an input by another name
+    with pytest.raises(batch_plan.PlanError, match="would replace the input"):
+        batch_plan.tasks("bake", [tmp_path / "maps" / "h.png"], tmp_path)
 
 
 def test_the_key_follows_the_inputs_bytes_a_gltfs_own_files_and_the_settings(tmp_path):
     (tmp_path / "m.bin").write_bytes(b"\0" * 16)
     gltf = tmp_path / "m.gltf"
-    gltf.write_text(json.dumps({"buffers": [{"uri": "m.bin"}, {"uri": "data:application/octet-stream;base64,AA=="}]}))
-    k = batch_plan.content_key(gltf, "s")
-    assert k == batch_plan.content_key(gltf, "s") and k != batch_plan.content_key(gltf, "t")
+    gltf.write_text(json.dumps({"buffers": [{"uri": "m.bin"}, {"uri": "data:application/octet-stream;base64,AA=="}],
+                                "images": [{"uri": "gone.png"}]}))
+    files = batch_keys.dependencies(gltf)
+    assert files == [gltf, tmp_path / "m.bin", tmp_path / "gone.png"]  # the input first; data: URIs are inside it
+    k = batch_keys.content_key(files, "s")
+    assert k == batch_keys.content_key(files, "s") and k != batch_keys.content_key(files, "t")
     (tmp_path / "m.bin").write_bytes(b"\1" * 16)  # the model's buffer changed, not the .gltf
-    assert batch_plan.content_key(gltf, "s") != k
-    assert batch_plan.content_key(tmp_path / "gone.glb", "s") is None
-    s1 = batch_plan.settings_key("bake", ["--strength", "8"], {"numpy": "1"})
-    assert s1 != batch_plan.settings_key("bake", ["--strength", "9"], {"numpy": "1"})
-    assert s1 != batch_plan.settings_key("bake", ["--strength", "8"], {"numpy": "2"})
+    assert batch_keys.content_key(files, "s") != k
+    k = batch_keys.content_key(files, "s")
+    (tmp_path / "gone.png").write_bytes(b"now here")  # a missing file that appears changes it too
+    assert batch_keys.content_key(files, "s") != k
+    assert batch_keys.content_key([tmp_path / "gone.glb"], "s") is None
+    s1 = batch_keys.settings_key("bake", ["--strength", "8"], {"numpy": "1"})
+    assert s1 != batch_keys.settings_key("bake", ["--strength", "9"], {"numpy": "1"})
+    assert s1 != batch_keys.settings_key("bake", ["--strength", "8"], {"numpy": "2"})
 
 
-def test_the_state_skips_only_a_success_with_the_same_key_whose_output_is_there(tmp_path):
-    t = batch_plan.Task("bake", tmp_path / "a.png", tmp_path / "a_offset.exr")
-    st = batch_plan.State(tmp_path)
-    st.record(t, "k1", {"ok": True})
-    assert not st.done(t, "k1")  # no output
+def test_a_file_is_unchanged_while_its_size_and_time_are(tmp_path):
+    a, gone = tmp_path / "a.png", tmp_path / "gone.png"
+    a.write_bytes(b"1234")
+    st = batch_keys.stat([a, gone])
+    assert st[1] == [str(gone), None, None] and batch_keys.unchanged(json.loads(json.dumps(st)))  # as the record keeps it
+    os.utime(a, ns=(st[0][2], st[0][2] + 1))
+    assert not batch_keys.unchanged(st)
+    st = batch_keys.stat([a, gone])
+    gone.write_bytes(b"")
+    assert not batch_keys.unchanged(st)
+
+
+def _entry(path: Path, ok=True, key="k1", settings="s1") -> dict:
+    return {"key": key, "settings": settings, "files": batch_keys.stat([path]), "result": {"ok": ok}}
+
+
+def test_the_record_skips_only_an_unchanged_success_whose_output_is_there(tmp_path):
+    src = tmp_path / "a.png"
+    src.write_bytes(b"map")
+    t = batch_plan.Task("bake", src, tmp_path / "a_offset.exr")
+    st = batch_record.State(tmp_path)
+    st.record(t, _entry(src))
+    assert not st.skip(t, "s1")  # no output
     t.out.write_bytes(b"x")
-    again = batch_plan.State(tmp_path)  # read back from batch.json
-    assert again.done(t, "k1") and not again.done(t, "k2") and not again.done(t, None)
-    again.record(t, "k1", {"ok": False, "message": "bad"})
-    assert not batch_plan.State(tmp_path).done(t, "k1")
+    again = batch_record.State(tmp_path)  # read back from the journal, no batch.json yet
+    assert not (tmp_path / "batch.json").exists()
+    assert again.skip(t, "s1") and not again.skip(t, "s2") and again.prior(t, "s1") == "k1" and again.prior(t, "s2") is None
+    os.utime(src, ns=(1, 1))  # touched: the client cannot tell, the worker compares the key it reads
+    assert not again.skip(t, "s1") and again.prior(t, "s1") == "k1"
+    again.record(t, _entry(src, ok=False))
+    again.compact()
+    assert not (tmp_path / batch_record.JOURNAL_NAME).exists()
+    back = batch_record.State(tmp_path)
+    assert not back.skip(t, "s1") and back.prior(t, "s1") is None
+    assert back.entry("bake", src)["result"] == {"ok": False}
+
+
+def test_a_journal_cut_short_by_a_kill_keeps_every_whole_line(tmp_path):
+    tasks = [batch_plan.Task("bake", tmp_path / f"{n}.png", tmp_path / f"{n}_offset.exr") for n in "abc"]
+    st = batch_record.State(tmp_path)
+    for t in tasks:
+        t.src.write_bytes(b"map")
+        t.out.write_bytes(b"out")
+        st.record(t, _entry(t.src))
+    journal = tmp_path / batch_record.JOURNAL_NAME
+    text = journal.read_text()
+    journal.write_text(text[:-25])  # the last line half-written
+    back = batch_record.State(tmp_path)
+    assert [back.skip(t, "s1") for t in tasks] == [True, True, False]
     (tmp_path / "batch.json").write_text("{not json")
     with pytest.raises(batch_plan.PlanError, match="unreadable"):
-        batch_plan.State(tmp_path)
+        batch_record.State(tmp_path)
+    (tmp_path / "batch.json").write_text(json.dumps({"format": 1, "kinds": {"bake": {str(tasks[0].src): {}}}}))
+    old = batch_record.State(tmp_path)  # an earlier version's record: nothing of it can match
+    assert "earlier version" in old.notice and old.entry("bake", tasks[0].src) == _entry(tasks[0].src)  # the journal's
+    (tmp_path / "batch.json").write_text(json.dumps({"format": 99}))
+    with pytest.raises(batch_plan.PlanError, match="another version"):
+        batch_record.State(tmp_path)
+
+
+def test_small_bakes_are_chunked_and_scene_files_are_not(tmp_path):
+    tasks = [batch_plan.Task("bake", tmp_path / f"{i}.png", tmp_path / f"{i}_offset.exr") for i in range(1000)]
+    got = batch_plan.chunks(tasks, 2, [1000] * 1000)
+    assert [t for c in got for t in c] == tasks and max(map(len, got)) == batch_plan.CHUNK_TASKS
+    assert len(batch_plan.chunks(tasks[:40], 2, [1000] * 40)) == 8  # 4 a worker: 5 maps each
+    big = batch_plan.CHUNK_BYTES // 2 + 1
+    assert [len(c) for c in batch_plan.chunks(tasks[:5], 1, [big, big, 1, big, 1])] == [1, 2, 2]
+    scenes = [batch_plan.Task("convert", tmp_path / f"{i}.glb", tmp_path / f"{i}.blend") for i in range(3)]
+    assert batch_plan.chunks(scenes, 1, [1, 1, 1]) == [[s] for s in scenes]
+
+
+def test_leftovers_are_found_in_one_listing_and_nothing_else_goes(tmp_path):
+    tasks = [batch_plan.Task("bake", tmp_path / "m" / f"h{i}.png", tmp_path / f"h{i}_offset.exr") for i in range(3)]
+    tasks.append(batch_plan.Task("compare", tmp_path / "s.blend", tmp_path / "s"))
+    keep = [tmp_path / n for n in ("h0_offset.exr", ".batch.lock", ".h9_offset.exr.x1.exr", ".h0_offset.exrX", "batch.json")]
+    for p in keep:
+        p.write_bytes(b"")
+    gone = [tmp_path / ".h0_offset.exr.ab12.exr", tmp_path / ".h2_offset.exr.zz.exr"]
+    for p in gone:
+        p.write_bytes(b"")
+    stage, old = tmp_path / ".s.partial-x1", tmp_path / ".s.old-q"
+    (stage / "deep").mkdir(parents=True)
+    (old / "s").mkdir(parents=True)
+    batch_tasks.clean_all(tasks)
+    assert all(p.exists() for p in keep) and not any(p.exists() for p in gone + [stage, old])
 
 
 def test_job_args_are_the_jobs_own_and_never_the_batchs(tmp_path):
@@ -165,6 +254,10 @@ def test_the_library_report_names_every_input_and_what_became_of_it(tmp_path):
     assert "| a.glb | a.blend | M | B: its relief comes from a Bump node |" in md
     assert "## Failed\n\n- b.glb: the glTF importer could not read it" in md
     assert "## Not done" in md and "c.glb: not done" in md
+    page = batch_report.to_html(r)  # its tables and lists written directly: what Python-Markdown makes of them
+    assert re.sub(r"\s+", "", md_html(md)) in re.sub(r"\s+", "", page)
+    r["rows"][0]["name"] = "a_*odd*_<name>.glb"  # a file name is text, not markup
+    assert "<td>a_*odd*_&lt;name&gt;.glb</td>" in batch_report.to_html(r)
     per = {"native": {"levels_p99": 0}, "exact/cubic": {"levels_p99": 18, "psnr_db": 40.0},
            "exact/exact": {"levels_p99": 1, "psnr_db": 70.0}, "exact/map": {"levels_p99": 1, "psnr_db": 71.0}}
     assert batch_report.closest(per)[0] == "exact/map"  # fewest levels, then the higher PSNR; never native
@@ -209,9 +302,19 @@ def test_batch_bake_equals_the_serial_command_and_a_second_run_redoes_only_what_
     (maps / "broken.png").unlink()
     p = _batch("bake", maps, "--out", out, "--job-args", "--strength 8 --layout cos")
     assert p.returncode == 0 and "4 done and unchanged, 0 to do" in p.stderr, p.stderr
+    os.utime(maps / "h2.png")  # touched, not changed: the client sends it, the worker reads the same key
+    p = _batch("bake", maps, "--out", out, "--job-args", "--strength 8 --layout cos")
+    assert p.returncode == 0 and "3 done and unchanged, 1 to do" in p.stderr and "(0 run, 4 unchanged)" in p.stderr, p.stderr
+    st = (maps / "h0.png").stat()
+    _height(maps / "h0.png", 98)  # same size, new bytes, old time: the client reads no bytes, so it cannot tell
+    os.utime(maps / "h0.png", ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert (maps / "h0.png").stat().st_size == st.st_size
+    p = _batch("bake", maps, "--out", out, "--job-args", "--strength 8 --layout cos")
+    assert p.returncode == 0 and "4 done and unchanged, 0 to do" in p.stderr, p.stderr
+    _height(maps / "h0.png", 0)  # as it was
     _height(maps / "h1.png", 99)  # changed
     p = _batch("bake", maps, "--out", out, "--job-args", "--strength 8 --layout cos")
-    assert p.returncode == 0 and "3 done and unchanged, 1 to do" in p.stderr, p.stderr
+    assert p.returncode == 0 and "2 done and unchanged, 2 to do" in p.stderr and "(1 run, 3 unchanged)" in p.stderr, p.stderr
     after = {i: (out / f"h{i}_offset.exr").stat().st_mtime_ns for i in range(3)}
     assert after[0] == before[0] and after[2] == before[2] and after[1] != before[1]
     s = _cli("bake", maps / "h1.png", "-o", serial / "h1_new.exr", "--strength", "8", "--layout", "cos")
@@ -247,6 +350,36 @@ def test_batch_convert_equals_the_serial_command_and_a_bad_input_stops_nothing(t
         a = call_in_blender("batch_cases.contents", str(out / f"{g.stem}.blend"))
         b = call_in_blender("batch_cases.contents", str(serial / f"{g.stem}.blend"))
         assert a == b and any(" (Perturbed BRDF)" in m for m in a["materials"]) and all(a["images"].values())
+    assert _hidden(out) == []
+
+
+@pytest.mark.skipif(not NEWEST, reason="the batch's key is version-independent (Blender Asset Tracer reads the file, "
+                                       "not Blender): the newest Blender only")
+def test_a_changed_texture_beside_a_blend_redoes_that_convert_and_nothing_else(tmp_path):
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    call_in_blender("batch_cases.with_dependencies", str(lib), str(ROOT / "tests" / "data" / "ntp" / "r_normal_map.png"))
+    assert set(batch_keys.dependencies(lib / "main.blend")) == {lib / n for n in ("main.blend", "nm.png", "lib.blend",
+                                                                                   "lib_tex.png")}
+    other = Path(shutil.copy(GLTF / "NormalTangentTest.glb", tmp_path / "other.glb"))
+    out = tmp_path / "out"
+
+    def again(todo: int, ran: int):
+        before = {n: (out / f"{n}.blend").stat().st_mtime_ns for n in ("main", "other")}
+        p = _batch("convert", lib / "main.blend", other, "--out", out, "--workers", "2")
+        assert p.returncode == 0 and f"{2 - todo} done and unchanged, {todo} to do" in p.stderr \
+            and f"({ran} run, {2 - ran} unchanged)" in p.stderr, p.stderr
+        return {n for n in before if (out / f"{n}.blend").stat().st_mtime_ns != before[n]}
+
+    p = _batch("convert", lib / "main.blend", other, "--out", out, "--workers", "2")
+    assert p.returncode == 0, p.stderr
+    assert again(0, 0) == set()
+    os.utime(lib / "lib_tex.png")  # touched: read again on a worker, the same key
+    assert again(1, 0) == set()
+    shutil.copy(ROOT / "tests" / "data" / "ntp" / "r_normal_map_reversed_y.png", lib / "lib_tex.png")  # the linked library's
+    assert again(1, 1) == {"main"}
+    shutil.copy(ROOT / "tests" / "data" / "ntp" / "r_normal_map_reversed_y.png", lib / "nm.png")  # the file's own texture
+    assert again(1, 1) == {"main"}
     assert _hidden(out) == []
 
 
@@ -296,10 +429,17 @@ def _start(*args) -> subprocess.Popen:
 
 
 def _recorded(out: Path) -> dict:
-    try:
-        return json.loads((out / "batch.json").read_text())["kinds"]["convert"]
-    except (OSError, ValueError, KeyError):
-        return {}
+    """The inputs recorded so far: batch.json's, and the journal's while the batch runs (one JSON
+    line a result; a line being written is not yet one)."""
+    got = {}
+    with contextlib.suppress(OSError, ValueError, KeyError):
+        got.update(json.loads((out / "batch.json").read_text())["kinds"]["convert"])
+    with contextlib.suppress(OSError):
+        for line in (out / "batch.journal.jsonl").read_text().splitlines():
+            with contextlib.suppress(ValueError):
+                rec = json.loads(line)
+                got[rec["src"]] = rec["entry"]
+    return got
 
 
 @pytest.mark.skipif(not NEWEST, reason="process handling, version-independent: the newest Blender only")

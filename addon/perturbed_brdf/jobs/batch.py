@@ -16,7 +16,7 @@ import contextlib
 import shlex
 from pathlib import Path
 
-from . import batch_plan, refusal
+from . import batch_keys, batch_plan, batch_record, refusal
 from .batch_plan import KINDS, PlanError
 from .refusal import Refused
 
@@ -176,7 +176,9 @@ def run(args: argparse.Namespace) -> int:
     """Plan, skip what is done, run the rest on Dask, record, report; 0 when every input
     succeeded, 1 when one failed, 2 when the batch was refused (nothing written), 130 when
     interrupted, 143 when cancelled."""
+    import time
     from .batch_run import Runner
+    started = time.perf_counter()
     out = Path(args.out or f"out/batch-{args.kind}")
     try:
         words, tasks, timed = _plan(args, out)
@@ -190,8 +192,10 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         try:
             with _locked(out):
-                state = batch_plan.State(out)
-                settings = batch_plan.settings_key(args.kind, words, _versions(args.kind))
-                return Runner(args, tasks, words, state, settings, timed).run()
+                state = batch_record.State(out)
+                settings = batch_keys.settings_key(args.kind, words, _versions(args.kind))
+                runner = Runner(args, tasks, words, state, settings, timed)
+                runner.started = started
+                return runner.run()
         except PlanError as e:
             raise Refused(str(e)) from None

@@ -7,27 +7,21 @@ input's stem in one folder, so a library maps one to one:
 - convert: ``DIR/<stem>.blend``, its maps in ``DIR/<stem>_maps/``;
 - compare: the report folder ``DIR/<stem>/``.
 
-``DIR/batch.json`` records, per kind and input, the input's content key and the task's result;
-an input whose key is unchanged and whose result was a success with its output still there is
-not done again.
+What is done already and what each task depends on: ``batch_record`` and ``batch_keys``.
 """
 from __future__ import annotations
 
 import glob
-import hashlib
 import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..core.imageio import FORMATS
-from ..core.io_atomic import atomic_write_text
 from .refusal import IMAGE_SUFFIXES, SCENE_SUFFIXES
 
 KINDS = ("bake", "convert", "compare")
 MANIFEST_SUFFIXES = (".txt", ".json")
-STATE_NAME = "batch.json"
-STATE_FORMAT = 1
 #: A compare's report is assembled here, then renamed onto DIR/<stem> (nothing half-written).
 STAGING = ".{stem}.partial-"
 
@@ -70,11 +64,25 @@ def _manifest(path: Path) -> list[str]:
 
 
 def _folder(path: Path, kind: str) -> list[Path]:
-    found = sorted(q for q in path.iterdir() if q.is_file() and q.suffix.lower() in suffixes(kind)
-                   and not q.name.startswith("."))  # hidden: temporaries, ours or others'
+    ok = suffixes(kind)
+    with os.scandir(path) as it:  # the listing's own file types: no stat a file
+        names = sorted(e.name for e in it if not e.name.startswith(".")  # hidden: temporaries, ours or others'
+                       and os.path.splitext(e.name)[1].lower() in ok and e.is_file())
+    found = [path / n for n in names]
     if not found:
         raise PlanError(f"{path}: folder holds no {kind} inputs ({', '.join(suffixes(kind))})")
     return found
+
+
+def real(path: str, dirs: dict) -> str:
+    """``os.path.realpath`` of an absolute, normalized path, each folder resolved once in ``dirs``
+    (a library is a few folders of many files: ten thousand inputs resolved whole took a second)."""
+    parent, name = os.path.split(path)
+    d = dirs.get(parent)
+    if d is None:
+        d = dirs[parent] = os.path.realpath(parent)
+    full = os.path.join(d, name)
+    return os.path.realpath(full) if os.path.islink(full) else full
 
 
 def collect(kind: str, inputs: list[str], listed: bool = False) -> list[Path]:
@@ -103,18 +111,20 @@ def collect(kind: str, inputs: list[str], listed: bool = False) -> list[Path]:
             out.append(p)
         else:
             raise PlanError(f"{p}: not found")
-    seen, unique = set(), []
+    seen, unique, dirs = set(), [], {}
     for p in out:
-        k = os.path.realpath(p)
+        a = os.path.abspath(p)
+        k = real(a, dirs)
         if k not in seen:
             seen.add(k)
-            unique.append(Path(os.path.abspath(p)))
+            unique.append(Path(a))
     return unique
 
 
 def tasks(kind: str, inputs: list[Path], out: Path, fmt: str | None = None) -> list[Task]:
     """Each input's task; refuses a batch in which two inputs would write the same output or an
-    output would be an input. ``fmt``: bake's ``--format``."""
+    output would be an input. ``inputs`` and ``out`` are absolute (``collect`` makes them so);
+    ``fmt``: bake's ``--format``."""
     ext = FORMATS[fmt][0] if fmt else ".exr"
     made: list[Task] = []
     for src in inputs:
@@ -126,9 +136,10 @@ def tasks(kind: str, inputs: list[Path], out: Path, fmt: str | None = None) -> l
         else:
             made.append(Task(kind, src, out / stem))
     by_out: dict[str, Task] = {}
-    sources = {os.path.realpath(t.src): t for t in made}
+    dirs: dict[str, str] = {}
+    sources = {real(str(t.src), dirs): t for t in made}
     for t in made:
-        k = os.path.realpath(t.out)
+        k = real(str(t.out), dirs)
         if k in by_out:
             raise PlanError(f"{by_out[k].src} and {t.src} would both write {t.out} (outputs are named by "
                             f"the input's stem); rename one or batch them into different folders")
@@ -139,71 +150,26 @@ def tasks(kind: str, inputs: list[Path], out: Path, fmt: str | None = None) -> l
     return made
 
 
-def _gltf_resources(path: Path) -> list[Path]:
-    """The files a .gltf reads beside it (buffers, images): part of what its conversion depends on."""
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return []
-    uris = [x.get("uri") for key in ("buffers", "images") for x in doc.get(key, []) if isinstance(x, dict)]
-    return [path.parent / u for u in uris if isinstance(u, str) and not u.startswith("data:")]
+#: A Dask task bakes maps until it holds about this many bytes of input, or this many maps: a
+#: 64-pixel map bakes in milliseconds, less than Dask and the record spend on a task.
+CHUNK_BYTES = 8 << 20
+CHUNK_TASKS = 64
+#: ... and every worker gets at least this many chunks, so that the last ones balance.
+CHUNKS_PER_WORKER = 4
 
 
-def content_key(src: Path, settings: str) -> str | None:
-    """The SHA-256 of the input's bytes (a .gltf's buffers and images too) and the batch's
-    settings; None when the input cannot be read (its task says why)."""
-    h = hashlib.sha256(settings.encode())
-    files = [src] + (_gltf_resources(src) if src.suffix.lower() == ".gltf" else [])
-    try:
-        for f in files:
-            h.update(f.name.encode() + b"\0")
-            with open(f, "rb") as fh:
-                for block in iter(lambda: fh.read(1 << 20), b""):
-                    h.update(block)
-    except OSError:
-        return None
-    return h.hexdigest()
-
-
-def settings_key(kind: str, job_args: list[str], versions: dict) -> str:
-    """What every task's output depends on besides its input: the kind, the job's options, the
-    code (every source of this package) and the versions (Blender's for convert and compare)."""
-    package = Path(__file__).resolve().parents[1]
-    h = hashlib.sha256()
-    for p in sorted(package.rglob("*.py")):
-        h.update(str(p.relative_to(package)).encode() + b"\0" + p.read_bytes())
-    return json.dumps({"kind": kind, "args": job_args, "code": h.hexdigest(), "versions": versions}, sort_keys=True)
-
-
-class State:
-    """``DIR/batch.json``: per kind and input path, the key and the result of its last task."""
-
-    def __init__(self, folder: Path):
-        self.path = folder / STATE_NAME
-        try:
-            data = json.loads(self.path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            data = {}
-        except (OSError, ValueError) as e:
-            raise PlanError(f"{self.path}: unreadable ({e}); move it away to start the batch afresh") from None
-        if data and data.get("format") != STATE_FORMAT:
-            raise PlanError(f"{self.path}: written by another version of this tool (format "
-                            f"{data.get('format')!r}); move it away to start afresh")
-        self.data = data or {"format": STATE_FORMAT, "kinds": {}}
-
-    def entry(self, kind: str, src: Path) -> dict | None:
-        return self.data["kinds"].get(kind, {}).get(str(src))
-
-    def done(self, task: Task, key: str | None) -> bool:
-        """Whether the task was done with this key and its output is still there."""
-        e = self.entry(task.kind, task.src)
-        return bool(key and e and e.get("key") == key and e["result"].get("ok") and task.out.exists())
-
-    def record(self, task: Task, key: str | None, result: dict, write: bool = True) -> None:
-        """Keep a task's result; ``write``: write the file now (atomically), else at ``flush``."""
-        self.data["kinds"].setdefault(task.kind, {})[str(task.src)] = {"key": key, "result": result}
-        if write:
-            self.flush()
-
-    def flush(self) -> None:
-        atomic_write_text(self.path, json.dumps(self.data, indent=1))
+def chunks(tasks: list[Task], workers: int, sizes: list[int]) -> list[list[Task]]:
+    """The tasks grouped for Dask, in order: bakes in chunks (``CHUNK_BYTES`` of input or
+    ``CHUNK_TASKS`` maps, and at least ``CHUNKS_PER_WORKER`` chunks a worker where there are
+    enough maps); a convert or compare is a whole Blender session, one a chunk."""
+    if not tasks or tasks[0].kind != "bake":
+        return [[t] for t in tasks]
+    most = max(1, min(CHUNK_TASKS, -(-len(tasks) // (max(workers, 1) * CHUNKS_PER_WORKER))))
+    out, cur, held = [], [], 0
+    for t, size in zip(tasks, sizes):
+        if cur and (len(cur) >= most or held + size > CHUNK_BYTES):
+            out.append(cur)
+            cur, held = [], 0
+        cur.append(t)
+        held += size
+    return out + ([cur] if cur else [])
