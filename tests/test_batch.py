@@ -152,6 +152,9 @@ def test_the_record_skips_only_an_unchanged_success_whose_output_is_there(tmp_pa
     assert again.skip(t, "s1") and not again.skip(t, "s2") and again.prior(t, "s1") == "k1" and again.prior(t, "s2") is None
     os.utime(src, ns=(1, 1))  # touched: the client cannot tell, the worker compares the key it reads
     assert not again.skip(t, "s1") and again.prior(t, "s1") == "k1"
+    again.record(t, {**_entry(src), "result": {"ok": True, "detail": {"psnr_db": float("inf")}}})  # identical images
+    again.compact()
+    assert batch_record.State(tmp_path).entry("bake", src)["result"]["detail"]["psnr_db"] == float("inf")
     again.record(t, _entry(src, ok=False))
     again.compact()
     assert not (tmp_path / batch_record.JOURNAL_NAME).exists()
@@ -258,6 +261,9 @@ def test_the_library_report_names_every_input_and_what_became_of_it(tmp_path):
     assert re.sub(r"\s+", "", md_html(md)) in re.sub(r"\s+", "", page)
     r["rows"][0]["name"] = "a_*odd*_<name>.glb"  # a file name is text, not markup
     assert "<td>a_*odd*_&lt;name&gt;.glb</td>" in batch_report.to_html(r)
+    r["rows"][0]["seconds"] = float("nan")
+    batch_report.write(tmp_path, r)  # JSON has no NaN: null in the file
+    assert json.loads((tmp_path / "report.json").read_text())["rows"][0]["seconds"] is None
     per = {"native": {"levels_p99": 0}, "exact/cubic": {"levels_p99": 18, "psnr_db": 40.0},
            "exact/exact": {"levels_p99": 1, "psnr_db": 70.0}, "exact/map": {"levels_p99": 1, "psnr_db": 71.0}}
     assert batch_report.closest(per)[0] == "exact/map"  # fewest levels, then the higher PSNR; never native

@@ -72,15 +72,16 @@ def atomic_save_figure(fig, target: os.PathLike | str, **kwargs) -> None:
         fig.savefig(tmp, **{"dpi": 110, **kwargs})
 
 
-def shallow_json(obj, depth: int, indent: str = "") -> str:
+def shallow_json(obj, depth: int, indent: str = "", allow_nan: bool = False) -> str:
     """JSON indented one space a level down to ``depth`` levels, each deeper value on one line:
     readable, and written by the C encoder (a record of ten thousand entries indented whole took
-    the pure-Python encoder 0.7 s)."""
+    the pure-Python encoder 0.7 s). A NaN or an infinity raises ``ValueError`` (JSON has neither),
+    unless ``allow_nan`` writes them as Python's json module reads them back."""
     import json
     if depth == 0 or not isinstance(obj, (dict, list)) or not obj:
-        return json.dumps(obj)
+        return json.dumps(obj, allow_nan=allow_nan)
     inner = indent + " "
     if isinstance(obj, dict):
-        items = [f"{inner}{json.dumps(k)}: {shallow_json(v, depth - 1, inner)}" for k, v in obj.items()]
+        items = [f"{inner}{json.dumps(str(k))}: {shallow_json(v, depth - 1, inner, allow_nan)}" for k, v in obj.items()]
         return "{\n" + ",\n".join(items) + "\n" + indent + "}"
-    return "[\n" + ",\n".join(inner + shallow_json(v, depth - 1, inner) for v in obj) + "\n" + indent + "]"
+    return "[\n" + ",\n".join(inner + shallow_json(v, depth - 1, inner, allow_nan) for v in obj) + "\n" + indent + "]"

@@ -68,21 +68,28 @@ def _folder(path: Path, kind: str) -> list[Path]:
     with os.scandir(path) as it:  # the listing's own file types: no stat a file
         names = sorted(e.name for e in it if not e.name.startswith(".")  # hidden: temporaries, ours or others'
                        and os.path.splitext(e.name)[1].lower() in ok and e.is_file())
-    found = [path / n for n in names]
+    base = Path(os.path.abspath(path))
+    found = [base / n for n in names]
     if not found:
         raise PlanError(f"{path}: folder holds no {kind} inputs ({', '.join(suffixes(kind))})")
     return found
 
 
 def real(path: str, dirs: dict) -> str:
-    """``os.path.realpath`` of an absolute, normalized path, each folder resolved once in ``dirs``
-    (a library is a few folders of many files: ten thousand inputs resolved whole took a second)."""
+    """``os.path.realpath`` of an absolute, normalized path, each folder resolved and listed once
+    in ``dirs`` for its symbolic links (a library is a few folders of many files: ten thousand
+    inputs resolved one by one took a second)."""
     parent, name = os.path.split(path)
-    d = dirs.get(parent)
-    if d is None:
-        d = dirs[parent] = os.path.realpath(parent)
-    full = os.path.join(d, name)
-    return os.path.realpath(full) if os.path.islink(full) else full
+    got = dirs.get(parent)
+    if got is None:
+        try:
+            with os.scandir(parent) as it:
+                links = {e.name for e in it if e.is_symlink()}
+        except OSError:
+            links = set()
+        got = dirs[parent] = (os.path.realpath(parent), links)
+    full = os.path.join(got[0], name)
+    return os.path.realpath(full) if name in got[1] else full
 
 
 def collect(kind: str, inputs: list[str], listed: bool = False) -> list[Path]:

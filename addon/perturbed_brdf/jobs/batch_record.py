@@ -95,7 +95,8 @@ class State:
             self._fh = None
         if not self._changed:
             return
-        atomic_write_text(self.path, shallow_json(self.data, 3))  # an input a line
+        # an input a line; a compare's infinite PSNR (identical images) as the journal writes it
+        atomic_write_text(self.path, shallow_json(self.data, 3, allow_nan=True))
         try:
             os.unlink(self.journal)
         except FileNotFoundError:

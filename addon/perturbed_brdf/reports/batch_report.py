@@ -142,7 +142,7 @@ def plot(r: dict, path: Path) -> None:
 
 
 def _cells(line: str) -> list[str]:
-    return [html.escape(c.strip()) for c in line.strip()[1:-1].split(" | ")]
+    return [c.strip() for c in line.strip()[1:-1].split(" | ")]
 
 
 def _block_html(block: list[str]) -> str:
@@ -150,6 +150,7 @@ def _block_html(block: list[str]) -> str:
     writes them but in linear time and without reading a file name as markup (a library of ten
     thousand inputs took seconds through Markdown); anything else through Markdown."""
     if len(block) > 1 and all(ln.startswith("|") for ln in block) and block[1].startswith("|---"):
+        block = html.escape("\n".join(block)).split("\n")  # at once: escaping adds no '|' and no line
         head = "".join(f"<th>{c}</th>" for c in _cells(block[0]))
         body = "\n".join("<tr>" + "".join(f"<td>{c}</td>" for c in _cells(ln)) + "</tr>" for ln in block[2:])
         return f"<table>\n<thead>\n<tr>{head}</tr>\n</thead>\n<tbody>\n{body}\n</tbody>\n</table>"
@@ -182,7 +183,11 @@ def write(out: Path, r: dict) -> None:
             plot(r, out / "library.png")
         except Exception as ex:  # noqa: BLE001 - the tables must survive a plotting bug
             r["plot_error"] = f"{type(ex).__name__}: {ex}"
-    atomic_write_text(out / "report.json", shallow_json(_clean(r), 2))  # a row a line
+    try:
+        text = shallow_json(r, 2)  # a row a line
+    except ValueError:  # a NaN or an infinity: null in the file (rare; cleaning every row costs more than writing it)
+        text = shallow_json(_clean(r), 2)
+    atomic_write_text(out / "report.json", text)
     md = to_markdown(r)
     atomic_write_text(out / "report.md", md)
     atomic_write_text(out / "report.html", to_html(r, md))
