@@ -12,6 +12,10 @@ from hypothesis import strategies as st
 from perturbed_brdf.core import bake, imageio
 from conftest import NEWEST, NTP_DATA
 
+pytestmark = pytest.mark.skipif(not NEWEST, reason="the bake command runs no Blender (numpy and OpenImageIO, one "
+                                                   "pinned wheel in every environment): "
+                                                   "the newest Blender only")
+
 
 def angle_deg(a, b):
     """Angle between unit vectors, accurate near 0 (atan2 of cross and dot)."""
@@ -230,8 +234,6 @@ def _bad(tmp_path, args, message):
     assert _snapshot(tmp_path) == before, "no file written or changed"
 
 
-@pytest.mark.skipif(not NEWEST, reason="the bake command runs no Blender (numpy and OpenImageIO, one pinned wheel "
-                                       "in every environment): the newest Blender only")
 def test_bad_inputs(tmp_path):
     (tmp_path / "dir").mkdir()
     (tmp_path / "notimage.png").write_bytes(b"this is not a png")

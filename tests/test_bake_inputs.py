@@ -12,7 +12,11 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from conftest import NTP_DATA, ROOT
+from conftest import NEWEST, NTP_DATA, ROOT
+
+pytestmark = pytest.mark.skipif(not NEWEST, reason="bake's inputs go through numpy and OpenImageIO, never Blender "
+                                                   "(one pinned wheel in every environment): "
+                                                   "the newest Blender only")
 from perturbed_brdf.core import bake, imageio
 from perturbed_brdf.jobs import bake as bake_job
 

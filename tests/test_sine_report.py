@@ -7,8 +7,12 @@ import sys
 import numpy as np
 import pytest
 
+from conftest import NEWEST
 from perturbed_brdf.core import accuracy, sines
 from perturbed_brdf.reports import sine_cost
+
+pytestmark = pytest.mark.skipif(not NEWEST, reason="the sine report is numpy and a C compiler, never Blender: "
+                                                   "the newest Blender only")
 
 # Measured from the published formulas by a separate float64 computation before this code
 # was written (the project's design notes, section 2; they are not part of the repository).

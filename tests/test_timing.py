@@ -11,6 +11,9 @@ import pytest
 from scipy import stats
 
 from conftest import NEWEST, ROOT
+
+pytestmark = pytest.mark.skipif(not NEWEST, reason="the timing protocol and its load meter are version-independent: "
+                                                   "the newest Blender only")
 from perturbed_brdf.harness import timing
 
 
@@ -212,7 +215,6 @@ def test_load_meter_sees_another_process_and_not_its_own_work():
 
 
 @pytest.mark.alone  # measures the machine's load: no other test beside it
-@pytest.mark.skipif(not NEWEST, reason="the timing protocol is version-independent: the newest Blender only")
 def test_the_protocol_under_load_flags_the_run(tmp_path):
     """A reduced comparison timed quietly and beside a busy process on one core: the loaded
     run's report says so (first line, JSON, --strict exit 3), and the quiet one's load record
@@ -278,7 +280,6 @@ def test_a_hard_budget_begins_no_pair_past_it_and_says_so():
 
 
 @pytest.mark.alone  # measures the machine's load: no other test beside it
-@pytest.mark.skipif(not NEWEST, reason="the suite's own turnstile, version-independent: the newest Blender only")
 def test_an_alone_test_waits_for_a_process_still_ending_from_the_test_before():
     """The turnstile's wait (``suite_plan.wait_until_quiet``): a process that spins for 2 s more
     (as a cancelled batch's workers end after the batch) holds it until it ends, and no longer."""
