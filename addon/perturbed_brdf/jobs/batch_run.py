@@ -69,6 +69,7 @@ class Runner:
         self.results: dict = {}  # this run's, by input: done, or found unchanged by its key
         self.unchanged = 0  # of those, found unchanged (the worker read the same key)
         self.workers_line = ""  # what ran the tasks, for the report
+        self.nworkers = 1  # the cluster's, once it is up (the chunks are sized by it)
         self.started = time.perf_counter()  # batch.run sets the command's own start
         #: the client's own time: before the first task went out, and recording results
         self.client = {"before_first_task_s": None, "record_s": 0.0}
