@@ -115,12 +115,13 @@ def run(task: Task, job_args: list[str], timeout_s: float, stop=lambda: False) -
 
 @functools.lru_cache(maxsize=None)
 def _one_thread() -> None:
-    """OpenImageIO and OpenEXR on one thread in this worker: a worker runs one task at a time
-    on one core, and their own pools, fighting the other workers' for the same cores, made a
-    library of 10 000 small maps 28 % slower (35.2 s against 27.4 s; the same bytes)."""
+    """OpenImageIO and OpenEXR on this worker's own thread: a worker runs one task at a time on
+    one core, and their pools, fighting the other workers' for the same cores, made a library of
+    10 000 small maps 28 % slower (35.2 s against 27.4 s; the same bytes). OpenEXR's pool is off
+    (-1, not 1: one pool thread still hands every block over, 3.8 against 2.9 ms a 64² map)."""
     import OpenImageIO as oiio
     oiio.attribute("threads", 1)
-    oiio.attribute("exr_threads", 1)
+    oiio.attribute("exr_threads", -1)
 
 
 @functools.lru_cache(maxsize=4)
