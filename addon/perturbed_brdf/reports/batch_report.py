@@ -9,7 +9,6 @@ One row per input, from each task's recorded result (this run's or an earlier on
 from __future__ import annotations
 
 import html
-import json
 from pathlib import Path
 
 from ..core.io_atomic import atomic_write_text, shallow_json
