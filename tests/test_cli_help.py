@@ -42,7 +42,7 @@ def test_every_option_is_in_the_manual_and_the_manual_names_no_other():
         known |= set(re.findall(r"\"(--[a-z0-9-]+)\"", f.read_text()))  # the scripts' own flags
     known |= {"--command", "--output-dir", "--repo", "--enable",  # Blender's own: blender --command extension
               "--background", "--python"}                       # build --output-dir, install-file; --python
-    known |= {"--nworkers", "--nthreads"}  # Dask's own: dask worker ADDRESS --nworkers 1 --nthreads 1
+    known |= {"--nworkers", "--nthreads", "--death-timeout"}  # Dask's own: dask worker ADDRESS --nworkers 1 ...
     named = set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", text))
     assert not named - known, f"the manual names options no command or script has: {sorted(named - known)}"
 

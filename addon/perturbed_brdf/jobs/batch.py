@@ -29,7 +29,7 @@ A cluster of your own: on one machine
   dask scheduler
 then on every machine (each with this project's environment and the same paths to the inputs and
 --out, e.g. a shared file system)
-  dask worker tcp://farm-head:8786 --nworkers 1 --nthreads 1
+  dask worker tcp://farm-head:8786 --nworkers 1 --nthreads 1 --death-timeout 60
 A compare that times (no --no-timing) needs a machine to itself: it runs one task at a time on
 each machine, and refuses a cluster with two workers on one machine."""
 
