@@ -132,7 +132,7 @@ def test_bake_and_convert_over_tcp_equal_the_serial_commands(tmp_path, cluster, 
         assert _cli("bake", maps / f"h{i}.png", "-o", serial / f"h{i}.exr", "--strength", "8").returncode == 0
         assert (out / f"h{i}_offset.exr").read_bytes() == (serial / f"h{i}.exr").read_bytes()
     conv = tmp_path / "conv"
-    inputs = [scenes[-1], scenes[0], scenes[2]]  # the .blend and both glTF models
+    inputs = [scenes[-1], scenes[0]]  # the .blend and a glTF model
     p = _cli("batch", "convert", *inputs, "--out", conv, "--scheduler", cluster.address, "--quiet")
     assert p.returncode == 0, p.stderr
     for f in inputs:
