@@ -439,3 +439,16 @@ def test_fuzz_every_valid_image_bakes_like_its_float_twin_and_nothing_else_break
             assert truncated and len(mine) == 1, (name, mine, p.stderr)  # only a damaged file may fail
     assert p.returncode == (1 if len(errors) else 0)
     assert not [f for f in os.listdir(outs) if f.startswith(".")]  # no left-over temporaries
+
+
+def test_a_truncated_tiff_read_in_one_call_is_an_error_not_zeros(tmp_path):
+    """The fuzz test's find: OpenImageIO reads a truncated TIFF's missing strips as zeros and
+    leaves the error pending. A map of one band (up to 256 rows) is read in one call, so its
+    bake took the zeros for heights; the error is now the bake's."""
+    a = (np.random.default_rng(0).random((64, 64, 1)) * 255).astype(np.uint8)
+    src = tmp_path / "t.tif"
+    write_oiio(src, a, "uint8")
+    src.write_bytes(src.read_bytes()[: src.stat().st_size * 2 // 3])
+    p = cli("bake", src, "-o", tmp_path / "o.exr")
+    assert p.returncode == 1 and "t.tif: read failed at rows 0-64" in p.stderr, p.stderr
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["t.tif"]  # nothing written

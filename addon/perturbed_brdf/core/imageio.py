@@ -240,9 +240,12 @@ class Reader:
         return b[4][y0 - b[0]:y1 - b[0]]
 
     def _checked(self, a, y0: int, y1: int, rows: int, channels: int) -> np.ndarray:
-        if a is None or not isinstance(a, np.ndarray):
+        # a truncated TIFF read across its missing strips returns pixels (zeros there) and leaves
+        # the error pending: the pixels are not the file's
+        pending = _first_error(self._inp) if self._inp.has_error else ""
+        if a is None or not isinstance(a, np.ndarray) or pending:
             raise ImageError(f"{self.info.path}: read failed at rows {y0}-{y1} "
-                             f"({_first_error(self._inp) or 'truncated or corrupt file'})")
+                             f"({pending or _first_error(self._inp) or 'truncated or corrupt file'})")
         return np.asarray(a, dtype=np.float32).reshape(rows, self.info.width, channels)
 
     def close(self) -> None:
