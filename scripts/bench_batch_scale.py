@@ -1,7 +1,7 @@
 """A library of many small maps: the batch at a studio's scale, against the serial bake and
 (optionally) an earlier commit's code on the same library. The figures of docs/batch.md.
 
-    .venv/bin/python scripts/bench_batch_scale.py --out /tmp/scale [--maps 10000] [--size 64]
+    .venv/bin/python scripts/bench_batch_scale.py --out out/bench_batch_scale [--maps 10000] [--size 64]
         [--rounds 2] [--baseline COMMIT]
 
 Each round, interleaved, for this tree's code (and the baseline's: a git worktree of COMMIT, its
