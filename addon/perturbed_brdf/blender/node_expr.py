@@ -83,8 +83,21 @@ class E:
     def pow(self, a, b): return self.math("POWER", a, b)
     def cos(self, a): return self.math("COSINE", a)
 
+    def muladd(self, a, b, c):
+        """a * b + c in one node."""
+        return self.math("MULTIPLY_ADD", a, b, c)
+
     def clamp(self, a, lo, hi):
+        """max(min(a, hi), lo): two Math nodes (fminf, fmaxf: a NaN becomes hi)."""
         return self.max(self.min(a, hi), lo)
+
+    def clamp_range(self, a, lo, hi):
+        """clamp(a, lo, hi) in one Clamp node (the same for finite a; a NaN becomes lo)."""
+        n = self.node("ShaderNodeClamp", clamp_type="MINMAX")
+        for s, v in zip(n.inputs, (a, lo, hi)):
+            self.set(s, v)
+        self.place(n)
+        return n.outputs["Result"]
 
     def clamp01(self, a):
         """clamp(a, 0, 1) in one node: a Math node's own clamp (one SVM instruction, not two)."""
@@ -138,6 +151,10 @@ class E:
     def normalize(self, a): return self.vmath("NORMALIZE", a)
     def length(self, a): return self.vmath("LENGTH", a)
     def vmul(self, a, b): return self.vmath("MULTIPLY", a, b)
+
+    def vmuladd(self, a, b, c):
+        """a * b + c per component, in one Vector Math node."""
+        return self.vmath("MULTIPLY_ADD", a, b, c)
 
     def scale(self, v, s):
         n = self.node("ShaderNodeVectorMath", operation="SCALE")

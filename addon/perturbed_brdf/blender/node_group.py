@@ -61,10 +61,14 @@ class _Builder:
         e = self.e
         if isinstance(method, str):
             m = next(x for x in sines.SINE_METHODS if x.name == method)
-            a = e.min(e.abs(c), 1.0)
             if self.members:
-                return e.group(self.members[method], method, A=a).outputs["Sine"]
-            return sine_body(e, m, a)
+                return e.group(self.members[method], method, A=e.min(e.abs(c), 1.0)).outputs["Sine"]
+            if m.name == "exact":
+                # sqrt((1 - c) c + (1 - c)) needs neither |c| nor min(|c|, 1): beyond 1 it is the
+                # square root of a negative number, 0 in a Math node as the core's at |c| = 1, and
+                # for c < 0 (a lobe below the surface, clamped to 0) 1 - c^2 is within 2.5e-7
+                return sine_body(e, m, c)
+            return sine_body(e, m, e.min(e.abs(c), 1.0))
         return e.group(self.switch, "sin", Cos=c, Method=method).outputs["Sine"]
 
     def exact_sine(self, a):
@@ -98,7 +102,7 @@ class _Builder:
             cg_classic, cq_classic = e.dot(Np, H), e.dot(Np, L)
         elif spec is None or classic_only:
             e.stage("Classic normal mapping (the reference)")
-            c = e.scale(e.vsub(gi["NormalMap"], (0.5, 0.5, 0.5)), 2.0)
+            c = e.vmuladd(gi["NormalMap"], (2.0, 2.0, 2.0), (-1.0, -1.0, -1.0))  # 2 c - 1, one node
             filtered = self.choice("Filtered", "filtered")
             if filtered != "none":  # Toksvig: the filtered normal's length (generic: always built)
                 self.classic_len = e.length(c)

@@ -27,6 +27,13 @@ def lut_image(t: sines.Lut) -> bpy.types.Image:
     return img
 
 
+def one_minus_square(e: E, a):
+    """(1 - a)(1 + a) as (1 - a) a + (1 - a): the core's cancellation-free 1 - a^2
+    (``sines._one_minus_sq``) in two nodes."""
+    d = e.sub(1.0, a)
+    return e.muladd(d, a, d)
+
+
 def sine_body(e: E, m: sines.SineMethod, a):
     """Nodes computing sin from the conditioned cosine ``a``, from the method's table."""
     t = m.table
@@ -41,7 +48,7 @@ def sine_body(e: E, m: sines.SineMethod, a):
         u = e.sub(x, k[4])
         return e.add(e.mul(e.add(e.mul(e.add(e.mul(k[0], u), k[1]), u), k[2]), u), k[3])
     if isinstance(t, sines.RangedSeed):
-        s = e.mul(e.sub(1.0, a), e.add(1.0, a))
+        s = one_minus_square(e, a)
         c0, c1 = t.seeds[0]
         for i, lower in enumerate(t.lower):  # ranges ascending: the last s >= lower wins
             above = e.ge(s, lower)
@@ -72,9 +79,9 @@ def sine_body(e: E, m: sines.SineMethod, a):
         t0, t1 = reads
         return e.add(t0, e.mul(f, e.sub(t1, t0)))
     if m.name == "exact":
-        return e.sqrt(e.mul(e.sub(1.0, a), e.add(1.0, a)))
+        return e.sqrt(one_minus_square(e, a))
     if m.name == "heron4":
-        s = e.mul(e.sub(1.0, a), e.add(1.0, a))
+        s = one_minus_square(e, a)
         x1 = e.add(0.125, e.mul(2.0, s))
         x1sq = e.mul(x1, x1)
         r1 = e.add(x1sq, s)
