@@ -110,3 +110,88 @@ def test_every_task_is_counted_once_and_a_failure_is_a_result(tmp_path, monkeypa
     assert r["a"]["per_sample"] == pytest.approx(5) and r["e"]["per_sample"] == pytest.approx(3)
     assert "failed" in r["c"]["error"] and sorted(seen) == ["a", "bad", "e"] and sorted(done) == ["a", "c", "e"]
     assert list(r) == list(tasks)
+
+
+def _package_copy(tmp_path: Path) -> Path:
+    """The package's building layers and the shader folder beside it, as a clone has them."""
+    import shutil
+    src = Path(instructions.__file__).resolve().parents[1]
+    dst = tmp_path / "clone" / "addon" / src.name
+    for layer in ("core", "blender", "harness"):
+        shutil.copytree(src / layer, dst / layer, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(src.parents[1] / "osl", tmp_path / "clone" / "osl")
+    return dst
+
+
+def test_a_cached_count_is_reused_and_a_changed_shader_source_is_counted_again(tmp_path, monkeypatch):
+    """compare_counts.count: a second run takes every row from the cache and counts nothing; a
+    changed shader file (the OSL the rows render) is a new key, so every row is counted again; a
+    change to a file no render reads keeps the cache (the key is not just new every run). The
+    counter is faked (a count per row name, a process a scene); the real one is the test below."""
+    from types import SimpleNamespace
+    from perturbed_brdf.harness import cache
+    from perturbed_brdf.jobs import compare_counts, runner
+    pkg = _package_copy(tmp_path)
+    real_parts = cache.source_parts
+    monkeypatch.setattr(cache, "source_parts", lambda package=None: real_parts(pkg))
+    monkeypatch.setenv(cache.ENV, str(tmp_path / "cache"))
+    monkeypatch.delenv(cache.ENV_OFF, raising=False)
+    calls = []
+
+    def fake(tasks, names, command, *, work, jobs=2, on_done=None):
+        calls.append({k: list(v) for k, v in names.items()})
+        return {k: {n: instructions.per_sample(1000, 1000 + 16 * 4096 * (100 + len(n)), 4096) for n in v}
+                for k, v in names.items()}
+    monkeypatch.setattr(instructions, "many_variants", fake)
+    monkeypatch.setattr(instructions, "valgrind", lambda: "valgrind")
+    specs = [SimpleNamespace(name="disk"), SimpleNamespace(name="sphere")]
+    exps = {"disk": [50.0], "sphere": [200.0]}
+    rows = runner.plan(["isotropic", "exact"], ["exact"])
+
+    def run():
+        return compare_counts.count(specs, exps, rows, tmp_path / "work")
+    first = run()
+    assert len(calls) == 1 and sorted(calls[0]) == ["disk", "sphere"]
+    assert calls[0]["disk"][-1] == "native" and len(calls[0]["disk"]) == len(rows)  # native last: SVM
+    assert all(not r["cached"] and r["per_sample"] == 100 + len(n) for s in first.values() for n, r in s.items())
+    second = run()
+    assert len(calls) == 1, "a warm run counted again"
+    assert all(r["cached"] for s in second.values() for r in s.values())
+    assert {s: {n: r["per_sample"] for n, r in v.items()} for s, v in second.items()} == \
+        {s: {n: r["per_sample"] for n, r in v.items()} for s, v in first.items()}
+    (pkg.parent / "README.txt").write_text("not a source")  # no render reads it
+    run()
+    assert len(calls) == 1
+    osl = next((pkg.parents[1] / "osl").glob("*.osl"))
+    osl.write_text(osl.read_text() + "\n// a changed shader\n")
+    third = run()
+    assert len(calls) == 2 and sorted(calls[1]) == ["disk", "sphere"], calls
+    assert all(not r["cached"] for s in third.values() for r in s.values())
+
+
+def test_compare_counts_every_row_once_and_a_second_run_takes_them_from_the_cache(tmp_path):
+    """The real thing, small: compare's rows on the disk counted in one process (callgrind), every
+    row with its count and ratio; the second run counts nothing and says so in the report."""
+    import json
+    import os
+    import subprocess
+    from conftest import ROOT
+    env = dict(os.environ, PERTURBED_BRDF_CACHE=str(tmp_path / "cache"))
+    env.pop("PERTURBED_BRDF_NO_CACHE", None)
+    args = [sys.executable, "-m", "perturbed_brdf.cli", "compare", "--quick", "--instructions", "--no-timing",
+            "--scene", "disk", "--variants", "exact/map cos_dxdy", "--truth-samples", "0"]
+    runs = []
+    for i in (1, 2):
+        out = tmp_path / f"run{i}"
+        p = subprocess.run([*args, "--out", str(out)], capture_output=True, text=True, timeout=900, cwd=ROOT, env=env)
+        assert p.returncode == 0, p.stderr[-3000:]
+        runs.append((json.loads((out / "results.json").read_text()), (out / "report.md").read_text(), p.stderr))
+    (r1, md1, err1), (r2, md2, err2) = runs
+    block1, block2 = r1["scenes"][0]["exponents"][0], r2["scenes"][0]["exponents"][0]
+    assert block1["reference"]["instructions_per_sample"] > 1000
+    for v in block1["variants"]:  # native and exact/map cos_dxdy
+        assert v["instructions_per_sample"] > 1000 and v["instructions_ratio"] > 0.5, v
+    assert "counted in this run" in md1 and "counted (3 rows" in err1
+    assert "3 rows' instruction counts from the cache" in err2 and "3 of 3 rows from the cache" in md2
+    assert [v["instructions_per_sample"] for v in block2["variants"]] == \
+        [v["instructions_per_sample"] for v in block1["variants"]]

@@ -174,3 +174,24 @@ def test_ops_recorded_for_every_method():
         assert m.ops.total > 0 and m.ops.cost() >= m.ops.total * 0 + 1
     assert sines.get("exact").ops.sqrt == 1
     assert all(sines.get(n).ops.div == 1 for n in ("heron4", "heron2", "heron2_tuned"))
+
+
+def test_the_node_forms_one_minus_square_is_within_a_few_ulps_of_the_exact_one_everywhere():
+    """The node trees' exact sine (``node_sines.one_minus_square``, two Math nodes: (1 - c) c +
+    (1 - c), float32, rounded after the product and the sum or fused) against 1 - c^2 in float64
+    for every c in [-1, 1], with no |c| and no min(|c|, 1) first: within 1e-7 everywhere and two
+    float32 ulps of the result for c >= 0 (where a lobe can be lit), near c = 1 too. Its power:
+    1 - c * c in float32 fails the relative bound near c = 1."""
+    c64 = np.concatenate([np.linspace(-1.0, 1.0, 400_001), 1.0 - np.logspace(-7.5, -1, 2000),
+                          -1.0 + np.logspace(-7.5, -1, 2000)])
+    c = c64.astype(np.float32)
+    exact = 1.0 - c.astype(np.float64) ** 2
+    lit = (c >= 0) & (exact > 0)
+    d = np.float32(1.0) - c
+    bound = 2 * np.finfo(np.float32).eps
+    for form in ((d * c + d).astype(np.float32),  # two roundings
+                 (d.astype(np.float64) * c + d).astype(np.float32)):  # fused multiply-add
+        err = np.abs(form.astype(np.float64) - exact)
+        assert err.max() < 1e-7 and (err[lit] / exact[lit]).max() <= bound
+    naive = np.abs((np.float32(1.0) - c * c).astype(np.float64) - exact)
+    assert (naive[lit] / exact[lit]).max() > 10 * bound

@@ -57,7 +57,8 @@ def _report(args: argparse.Namespace) -> int:
     p = argparse.ArgumentParser()
     compare.add_arguments(p)
     cargs = p.parse_args(["--out", args.out] + (["--quick"] if args.quick else [])
-                         + (["--no-cache"] if args.no_cache else []) + (["--dry-run"] if args.dry_run else []))
+                         + (["--no-cache"] if args.no_cache else []) + (["--dry-run"] if args.dry_run else [])
+                         + (["--no-instructions"] if args.no_instructions else []))
     return compare.run(cargs)
 
 
@@ -115,7 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="the main job (what ./run report runs): compare with its defaults")
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--quick", action="store_true", help="the quick comparison")
-    p.add_argument("--no-cache", action="store_true", help="render the truth afresh (see compare --no-cache)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="render the truth and count the instructions afresh (see compare --no-cache)")
+    p.add_argument("--no-instructions", action="store_true",
+                   help="no instruction counts (see compare --instructions; counted by default, cached)")
     p.add_argument("--dry-run", action="store_true", help="check and say what would run (see compare --dry-run)")
     p.set_defaults(func=_report)
     return ap

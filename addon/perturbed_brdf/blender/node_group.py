@@ -66,7 +66,7 @@ class _Builder:
             if m.name == "exact":
                 # sqrt((1 - c) c + (1 - c)) needs neither |c| nor min(|c|, 1): beyond 1 it is the
                 # square root of a negative number, 0 in a Math node as the core's at |c| = 1, and
-                # for c < 0 (a lobe below the surface, clamped to 0) 1 - c^2 is within 2.5e-7
+                # 1 - c^2 within 1e-7, and two float32 ulps for c >= 0 (tests/test_sines.py)
                 return sine_body(e, m, c)
             return sine_body(e, m, e.min(e.abs(c), 1.0))
         return e.group(self.switch, "sin", Cos=c, Method=method).outputs["Sine"]

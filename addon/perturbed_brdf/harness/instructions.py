@@ -24,8 +24,10 @@ spins beside the render and its instructions are counted too: four counts of one
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import platform
 import re
 import shutil
 import subprocess
@@ -77,12 +79,43 @@ def counted_renders(scene, render) -> None:
     render()
     vr.request(vr.START_INSTRUMENTATION)
     for n in (LOW, HIGH):
-        vr.request(vr.ZERO_STATS)
-        scene.cycles.samples = n
-        scene.update_tag()  # persistent data re-reads the samples only from a tagged scene
-        render()
-        vr.request(vr.DUMP_STATS)
+        _dumped(scene, render, n)
     vr.request(vr.STOP_INSTRUMENTATION)
+
+
+def _dumped(scene, render, samples: int) -> None:
+    vr.request(vr.ZERO_STATS)
+    scene.cycles.samples = samples
+    scene.update_tag()  # persistent data re-reads the samples only from a tagged scene
+    render()
+    vr.request(vr.DUMP_STATS)
+
+
+def counted_variants(scene, render, shows) -> None:
+    """``counted_renders`` for several variants in one process: one start-up, one scene and one
+    switch of the instrumentation for all (each switch discards Valgrind's translations: 25 s
+    to make again). The first variant's warm-up runs uninstrumented; then for each callable of
+    ``shows`` (which puts its variant on the scene) a one-sample render that takes the switch's
+    own work (the mesh and lamps synced again, the new shader compiled), then the LOW and the
+    HIGH render: three dumps a variant, ``3 i + 2`` and ``3 i + 3`` its counts. (Without the
+    one-sample render the LOW render pays the switch and counts more than the HIGH one.)"""
+    scene.render.use_persistent_data = True
+    for i, show in enumerate(shows):
+        show()
+        if i == 0:
+            scene.cycles.samples = 1
+            scene.update_tag()
+            render()
+            vr.request(vr.START_INSTRUMENTATION)
+        for n in (1, LOW, HIGH):
+            _dumped(scene, render, n)
+    vr.request(vr.STOP_INSTRUMENTATION)
+
+
+#: A counted process's time limit grows by this much a variant (measured: 13 s a variant in OSL)
+VARIANT_TIMEOUT_S = 120.0
+#: Dumps a variant of ``counted_variants`` leaves, and which two of them are its counts.
+VARIANT_DUMPS, VARIANT_COUNTED = 3, (1, 2)
 
 
 def _checked(lo: int, hi: int) -> tuple[int, int]:
@@ -98,6 +131,12 @@ def _checked(lo: int, hi: int) -> tuple[int, int]:
 
 def count(argv: list[str], *, timeout: float = TIMEOUT_S) -> tuple[int, int]:
     """The instructions of the LOW and the HIGH render of the counted process ``argv``."""
+    return count_pairs(argv, 1, timeout=timeout)[0]
+
+
+def count_pairs(argv: list[str], pairs: int, *, timeout: float = TIMEOUT_S) -> list[tuple[int, int]]:
+    """The (LOW, HIGH) instructions of each of the ``pairs`` variants the counted process ``argv``
+    renders in turn (``counted_variants``; one pair: ``counted_renders``)."""
     vg = valgrind()
     if not vg:
         raise RuntimeError(MISSING)
@@ -108,12 +147,44 @@ def count(argv: list[str], *, timeout: float = TIMEOUT_S) -> tuple[int, int]:
         env = dict(os.environ, PYTHONHASHSEED="0")  # the same dict orders, the same code paths
         p = subprocess.run([vg, *TOOL_ARGS, f"--callgrind-out-file={out}", *argv],
                            capture_output=True, text=True, timeout=timeout, env=env)
-        dumps = [Path(tmp) / f"callgrind.out.{i}" for i in (1, 2)]
+        per = 2 if pairs == 1 else VARIANT_DUMPS
+        dumps = [Path(tmp) / f"callgrind.out.{i}" for i in range(1, per * pairs + 1)]
         if p.returncode != 0 or not all(d.is_file() for d in dumps):
             tail = (p.stderr or p.stdout).strip().splitlines()[-3:]
             why = f"exit {p.returncode}" if p.returncode else "its renders were not dumped"
             raise RuntimeError(f"counted process failed ({why}): {' | '.join(tail)}")
-        return _checked(total(dumps[0]), total(dumps[1]))
+        lo, hi = (0, 1) if pairs == 1 else VARIANT_COUNTED
+        return [_checked(total(dumps[per * i + lo]), total(dumps[per * i + hi])) for i in range(pairs)]
+
+
+def per_sample(lo: int, hi: int, pixels: int) -> dict:
+    """A count's record: instructions per pixel sample between the LOW and the HIGH render."""
+    return {"per_sample": (hi - lo) / ((HIGH - LOW) * pixels), "counts": [lo, hi], "samples": [LOW, HIGH],
+            "pixels": pixels}
+
+
+def environment() -> dict:
+    """What a count depends on besides the project's sources and the task (a cache key's part):
+    the tool and its version, Blender's version, the machine and the CPU's model and features
+    (Cycles picks its kernel by them; Valgrind reports the host's)."""
+    vg = valgrind()
+    version = None
+    if vg:
+        p = subprocess.run([vg, "--version"], capture_output=True, text=True)
+        version = p.stdout.strip() or None
+    try:
+        from importlib import metadata
+        blender = metadata.version("bpy")
+    except Exception:  # noqa: BLE001 - Blender's own Python: bpy is no distribution there
+        blender = None
+    cpu = ""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+        cpu = "\n".join(sorted({ln for ln in info.splitlines() if ln.startswith(("model name", "flags"))}))
+    except OSError:
+        pass
+    return {"tool": TOOL, "valgrind": version, "bpy": blender, "machine": platform.machine(),
+            "cpu": hashlib.sha256(cpu.encode()).hexdigest(), "samples": [LOW, HIGH], "dumps": VARIANT_DUMPS}
 
 
 def _task_file(task: dict, work: Path) -> Path:
@@ -128,22 +199,45 @@ def many(tasks: dict[str, dict], command: list[str], *, work: Path, jobs: int = 
     result (``{"error": ...}``); ``on_done(key, result)`` as each task completes."""
     if not valgrind():
         return {k: {"error": MISSING} for k in tasks}
+
+    def one(key, task_file):
+        lo, hi = count([*command, str(task_file)])
+        return per_sample(lo, hi, tasks[key].get("size", SIZE) ** 2)
+    return _in_pool(tasks, one, lambda key, error: {"error": error}, work, jobs, on_done)
+
+
+def many_variants(tasks: dict, names: dict, command: list[str], *, work: Path, jobs: int = 2,
+                  on_done=None) -> dict[str, dict[str, dict]]:
+    """Like ``many`` for processes that count several variants each (``counted_variants``):
+    ``names[key]`` the variants task ``key`` renders, in its order; returns key -> name ->
+    result, every name of a failed process with its error; ``on_done(key, results)``."""
+    if not valgrind():
+        return {k: {n: {"error": MISSING} for n in names[k]} for k in tasks}
+
+    def one(key, task_file):
+        pairs = count_pairs([*command, str(task_file)], len(names[key]),
+                            timeout=TIMEOUT_S + VARIANT_TIMEOUT_S * len(names[key]))
+        pixels = tasks[key].get("size", SIZE) ** 2
+        return {n: per_sample(lo, hi, pixels) for n, (lo, hi) in zip(names[key], pairs)}
+    return _in_pool(tasks, one, lambda key, error: {n: {"error": error} for n in names[key]}, work, jobs, on_done)
+
+
+def _in_pool(tasks: dict, one, failed, work: Path, jobs: int, on_done) -> dict:
+    """``one(key, task file)`` for every task, ``jobs`` at a time; a count that fails is
+    ``failed(key, its one-line error)``; the results in the tasks' order."""
     work.mkdir(parents=True, exist_ok=True)
-    out: dict[str, dict] = {}
+    out: dict = {}
     lock = threading.Lock()
 
-    def one(key):
+    def run(key):
         try:
-            lo, hi = count([*command, str(_task_file(tasks[key], work))])
-            pixels = tasks[key].get("size", SIZE) ** 2
-            r = {"per_sample": (hi - lo) / ((HIGH - LOW) * pixels), "counts": [lo, hi], "samples": [LOW, HIGH],
-                 "pixels": pixels}
+            r = one(key, _task_file(tasks[key], work))
         except (RuntimeError, OSError, subprocess.TimeoutExpired) as e:
-            r = {"error": f"{type(e).__name__}: {e}"}
+            r = failed(key, f"{type(e).__name__}: {e}")
         with lock:
             out[key] = r
             if on_done:
                 on_done(key, r)
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
-        list(ex.map(one, tasks))
+        list(ex.map(run, tasks))
     return {k: out[k] for k in tasks}

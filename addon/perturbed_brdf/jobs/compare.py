@@ -20,7 +20,7 @@ from pathlib import Path
 
 from ..harness.tune import DEFAULT_BUDGET_DB as TUNE_BUDGET_DB, DEFAULT_BUDGET_LEVELS as TUNE_BUDGET_LEVELS, SPACES
 from ..core.bake import DEFAULT_STRENGTH
-from . import compare_scene, refusal
+from . import compare_counts, compare_scene, refusal
 from .refusal import Refused
 from ..harness.scenes import ENGINES
 from ..reports.truth import FIRST_FACTOR, TRUTH_FACTOR
@@ -86,10 +86,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stall-timeout", type=float, default=STALL_TIMEOUT_S, metavar="S",
                    help=f"kill a worker that reports no progress for S seconds; its renders are recorded "
                         f"as failed (default {STALL_TIMEOUT_S:g})")
-    p.add_argument("--instructions", action="store_true",
-                   help="also count every variant's instructions per pixel sample with Valgrind's callgrind, a "
-                        "column beside the time (an instruction count, not time; about 50 s a variant and scene, "
-                        "two at a time: narrow with --scene)")
+    p.add_argument("--instructions", action=argparse.BooleanOptionalAction, default=None,
+                   help="count every row's instructions per pixel sample with Valgrind's callgrind, a column "
+                        "beside the clock (an instruction count, not time; one counted process a scene, "
+                        "cached by content: a warm run counts nothing). Default: on in Cycles OSL and SVM, "
+                        "off with --quick; EEVEE renders on the GPU and is never counted")
     p.add_argument("--engine", choices=ENGINES, default="cycles",
                    help="render the rows in Cycles OSL (the CPU), EEVEE (node materials: the auto backend's "
                         "choice there; EEVEE's shadows on where the scene can cast one, ray tracing off) or "
@@ -115,8 +116,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         f"rendered in rounds, {FIRST_FACTOR} x --samples first, more only while its criterion "
                         f"needs them, and cached")
     p.add_argument("--no-cache", action="store_true",
-                   help="render the truth afresh, neither reading nor writing the cache (in the user's cache "
-                        "folder, or $PERTURBED_BRDF_CACHE)")
+                   help="render the truth and count the instructions afresh, neither reading nor writing the "
+                        "cache (in the user's cache folder, or $PERTURBED_BRDF_CACHE)")
     p.add_argument("--filtered", action="store_true",
                    help="also the variants that know the map was filtered (default: only where the maps are: "
                         "--engine eevee or --maps file); Cycles' bilinear reads shorten normals between texels too")
@@ -137,28 +138,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="where --budget is measured: display (default), the image as the file shows it, after "
                         "its view transform and look, in 8-bit levels; linear, the render's values, PSNR in dB "
                         "(a glossy highlight far above 1 then dominates what the display clips)")
-
-
-def count_instructions(specs, exps, variants, work: Path, user_map=None, engine: str = "cycles",
-                       shadows: bool = True) -> dict:
-    """Every variant's instructions per pixel sample in every scene, at the scene's first exponent
-    (``harness.instructions``; the exponent does not change them), in Cycles ``engine`` (OSL or
-    SVM): scene -> name -> record."""
-    from ..harness import instructions
-    from . import compare_worker
-    if not instructions.valgrind():
-        print(f"compare: {instructions.MISSING}", file=sys.stderr)
-    tasks = {(s.name, v["name"]): compare_worker.count_task(s.name, v, exps[s.name][0], size=instructions.SIZE,
-                                                            map_size=64, user_map=user_map, engine=engine,
-                                                            shadows=shadows)
-             for s in specs for v in variants}
-    pg = Progress(len(tasks), "counted (callgrind)", "variants")
-    done = instructions.many(tasks, compare_worker.COUNT_COMMAND, work=work, jobs=2, on_done=lambda k, r: pg.step())
-    pg.close()
-    out: dict = {}
-    for (scene, name), r in done.items():
-        out.setdefault(scene, {})[name] = r
-    return out
 
 
 def parse_resolution(values) -> tuple[int, int] | None:
@@ -204,7 +183,7 @@ def _check_built_in(args: argparse.Namespace) -> dict | None:
     if args.no_shadows and args.engine == "cycles":
         raise Refused("--no-shadows is for --engine eevee or svm (Cycles' OSL traces its own shadow rays)")
     if args.engine == "eevee" and args.instructions:
-        raise Refused("--instructions counts Cycles' renders; not with --engine eevee")
+        raise Refused("--instructions counts Cycles' renders on the CPU; not with --engine eevee")
     if args.height and args.normal:
         raise Refused("give --height or --normal, not both")
     if not (args.height or args.normal):
@@ -246,7 +225,8 @@ def settings(args: argparse.Namespace, scene_checked: bool = True) -> Settings |
     st = Settings(scene_names=list(args.scenes), user_map=user, methods=list(args.methods), sines=list(sines),
                   exponents=args.exponents, repeats=repeats, time_budget_s=budget_s, jobs=args.jobs,
                   threads=args.threads, strict=args.strict, resolution=tuple(res), samples=samples, budget=budget,
-                  quick=q, stall_timeout=args.stall_timeout, instructions=args.instructions, engine=args.engine,
+                  quick=q, stall_timeout=args.stall_timeout, engine=args.engine,
+                  instructions=(not q and args.engine != "eevee") if args.instructions is None else args.instructions,
                   maps=args.maps, only=args.variants, truth_samples=truth, timed_phase=not args.no_timing,
                   filtered=args.filtered, shadows=not args.no_shadows, device=args.device)
     try:  # an unknown --variants name, now rather than after the renders
@@ -264,7 +244,8 @@ def _what_would_run(st) -> str:
     n = len(st.variants())
     user = f" and your {st.user_map['kind']} map {st.user_map['path']}" if st.user_map else ""
     return (f"would compare {', '.join(st.scene_names)}{user} in {st.engine} at {st.resolution[0]}x{st.resolution[1]}, "
-            f"{st.samples} spp: {n} rows a scene and exponent" + ("" if st.timed_phase else ", without timing"))
+            f"{st.samples} spp: {n} rows a scene and exponent" + ("" if st.timed_phase else ", without timing")
+            + (", instructions counted (rows in the cache are not counted again)" if st.instructions else ""))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -389,8 +370,8 @@ def compare(out: Path, st: Settings) -> dict:
             timed[s.name] = run_worker(t, pg, stall_timeout=st.stall_timeout)
         pg.close()
         t_timed = time.perf_counter()
-        counts = count_instructions(specs, exps, variants, tmp / "count", st.user_map, st.engine, st.shadows) \
-            if st.instructions else None
+        counts = compare_counts.count(specs, exps, variants, tmp / "count", user_map=st.user_map,
+                                      engine=st.engine, shadows=st.shadows) if st.instructions else None
         t2 = time.perf_counter()
     report = compare_report.build(out, specs, exps, variants, quality, timed, budget=st.budget,
                                   load_before=load_before, strict=st.strict, instructions=counts,

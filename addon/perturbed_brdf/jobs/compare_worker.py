@@ -1,8 +1,9 @@
 """One comparison worker: builds one scene in its own bpy process and renders its variants.
 
 ``python -m perturbed_brdf.jobs.compare_worker TASK.json`` (started by ``compare``). Modes:
-``quality`` renders each variant once to EXR; ``count`` renders one variant for its instruction
-counts (``harness.instructions.counted_renders``, under callgrind); ``timing`` measures each
+``quality`` renders each variant once to EXR; ``count`` renders the variants it names in turn for
+their instruction counts (``harness.instructions.counted_variants``, under callgrind; one scene,
+one start-up); ``timing`` measures each
 variant by the timing protocol (``harness.timing``: sweeps over three sample counts on the wall
 and CPU clocks, in bracketed pairs with classic), a fixed number of pairs or raced within a time budget on the
 errors the quality phase measured, and records the load. Timing is done at the scene's first
@@ -23,12 +24,12 @@ import traceback
 from pathlib import Path
 
 
-def count_task(scene: str, variant: dict, exponent: float, *, size: int, map_size: int,
+def count_task(scene: str, variants: list[dict], exponent: float, *, size: int, map_size: int,
                user_map: dict | None = None, engine: str = "cycles", shadows: bool = True) -> dict:
-    """The task of one counted render (``harness.instructions``): ``variant`` (a row of
-    ``compare.plan``) in a built-in scene, its counted renders on one thread, in Cycles
-    ``engine`` (OSL or SVM)."""
-    return {"mode": "count", "scene": scene, "variant": variant, "exponent": exponent, "size": size,
+    """The task of one counted process (``harness.instructions.counted_variants``): ``variants``
+    (rows of ``compare.plan``) in turn in one built-in scene, their counted renders on one
+    thread, in Cycles ``engine`` (OSL or SVM)."""
+    return {"mode": "count", "scene": scene, "variants": list(variants), "exponent": exponent, "size": size,
             "map_size": map_size, "user_map": user_map, "engine": engine, "shadows": shadows}
 
 
@@ -41,18 +42,25 @@ def _count(task: dict) -> int:
     import tempfile
     from ..harness import instructions, scene_build as sb, scenes
     spec = scenes.get(task["scene"], task.get("user_map"))
+    e, engine = task["exponent"], task.get("engine", "cycles")
     with tempfile.TemporaryDirectory(prefix="pb_count_") as tmp:
         h = sb.build(spec, Path(tmp), resolution=(task["size"], task["size"]), samples=1, threads=1,
                      map_size=task["map_size"])
-        v, e, engine = task["variant"], task["exponent"], task.get("engine", "cycles")
-        sb.cast_shadows(h, engine, task.get("shadows", True))
-        if v["method"] == "native":
-            sb.use(h, sb.add_native(h, "counted", e), True, engine)
-        else:
-            mat = sb.add_variant(h, "counted", v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout"),
-                                 backend=scenes.ENGINE_BACKEND[engine])
-            sb.use(h, mat, False, engine)
-        instructions.counted_renders(h["scene"], bpy.ops.render.render)
+        shadows = task.get("shadows", True)
+        sb.cast_shadows(h, engine, shadows)
+
+        def show(i: int, v: dict):  # as the quality and timing phases build it (``_builtin``)
+            def put():
+                if v["method"] == "native":
+                    sb.use(h, sb.add_native(h, f"counted {i}", e), True, engine, shadows)
+                else:
+                    mat = sb.add_variant(h, f"counted {i}", v["method"], v["sine_g"], v["sine_dg"], e,
+                                         v.get("layout"), backend=scenes.ENGINE_BACKEND[engine],
+                                         filtered=v.get("filtered", "none"))
+                    sb.use(h, mat, False, engine, shadows)
+            return put
+        instructions.counted_variants(h["scene"], bpy.ops.render.render,
+                                      [show(i, v) for i, v in enumerate(task["variants"])])
     return 0
 
 

@@ -121,13 +121,15 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
             picks = _auto_picks(rows, e, budget, view) if auto else {}
             ex_out.append({"exponent": e, "label": f"n = {e:g}", "reference": rows[0][0], "truth": truth_info,
                            "footprint": view or None, "variants": [r for r, _ in rows[1:]],
-                           **_marks(rows, picks, clock)})
+                           **_marks(rows, picks, clock), **count_marks([r for r, _ in rows[1:]])})
         scenes_out.append({"name": spec.name, "title": spec.title, "notes": spec.notes, "exponents": ex_out})
     if instructions:
         from ..harness import instructions as counting
+        rows = [r for by_row in instructions.values() for r in by_row.values()]
         summary["instructions"] = {"note": counting.NOTE, "size": counting.SIZE,
                                    "samples": [counting.LOW, counting.HIGH],
-                                   "tool": counting.TOOL}
+                                   "tool": counting.TOOL, "rows": len(rows),
+                                   "cached": sum(1 for r in rows if r.get("cached"))}
     return {"scenes": scenes_out, "settings": settings, "timing": summary, "machine": _machine(),
             "versions": _versions(),
             "metrics": {"error_axis": ERROR_KEY, "rmse_psnr_max_abs": "linear RGB, PSNR peak 1",
@@ -233,6 +235,52 @@ def _marks(rows, picks: dict, clock: str) -> dict:
             "auto_on_front": {m: any(r.get("pareto") for r in cand if r["name"] == n) for m, n in picks.items()}}
 
 
+#: Two counts closer than this (relative) are the same cost: the count per pixel sample moves by
+#: up to 0.35 % between 32 and 64 px renders (the pixels differ), four counts of one render by 1e-5.
+COUNT_RESOLUTION = 1e-3
+
+
+def count_marks(rows: list[dict]) -> dict:
+    """What the instruction counts say of a block's rows (deterministic, where the clock's
+    intervals overlap): the rows cheaper than classic by count, the rows on the front by count
+    and error (``pareto_count`` on the rows), and the rows whose clock interval lies wholly on
+    the other side of 1 from their count ratio (the two axes disagree beyond the clock's doubt)."""
+    cand = [r for r in rows if r.get("status") == "ok" and r.get("instructions_ratio") is not None
+            and r.get(ERROR_KEY) is not None and r.get("role") == "variant"]
+
+    def dominates(a, b):
+        cheaper = a["instructions_ratio"] < b["instructions_ratio"] * (1 - COUNT_RESOLUTION)
+        as_cheap = a["instructions_ratio"] <= b["instructions_ratio"] * (1 + COUNT_RESOLUTION)
+        return as_cheap and a[ERROR_KEY] <= b[ERROR_KEY] and (cheaper or a[ERROR_KEY] < b[ERROR_KEY])
+    for r in cand:
+        r["pareto_count"] = not any(dominates(o, r) for o in cand if o is not r)
+    disagree = []
+    for r in cand:
+        c, iv = r["instructions_ratio"], r.get("ratio_interval")
+        if iv and ((c < 1 - COUNT_RESOLUTION and iv[0] > 1) or (c > 1 + COUNT_RESOLUTION and iv[1] < 1)):
+            disagree.append(r["name"])
+    return {"cheaper_by_count": [r["name"] for r in cand if r["instructions_ratio"] < 1 - COUNT_RESOLUTION],
+            "front_by_count": [r["name"] for r in cand if r["pareto_count"]], "clock_disagrees": disagree}
+
+
+def count_lines(x: dict) -> list[str]:
+    """The block's verdict by instruction count, beside the clock's."""
+    by = {v["name"]: v for v in x["variants"]}
+    if not any("instructions_ratio" in v for v in by.values()):
+        return []
+
+    def named(n):
+        return f"`{n}` ({by[n]['instructions_ratio']:.3f})"
+    cheaper = ", ".join(named(n) for n in x.get("cheaper_by_count", [])) or "none"
+    front = ", ".join(f"`{n}`" for n in x.get("front_by_count", [])) or "none"
+    dis = x.get("clock_disagrees", [])
+    clock = ("; the clock's interval says otherwise for "
+             + ", ".join(f"`{n}` (count {by[n]['instructions_ratio']:.3f}, clock {ratio_cell(by[n])})" for n in dis)
+             if dis else "; no row's clock interval says otherwise")
+    return ["", f"By instruction count (deterministic; it decides where the clock's intervals overlap): cheaper "
+                f"than classic: {cheaper}; on the front by count and error: {front}{clock}."]
+
+
 def _truth(entry: dict | None, rows, img_dir: Path, stem: str, out: Path) -> dict | None:
     """Every row's error against the truth (``row["vs_truth"]``) and the truth's record: its
     samples, seeds, noise and whether it meets ``truth.CRITERION``; None without a truth."""
@@ -268,6 +316,11 @@ def _fmt(x, spec=".3g"):
     if x is None:
         return "—"
     return format(x, spec)
+
+
+def front_cell(v: dict) -> str:
+    """``yes`` on the front by the clock's intervals, ``count`` on the front by instruction count."""
+    return ", ".join(w for w, on in (("yes", v.get("pareto")), ("count", v.get("pareto_count"))) if on)
 
 
 def ratio_cell(v: dict, key: str = "ratio") -> str:
@@ -331,9 +384,12 @@ def timing_lines(r: dict) -> list[str]:
 
 def headline(report: dict) -> str:
     """The README's headline table: per scene x exponent, the reference, the paper's isotropic
-    method with its best sine, exact, and the cheapest 8-bit-identical variant."""
-    lines = ["| scene | n | variant | time / classic (per sample) | RMSE | PSNR dB | mean FLIP | 8-bit px differ |",
-             "|---|---|---|---|---|---|---|---|"]
+    method with its best sine, exact, and the cheapest 8-bit-identical variant; both speed axes,
+    the clock and (where counted) the instructions per sample."""
+    counted = any("instructions_ratio" in v for s in report["scenes"] for x in s["exponents"] for v in x["variants"])
+    lines = ["| scene | n | variant | time / classic (per sample) | "
+             + ("instructions / classic | " if counted else "") + "RMSE | PSNR dB | mean FLIP | 8-bit px differ |",
+             "|---|---|---|---|" + ("---|" if counted else "") + "---|---|---|---|"]
     for s in report["scenes"]:
         for x in s["exponents"]:
             by = {v["name"]: v for v in x["variants"]}
@@ -347,7 +403,8 @@ def headline(report: dict) -> str:
             for n in pick:
                 v = by[n]
                 tag = " (cheapest identical)" if n == x.get("cheapest_identical") else ""
-                lines.append(f"| {s['name']} | {_n(x)} | {n}{tag} | {ratio_cell(v)} | "
+                ic = f"{_fmt(v.get('instructions_ratio'), '.3f')} | " if counted else ""
+                lines.append(f"| {s['name']} | {_n(x)} | {n}{tag} | {ratio_cell(v)} | {ic}"
                              f"{_fmt(v.get('rmse'))} | {_fmt(v.get('psnr_db'), '.1f')} | {_fmt(v.get('flip_mean'))} | "
                              f"{_fmt(v.get('share_8bit_differs'), '.1%') if v.get('share_8bit_differs') is not None else '—'} |")
     return "\n".join(lines)
@@ -400,9 +457,12 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
     ic = r.get("timing", {}).get("instructions")
     counted = bool(ic)
     if ic:
+        made = (f"{ic.get('cached', 0)} of {ic.get('rows', 0)} rows from the cache, the others counted in this run"
+                if ic.get("cached") else "counted in this run")
         lines += [f"`instructions / classic`: instructions executed per pixel sample over classic's, counted with "
                   f"Valgrind's callgrind ({ic['size']}x{ic['size']} px, one thread, renders at {ic['samples'][0]} and "
-                  f"{ic['samples'][1]} samples; the count in brackets). {ic['note']}", ""]
+                  f"{ic['samples'][1]} samples, one process a scene; the count in brackets; {made}). {ic['note']} "
+                  "`front`: on the speed/error front by the clock's intervals (yes) and by the count (count).", ""]
     for s in r["scenes"]:
         for x in s["exponents"]:
             frames = any(v.get("frames_s") for v in [x["reference"], *x["variants"]])
@@ -414,7 +474,7 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
                       + (f"`{x['cheapest_identical']}`" if x["cheapest_identical"] else "**none of the angle methods**")
                       + (f" (as cheap within the intervals: {', '.join(x['cheapest_identical_tied'])})"
                          if x.get("cheapest_identical_tied") else "") + ".",
-                      *truth_lines(x),
+                      *truth_lines(x), *count_lines(x),
                       "", "| variant | status | time / classic (per sample) | end to end | "
                       + ("instructions / classic | " if counted else "")
                       + "RMSE | PSNR dB | max abs | mean FLIP | 8-bit differ | "
@@ -433,7 +493,7 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
                              + (f"{_fmt(v.get('vs_truth', {}).get('rmse'))} | "
                                 f"{_fmt(v.get('vs_truth', {}).get('psnr_db'), '.1f')} | " if x.get("truth") else "")
                              + (f"{' / '.join(f'{t:.2f}' for t in v.get('frames_s') or ()) or '—'} | " if frames else "")
-                             + f"{'yes' if v.get('pareto') else ''} | {'yes' if v.get('auto') else ''} |")
+                             + f"{front_cell(v)} | {'yes' if v.get('auto') else ''} |")
             lines.append("")
     return "\n".join([*lines, *sections])
 
@@ -496,15 +556,20 @@ def _plot_block(ax, r: dict, e, err, colors: dict, xlabel: str) -> None:
             hi = [(v.get("ratio_interval") or [y, y])[1] - y for y, v in zip(ys, pts)]
             ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", ms=3.5, color=colors[s["name"]], alpha=0.7,
                         elinewidth=0.8, capsize=1.5, label=s["name"])
-            front = sorted([(max(err(v), 1e-7), v["ratio_to_reference"]) for v in pts if v.get("pareto")])
+            front = sorted([(max(err(v), 1e-7), v["ratio_to_reference"], v["name"]) for v in pts if v.get("pareto")])
             if front:
-                ax.plot(*zip(*front), "-o", color=colors[s["name"]], ms=5, mfc="none")
+                ax.plot([f[0] for f in front], [f[1] for f in front], "-o", color=colors[s["name"]], ms=5, mfc="none")
+            for fx, fy, name in front:  # which variant each point of the front is
+                ax.annotate(name, (fx, fy), xytext=(3, 3), textcoords="offset points", fontsize=6,
+                            color=colors[s["name"]])
     ax.axhline(1.0, color="grey", lw=0.8, ls="--")
+    ax.annotate("classic: time 1, no error against itself", (0.99, 1.0), xycoords=("axes fraction", "data"),
+                xytext=(0, -8), textcoords="offset points", fontsize=6, color="grey", ha="right")
     ax.set_xscale("log")
     ax.set_xlabel(xlabel)
     ax.set_ylabel("per-sample time / classic (95 % interval)")
     label = next(_label(x) for s in r["scenes"] for x in s["exponents"] if x["exponent"] == e)
-    ax.set_title(f"{label}\n(line and open circles: Pareto front against classic)", fontsize=10)
+    ax.set_title(f"{label}\n(line and open circles: Pareto front against classic, named)", fontsize=10)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
 
