@@ -47,7 +47,10 @@ if sys.argv[1] == "stale":  # a render that keeps its first samples, as untagged
         first.append(scene.cycles.samples)
         scene.cycles.samples = first[0]
         _r()
-instructions.counted_renders(scene, render)
+if sys.argv[1] == "variants":  # counted_variants with one variant: three dumps, the last two its counts
+    instructions.counted_variants(scene, render, [lambda: None])
+else:
+    instructions.counted_renders(scene, render)
 """
 
 
@@ -65,6 +68,9 @@ def test_only_the_two_renders_are_counted_and_a_stale_render_is_an_error(tmp_pat
     assert abs(runs[1][1] - hi) / hi < 1e-3 and abs(runs[1][0] - lo) / lo < 1e-2, runs
     with pytest.raises(RuntimeError, match="did not render its samples"):
         instructions.count([sys.executable, str(script), "stale"])
+    # one variant of counted_variants is read from its own dumps (its settling render is not a count)
+    (vlo, vhi), = instructions.count_pairs([sys.executable, str(script), "variants"], 1)
+    assert abs(vhi / vlo - instructions.HIGH / instructions.LOW) < 0.3 and abs(vhi - hi) / hi < 1e-2, (vlo, vhi, lo, hi)
 
 
 def _bench(name, exponent=None):

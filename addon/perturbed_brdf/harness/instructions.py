@@ -114,8 +114,10 @@ def counted_variants(scene, render, shows) -> None:
 
 #: A counted process's time limit grows by this much a variant (measured: 13 s a variant in OSL)
 VARIANT_TIMEOUT_S = 120.0
-#: Dumps a variant of ``counted_variants`` leaves, and which two of them are its counts.
+#: Dumps a variant of ``counted_variants`` leaves, and which two of them are its counts; the
+#: same for ``counted_renders``.
 VARIANT_DUMPS, VARIANT_COUNTED = 3, (1, 2)
+RENDERS_DUMPS = (2, (0, 1))
 
 
 def _checked(lo: int, hi: int) -> tuple[int, int]:
@@ -131,12 +133,14 @@ def _checked(lo: int, hi: int) -> tuple[int, int]:
 
 def count(argv: list[str], *, timeout: float = TIMEOUT_S) -> tuple[int, int]:
     """The instructions of the LOW and the HIGH render of the counted process ``argv``."""
-    return count_pairs(argv, 1, timeout=timeout)[0]
+    return count_pairs(argv, 1, timeout=timeout, dumps=RENDERS_DUMPS)[0]
 
 
-def count_pairs(argv: list[str], pairs: int, *, timeout: float = TIMEOUT_S) -> list[tuple[int, int]]:
+def count_pairs(argv: list[str], pairs: int, *, timeout: float = TIMEOUT_S,
+                dumps: tuple[int, tuple[int, int]] = (VARIANT_DUMPS, VARIANT_COUNTED)) -> list[tuple[int, int]]:
     """The (LOW, HIGH) instructions of each of the ``pairs`` variants the counted process ``argv``
-    renders in turn (``counted_variants``; one pair: ``counted_renders``)."""
+    renders in turn: ``dumps`` (dumps a variant, which two are its counts) is
+    ``counted_variants``' by default, ``RENDERS_DUMPS`` for ``counted_renders``."""
     vg = valgrind()
     if not vg:
         raise RuntimeError(MISSING)
@@ -147,14 +151,13 @@ def count_pairs(argv: list[str], pairs: int, *, timeout: float = TIMEOUT_S) -> l
         env = dict(os.environ, PYTHONHASHSEED="0")  # the same dict orders, the same code paths
         p = subprocess.run([vg, *TOOL_ARGS, f"--callgrind-out-file={out}", *argv],
                            capture_output=True, text=True, timeout=timeout, env=env)
-        per = 2 if pairs == 1 else VARIANT_DUMPS
-        dumps = [Path(tmp) / f"callgrind.out.{i}" for i in range(1, per * pairs + 1)]
-        if p.returncode != 0 or not all(d.is_file() for d in dumps):
+        per, (lo, hi) = dumps
+        files = [Path(tmp) / f"callgrind.out.{i}" for i in range(1, per * pairs + 1)]
+        if p.returncode != 0 or not all(d.is_file() for d in files):
             tail = (p.stderr or p.stdout).strip().splitlines()[-3:]
             why = f"exit {p.returncode}" if p.returncode else "its renders were not dumped"
             raise RuntimeError(f"counted process failed ({why}): {' | '.join(tail)}")
-        lo, hi = (0, 1) if pairs == 1 else VARIANT_COUNTED
-        return [_checked(total(dumps[per * i + lo]), total(dumps[per * i + hi])) for i in range(pairs)]
+        return [_checked(total(files[per * i + lo]), total(files[per * i + hi])) for i in range(pairs)]
 
 
 def per_sample(lo: int, hi: int, pixels: int) -> dict:
