@@ -198,6 +198,32 @@ def test_compare_counts_every_row_once_and_a_second_run_takes_them_from_the_cach
     for v in block1["variants"]:  # native and exact/map cos_dxdy
         assert v["instructions_per_sample"] > 1000 and v["instructions_ratio"] > 0.5, v
     assert "counted in this run" in md1 and "counted (3 rows" in err1
-    assert "3 rows' instruction counts from the cache" in err2 and "3 of 3 rows from the cache" in md2
+    assert "3 rows' instruction counts from the cache" in err2 and "all 3 rows from the cache" in md2
     assert [v["instructions_per_sample"] for v in block2["variants"]] == \
         [v["instructions_per_sample"] for v in block1["variants"]]
+
+
+def test_the_report_names_the_rows_cheaper_by_count_the_front_by_count_and_where_the_clock_disagrees():
+    """compare_report.count_marks on made-up rows: cheaper than classic by count beyond the count's
+    resolution; the front by count and error; a clock interval wholly on the other side of 1 from
+    the count ratio is named, one that straddles 1 or agrees is not."""
+    from perturbed_brdf.reports import compare_report as cr
+
+    def row(name, count, err, interval=None):
+        return {"name": name, "status": "ok", "role": "variant", "instructions_ratio": count, "rmse": err,
+                "ratio_interval": interval}
+    rows = [row("iso", 0.85, 0.3, [0.70, 0.90]),  # cheaper by both
+            row("exact", 0.9995, 0.001, [0.90, 1.10]),  # the same cost by count: within 1e-3
+            row("dearer", 1.02, 0.002, [0.80, 0.95]),  # the count says dearer, the clock cheaper
+            row("slow", 0.95, 0.5, [1.05, 1.20]),  # the count says cheaper, the clock dearer
+            row("worse", 0.90, 0.6, [0.85, 0.95]),  # dominated by iso: dearer and worse
+            dict(row("native", 0.5, 0.0), role="context")]  # not a variant: never marked
+    m = cr.count_marks(rows)
+    assert m["cheaper_by_count"] == ["iso", "slow", "worse"]
+    assert m["front_by_count"] == ["iso", "exact"]  # iso beats slow and worse on both; exact beats dearer
+    assert m["clock_disagrees"] == ["dearer", "slow"]
+    assert rows[0]["pareto_count"] and not rows[4]["pareto_count"] and "pareto_count" not in rows[5]
+    block = {"variants": rows, **m}
+    line = " ".join(cr.count_lines(block))
+    assert "`iso` (0.850)" in line and "`dearer` (count 1.020, clock" in line
+    assert cr.front_cell({"pareto": True, "pareto_count": True}) == "yes, count"

@@ -457,8 +457,9 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
     ic = r.get("timing", {}).get("instructions")
     counted = bool(ic)
     if ic:
-        made = (f"{ic.get('cached', 0)} of {ic.get('rows', 0)} rows from the cache, the others counted in this run"
-                if ic.get("cached") else "counted in this run")
+        n, cached = ic.get("rows", 0), ic.get("cached", 0)
+        made = ("counted in this run" if not cached else f"all {n} rows from the cache" if cached == n
+                else f"{cached} of {n} rows from the cache, the others counted in this run")
         lines += [f"`instructions / classic`: instructions executed per pixel sample over classic's, counted with "
                   f"Valgrind's callgrind ({ic['size']}x{ic['size']} px, one thread, renders at {ic['samples'][0]} and "
                   f"{ic['samples'][1]} samples, one process a scene; the count in brackets; {made}). {ic['note']} "
