@@ -14,30 +14,15 @@ from .node_spec import PREFIX, default
 from .node_tree import finish, is_, new_group
 
 def perturb(e: E, method, cos_a, A, T, B, cos_dg, sin_dg, dx, dy, sine_g, iso_sign, sine_of):
-    """``pb_perturb``: the effective cosine between the perturbed normal and A (H or L).
-
-    ``method`` and ``sine_g`` are core names (a specialized tree: only that method's nodes)
-    or selector sockets (the generic group: every method, chosen by Mix nodes).
-    ``sin_dg`` may be the number 1.0 (a scaled layout's exact method: no multiplication).
-    """
+    """``pb_perturb`` for the generic group: the effective cosine between the perturbed normal
+    and A (H or L), every method built and chosen by Mix nodes on the ``method`` and ``sine_g``
+    selector sockets (a specialized tree builds its own: ``_perturbed_specialized``)."""
     d_dot_a = e.add(e.mul(dx, e.dot(A, T)), e.mul(dy, e.dot(A, B)))
-
-    def exact():
-        term = d_dot_a if isinstance(sin_dg, float) and sin_dg == 1.0 else e.mul(sin_dg, d_dot_a)
-        return e.add(e.mul(cos_a, cos_dg), term)
-
-    def angle(sign):
-        sin_a = sine_of(cos_a, sine_g)
-        return e.add(e.mul(cos_a, cos_dg), e.mul(e.mul(sign, sin_a), sin_dg))
-
-    def signed():
-        return e.sub(1.0, e.mul(2.0, e.lt(d_dot_a, 0.0)))
-    if isinstance(method, str):
-        if method == "exact":
-            return exact()
-        return angle(signed() if method == "signed" else iso_sign)
-    sign = e.select(is_(e, method, "Method", "signed"), signed(), iso_sign)
-    return e.select(is_(e, method, "Method", "exact"), exact(), angle(sign))
+    exact = e.add(e.mul(cos_a, cos_dg), e.mul(sin_dg, d_dot_a))
+    signed = e.sub(1.0, e.mul(2.0, e.lt(d_dot_a, 0.0)))
+    sign = e.select(is_(e, method, "Method", "signed"), signed, iso_sign)
+    angle = e.add(e.mul(cos_a, cos_dg), e.mul(e.mul(sign, sine_of(cos_a, sine_g)), sin_dg))
+    return e.select(is_(e, method, "Method", "exact"), exact, angle)
 
 
 def perturb_group(sine: bpy.types.NodeTree) -> bpy.types.NodeTree:
@@ -59,9 +44,10 @@ def perturb_group(sine: bpy.types.NodeTree) -> bpy.types.NodeTree:
 
 # ------------------------------------------------------------------------------- the BRDF
 
-def decode(e: E, lay: contract.LayoutDecode, rgb, alpha, exact_sine, want_sin: bool = True):
-    """``pb_decode_offset`` for one layout: (cos dg, sin dg as the map gives it, dx, dy);
-    without ``want_sin`` no node computes the sine (None in its place)."""
+def decode(e: E, lay: contract.LayoutDecode, rgb, alpha, exact_sine):
+    """``pb_decode_offset`` for one layout, as the generic group builds each: (cos dg, sin dg as
+    the map gives it, dx, dy) from the separated channels ``rgb`` (a specialized tree decodes in
+    fewer nodes: ``decode_specialized``)."""
     def ch(i):
         return alpha if i == contract.ALPHA_CHANNEL else rgb[i]
     cos_dg = e.clamp(ch(lay.cos), -1.0, 1.0)
@@ -70,12 +56,10 @@ def decode(e: E, lay: contract.LayoutDecode, rgb, alpha, exact_sine, want_sin: b
     else:
         dx, dy = (e.sub(e.mul(2.0, ch(i)), 1.0) for i in lay.tilt)
     if lay.scaled:
-        return cos_dg, e.sqrt(e.add(e.mul(dx, dx), e.mul(dy, dy))) if want_sin else None, dx, dy
+        return cos_dg, e.sqrt(e.add(e.mul(dx, dx), e.mul(dy, dy))), dx, dy
     if lay.tilt is not None:
         length = e.max(e.sqrt(e.add(e.mul(dx, dx), e.mul(dy, dy))), 1e-12)
         dx, dy = e.div(dx, length), e.div(dy, length)
-    if not want_sin:
-        return cos_dg, None, dx, dy
     return cos_dg, (ch(lay.sin) if lay.sin is not None else exact_sine(e.abs(cos_dg))), dx, dy
 
 
