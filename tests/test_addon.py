@@ -620,3 +620,15 @@ def test_the_lamp_handler_reads_drivers_only_when_a_wiring_can_have_changed(tmp_
     assert r["lamp type"]["reads"] >= 3 and r["lamp type"]["types"] == ["SUN", "SPOT"]
     assert r["rename"]["lamps"] == ["Sun", "Renamed"]
     assert r["delete"]["lamps"] == ["Renamed"]
+
+
+def test_frozen_drivers_render_the_same_and_follow_nothing(tmp_path):
+    """What a counted render does to a wired material (``wiring.freeze_drivers``): every driver
+    replaced by its value renders the same image to the last bit; and it no longer follows the
+    lamp (a driven one does: test_bake_material_sun_render_matches_the_core_and_follows_the_sun)."""
+    r = call_in_blender("addon_cases.frozen_drivers_render_the_same", str(tmp_path))
+    assert r["drivers_before"] == 7 and r["frozen"] == 7 and r["drivers_after"] == 0, r
+    driven, frozen, turned = (_read(p) for p in r["paths"])
+    assert np.array_equal(driven, frozen)
+    assert np.array_equal(frozen, turned)  # the frozen material ignores the sun's new direction
+    assert np.abs(driven).max() > 0.05  # lit: an all-black pair would be equal too

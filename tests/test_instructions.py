@@ -144,7 +144,7 @@ def test_a_cached_count_is_reused_and_a_changed_shader_source_is_counted_again(t
     monkeypatch.delenv(cache.ENV_OFF, raising=False)
     calls = []
 
-    def fake(tasks, names, command, *, work, jobs=2, on_done=None):
+    def fake(tasks, names, command, *, work, jobs=2, on_done=None, slots=None):
         calls.append({k: list(v) for k, v in names.items()})
         return {k: {n: instructions.per_sample(1000, 1000 + 16 * 4096 * (100 + len(n)), 4096) for n in v}
                 for k, v in names.items()}
@@ -197,6 +197,11 @@ def test_compare_counts_every_row_once_and_a_second_run_takes_them_from_the_cach
     assert block1["reference"]["instructions_per_sample"] > 1000
     for v in block1["variants"]:  # native and exact/map cos_dxdy
         assert v["instructions_per_sample"] > 1000 and v["instructions_ratio"] > 0.5, v
+    for v in [block1["reference"], *block1["variants"]]:
+        # the LOW render is its samples and little else: no shader compiled in it (a driven
+        # material compiled again each render: 168 M instructions against 39 M for 4 samples)
+        low = instructions.LOW * instructions.SIZE ** 2 * v["instructions_per_sample"]
+        assert v["instructions_counts"][0] < 1.5 * low, (v["name"], v["instructions_counts"], low)
     assert "counted in this run" in md1 and "counted (3 rows" in err1
     assert "3 rows' instruction counts from the cache" in err2 and "all 3 rows from the cache" in md2
     assert [v["instructions_per_sample"] for v in block2["variants"]] == \

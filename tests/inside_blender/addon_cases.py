@@ -445,3 +445,32 @@ def bake_and_convert_in_an_unsaved_file(out: str) -> dict:
         refused = str(e)
     return {"bake": r_bake, "material": r_mat, "convert": r_conv, "baked": baked, "twin_maps": twin_maps,
             "twins_packed": packed, "written": written, "refused": refused}
+
+
+def frozen_drivers_render_the_same(out: str) -> dict:
+    """A wired material rendered, its drivers frozen (``wiring.freeze_drivers``, what a counted
+    render does), rendered again; then the sun turned and rendered once more."""
+    from perturbed_brdf.blender import wiring
+    scene, plane, s = bumps_scene(out)
+    exact_cycles(scene)
+    bpy.ops.perturbed_brdf.bake_offset_map()
+    s.backend = "osl"
+    bpy.ops.perturbed_brdf.create_material(object_name=plane.name)
+    bpy.ops.object.light_add(type="SUN", rotation=(math.radians(25), math.radians(10), 0))
+    sun = bpy.context.active_object
+    bpy.ops.perturbed_brdf.wire_lights(object_name=plane.name)
+    mat = plane.active_material
+    paths = []
+
+    def render(name):
+        scene.render.filepath = f"{out}/{name}.exr"
+        bpy.ops.render.render(write_still=True)
+        paths.append(scene.render.filepath)
+    render("driven")
+    before = len(mat.node_tree.animation_data.drivers)
+    frozen = wiring.freeze_drivers([mat, None])
+    render("frozen")
+    sun.rotation_euler = (math.radians(-30), math.radians(20), 0)
+    render("turned")
+    return {"paths": paths, "drivers_before": before, "frozen": frozen,
+            "drivers_after": len(mat.node_tree.animation_data.drivers)}

@@ -74,6 +74,36 @@ def _clear_drivers(tree, node, keep: tuple[str, ...] = ()) -> None:
         ad.drivers.remove(fc)
 
 
+def freeze_drivers(materials) -> int:
+    """Replace every driver of the ``materials``' node trees by the value it has now (the
+    depsgraph evaluated first); returns how many. For renders in which nothing moves: a driven
+    socket makes Cycles sync the material again, and OSL compile its shader again, whenever the
+    scene is tagged (a render at new samples is), which is the costliest part of a counted
+    render. The shader Cycles builds is the same, since a driver only sets a socket's value."""
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    n = 0
+    for mat in materials:
+        tree = mat.node_tree if mat else None
+        ad = tree.animation_data if tree else None
+        if not ad:
+            continue
+        evaluated = mat.evaluated_get(depsgraph).node_tree
+        for fc in list(ad.drivers):
+            owner, attr = fc.data_path.rsplit(".", 1)
+            value = getattr(evaluated.path_resolve(owner), attr)
+            if not isinstance(value, (int, float, bool, str)):
+                value = value[fc.array_index]
+            index = fc.array_index
+            ad.drivers.remove(fc)
+            target = tree.path_resolve(owner)
+            if isinstance(getattr(target, attr), (int, float, bool, str)):
+                setattr(target, attr, value)
+            else:
+                getattr(target, attr)[index] = value
+            n += 1
+    return n
+
+
 def _strip_wiring(tree, keep: tuple[str, ...] = ()):
     """Remove a previous wiring: every lamp node but the first (returned, its drivers cleared
     but those of ``keep``), the colour-temperature nodes and the sums."""

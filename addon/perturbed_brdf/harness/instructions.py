@@ -24,6 +24,7 @@ spins beside the render and its instructions are counted too: four counts of one
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -73,7 +74,11 @@ def counted_renders(scene, render) -> None:
     the shader is compiled once, in the uninstrumented one-sample warm-up ``render()``), then one
     render at ``LOW`` and one at ``HIGH`` samples, each dumped alone. Instrumentation is switched
     on once for both (switched off and on between them, the second render lost 7 % of its
-    count). Natively (not under Valgrind) the same renders run and nothing is counted."""
+    count). Natively (not under Valgrind) the same renders run and nothing is counted.
+
+    The scene must drive nothing (``blender.wiring.freeze_drivers``): each render at new samples
+    tags the scene, and a driven material is then synced again and its OSL shader compiled again
+    (168 M instructions a render on the disk, more than its twenty samples)."""
     scene.render.use_persistent_data = True
     scene.cycles.samples = 1
     render()
@@ -96,9 +101,12 @@ def counted_variants(scene, render, shows) -> None:
     switch of the instrumentation for all (each switch discards Valgrind's translations: 25 s
     to make again). The first variant's warm-up runs uninstrumented; then for each callable of
     ``shows`` (which puts its variant on the scene) a one-sample render that takes the switch's
-    own work (the mesh and lamps synced again, the new shader compiled), then the LOW and the
-    HIGH render: three dumps a variant, ``3 i + 2`` and ``3 i + 3`` its counts. (Without the
-    one-sample render the LOW render pays the switch and counts more than the HIGH one.)"""
+    own work (the mesh synced again), then the LOW and the HIGH render: three dumps a variant,
+    ``3 i + 2`` and ``3 i + 3`` its counts. (Without the one-sample render the LOW render pays
+    the switch and counts more than the HIGH one.) As for ``counted_renders`` nothing may be
+    driven; and where every variant's material is in the scene from the first (in unused
+    slots), every shader is compiled in the warm-up and a switch compiles none: under the
+    instrumentation a compile costs more than the variant's counted renders."""
     scene.render.use_persistent_data = True
     for i, show in enumerate(shows):
         show()
@@ -210,10 +218,11 @@ def many(tasks: dict[str, dict], command: list[str], *, work: Path, jobs: int = 
 
 
 def many_variants(tasks: dict, names: dict, command: list[str], *, work: Path, jobs: int = 2,
-                  on_done=None) -> dict[str, dict[str, dict]]:
+                  on_done=None, slots: threading.Semaphore | None = None) -> dict[str, dict[str, dict]]:
     """Like ``many`` for processes that count several variants each (``counted_variants``):
     ``names[key]`` the variants task ``key`` renders, in its order; returns key -> name ->
-    result, every name of a failed process with its error; ``on_done(key, results)``."""
+    result, every name of a failed process with its error; ``on_done(key, results)``. With
+    ``slots`` each process runs while it holds one (shared with other work), not ``jobs`` at a time."""
     if not valgrind():
         return {k: {n: {"error": MISSING} for n in names[k]} for k in tasks}
 
@@ -222,25 +231,28 @@ def many_variants(tasks: dict, names: dict, command: list[str], *, work: Path, j
                             timeout=TIMEOUT_S + VARIANT_TIMEOUT_S * len(names[key]))
         pixels = tasks[key].get("size", SIZE) ** 2
         return {n: per_sample(lo, hi, pixels) for n, (lo, hi) in zip(names[key], pairs)}
-    return _in_pool(tasks, one, lambda key, error: {n: {"error": error} for n in names[key]}, work, jobs, on_done)
+    return _in_pool(tasks, one, lambda key, error: {n: {"error": error} for n in names[key]}, work, jobs, on_done,
+                    slots)
 
 
-def _in_pool(tasks: dict, one, failed, work: Path, jobs: int, on_done) -> dict:
-    """``one(key, task file)`` for every task, ``jobs`` at a time; a count that fails is
-    ``failed(key, its one-line error)``; the results in the tasks' order."""
+def _in_pool(tasks: dict, one, failed, work: Path, jobs: int, on_done, slots=None) -> dict:
+    """``one(key, task file)`` for every task, ``jobs`` at a time (or each holding one of
+    ``slots``); a count that fails is ``failed(key, its one-line error)``; the results in the
+    tasks' order."""
     work.mkdir(parents=True, exist_ok=True)
     out: dict = {}
     lock = threading.Lock()
 
     def run(key):
         try:
-            r = one(key, _task_file(tasks[key], work))
+            with slots or contextlib.nullcontext():
+                r = one(key, _task_file(tasks[key], work))
         except (RuntimeError, OSError, subprocess.TimeoutExpired) as e:
             r = failed(key, f"{type(e).__name__}: {e}")
         with lock:
             out[key] = r
             if on_done:
                 on_done(key, r)
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as ex:
+    with ThreadPoolExecutor(max_workers=len(tasks) if slots else max(1, jobs)) as ex:
         list(ex.map(run, tasks))
     return {k: out[k] for k in tasks}

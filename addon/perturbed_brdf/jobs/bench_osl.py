@@ -275,6 +275,7 @@ def count_render(task_file: str) -> int:
     from ..blender import bpy_import
     bpy = bpy_import.one_thread()  # no idle worker's spinning in the count
     from ..blender import runtime  # noqa: F401 - bpy's paths first
+    from ..blender import wiring
     from ..harness import instructions
     vs = {v.name: v for v in variants(task["methods"], task["sines"], task["formats"], 0, task["svm"],
                                       task.get("lamp_cost", False))}
@@ -283,6 +284,7 @@ def count_render(task_file: str) -> int:
     with tempfile.TemporaryDirectory(prefix="pb_count_") as tmp:
         images = load_maps(make_maps(Path(tmp), task["map_size"], [v.format or task["formats"][0]]))
         mesh.materials.append(material_for(v, images, task.get("exponent") or EXPONENT))
+        wiring.freeze_drivers(mesh.materials)  # a driven material compiles again every render
         instructions.counted_renders(scene, bpy.ops.render.render)
     return 0
 

@@ -40,6 +40,7 @@ COUNT_COMMAND = [sys.executable, "-m", "perturbed_brdf.jobs.compare_worker"]
 def _count(task: dict) -> int:
     import bpy
     import tempfile
+    from ..blender import wiring
     from ..harness import instructions, scene_build as sb, scenes
     spec = scenes.get(task["scene"], task.get("user_map"))
     e, engine = task["exponent"], task.get("engine", "cycles")
@@ -49,18 +50,29 @@ def _count(task: dict) -> int:
         shadows = task.get("shadows", True)
         sb.cast_shadows(h, engine, shadows)
 
-        def show(i: int, v: dict):  # as the quality and timing phases build it (``_builtin``)
+        def make(i: int, v: dict):  # as the quality and timing phases build it (``_builtin``)
+            if v["method"] == "native":
+                return sb.add_native(h, f"counted {i}", e), True
+            return sb.add_variant(h, f"counted {i}", v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout"),
+                                  backend=scenes.ENGINE_BACKEND[engine], filtered=v.get("filtered", "none")), False
+        made = [make(i, v) for i, v in enumerate(task["variants"])]
+
+        slots = [m for m, n in made if not n]
+
+        def show(mat, native: bool):
             def put():
-                if v["method"] == "native":
-                    sb.use(h, sb.add_native(h, f"counted {i}", e), True, engine, shadows)
-                else:
-                    mat = sb.add_variant(h, f"counted {i}", v["method"], v["sine_g"], v["sine_dg"], e,
-                                         v.get("layout"), backend=scenes.ENGINE_BACKEND[engine],
-                                         filtered=v.get("filtered", "none"))
-                    sb.use(h, mat, False, engine, shadows)
+                me = h["object"].data
+                if native or list(me.materials) != slots:
+                    sb.use(h, mat, native, engine, shadows)
+                    if not native:  # every row's material in a slot: each shader compiled once, in
+                        for m in slots[1:]:  # the uninstrumented warm-up, none in a counted render
+                            me.materials.append(m)
+                if not native:  # the faces take the row's slot
+                    me.polygons.foreach_set("material_index", [slots.index(mat)] * len(me.polygons))
+                    me.update()
+                wiring.freeze_drivers(me.materials)
             return put
-        instructions.counted_variants(h["scene"], bpy.ops.render.render,
-                                      [show(i, v) for i, v in enumerate(task["variants"])])
+        instructions.counted_variants(h["scene"], bpy.ops.render.render, [show(m, n) for m, n in made])
     return 0
 
 

@@ -163,6 +163,7 @@ def _row(v: dict, r: dict, tm: dict, out: Path) -> tuple[dict, str | None]:
     ic, ref_ic = tm["counted"].get(v["name"], {}), tm["counted"].get("classic", {})
     if "per_sample" in ic:
         row["instructions_per_sample"] = ic["per_sample"]
+        row["instructions_counts"] = ic.get("counts")  # the LOW and HIGH render's totals
         if ref_ic.get("per_sample"):
             row["instructions_ratio"] = ic["per_sample"] / ref_ic["per_sample"]
     elif "error" in ic:
