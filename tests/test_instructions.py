@@ -232,3 +232,44 @@ def test_the_report_names_the_rows_cheaper_by_count_the_front_by_count_and_where
     line = " ".join(cr.count_lines(block))
     assert "`iso` (0.850)" in line and "`dearer` (count 1.020, clock" in line
     assert cr.front_cell({"pareto": True, "pareto_count": True}) == "yes, count"
+
+
+def test_counted_processes_share_the_quality_phases_slots_and_start_after_its_tasks():
+    """compare runs the counts beside the quality renders: never more processes than ``jobs``
+    at once, and no counted process before every quality task holds its slot (the quality renders
+    start first; the counts fill the cores the last scenes leave idle)."""
+    import threading
+    import time
+    from perturbed_brdf.jobs.compare import _AfterQuality
+    slots, started = threading.BoundedSemaphore(2), threading.Semaphore(0)
+    gate = _AfterQuality(slots, started, 3)
+    lock = threading.Lock()
+    state = {"running": 0, "most": 0, "quality_started": 0, "early": []}
+
+    def work(kind):
+        with lock:
+            state["running"] += 1
+            state["most"] = max(state["most"], state["running"])
+            if kind == "count" and state["quality_started"] < 3:
+                state["early"].append(state["quality_started"])
+        time.sleep(0.02)
+        with lock:
+            state["running"] -= 1
+
+    def quality():
+        with slots:
+            with lock:
+                state["quality_started"] += 1
+            started.release()
+            work("quality")
+
+    def count():
+        with gate:
+            work("count")
+    threads = [threading.Thread(target=count) for _ in range(3)] + [threading.Thread(target=quality) for _ in range(3)]
+    for t in threads:  # the counts asked first: they must still wait
+        t.start()
+    for t in threads:
+        t.join(timeout=10)
+    assert state["most"] <= 2 and not state["early"], state
+    assert state["quality_started"] == 3 and state["running"] == 0

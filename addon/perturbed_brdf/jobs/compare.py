@@ -14,6 +14,7 @@ import argparse
 import os
 import tempfile
 import time
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -321,6 +322,33 @@ class Settings:
                 **({"shadows": self.shadows} if self.engine == "svm" else {})}
 
 
+class _AfterQuality:
+    """One of ``slots`` for a counted process, taken only once all ``n`` quality tasks have taken
+    theirs (each releases ``started`` once), so that the quality renders start first."""
+
+    def __init__(self, slots, started, n: int):
+        self.slots, self.started, self.n = slots, started, n
+        self.lock, self.waited = threading.Lock(), False
+
+    def __enter__(self):
+        with self.lock:
+            if not self.waited:
+                for _ in range(self.n):
+                    self.started.acquire()
+                self.waited = True
+        self.slots.acquire()
+
+    def __exit__(self, *exc):
+        self.slots.release()
+
+
+def _counted(specs, exps, variants, work: Path, st: Settings, slots) -> tuple[dict, float]:
+    """Every row's instruction count (``compare_counts``) and when they were all in."""
+    counts = compare_counts.count(specs, exps, variants, work, user_map=st.user_map, engine=st.engine,
+                                  shadows=st.shadows, slots=slots)
+    return counts, time.perf_counter()
+
+
 def compare(out: Path, st: Settings) -> dict:
     """The comparison's two phases and its report (see the module's docstring)."""
     from concurrent.futures import ThreadPoolExecutor
@@ -352,12 +380,22 @@ def compare(out: Path, st: Settings) -> dict:
             (renders / s.name).mkdir(exist_ok=True)
         n_quality = sum(len(exps[s.name]) * (len(variants) + (2 if st.truth_samples else 0)) for s in specs)
         pg = Progress(n_quality, "quality renders")
-        with ThreadPoolExecutor(max_workers=max(1, st.jobs)) as ex:
-            quality = dict(zip([s.name for s in specs],
-                               ex.map(lambda s: run_worker(task(s, "quality", 1), pg, stall_timeout=st.stall_timeout),
-                                      specs)))
+        # the counts share the quality phase's processes (``jobs`` at a time): they fill the cores
+        # its last scenes leave idle, and both are done before the timing phase wants a quiet machine
+        slots = threading.BoundedSemaphore(max(1, st.jobs))
+        started = threading.Semaphore(0)  # one release a quality task that holds its slot
+
+        def quality_of(s):
+            with slots:
+                started.release()
+                return run_worker(task(s, "quality", 1), pg, stall_timeout=st.stall_timeout)
+        with ThreadPoolExecutor(max_workers=len(specs) + 1) as ex:
+            counted = (ex.submit(_counted, specs, exps, variants, tmp / "count", st,
+                                 _AfterQuality(slots, started, len(specs))) if st.instructions else None)
+            quality = dict(zip([s.name for s in specs], ex.map(quality_of, specs)))
+            t1 = time.perf_counter()
+            counts, t_counted = counted.result() if counted else (None, t1)
         pg.close()
-        t1 = time.perf_counter()
         load_before = quiet_sample()
         n_sweeps = len(specs) * (2 * len(variants) - 1) * (st.repeats or timing.MIN_PAIRS)
         pg = Progress(n_sweeps, "timed", "sweeps", budget_s=st.time_budget_s)
@@ -368,15 +406,14 @@ def compare(out: Path, st: Settings) -> dict:
                      time_budget_s=shares[s.name])
             timed[s.name] = run_worker(t, pg, stall_timeout=st.stall_timeout)
         pg.close()
-        t_timed = time.perf_counter()
-        counts = compare_counts.count(specs, exps, variants, tmp / "count", user_map=st.user_map,
-                                      engine=st.engine, shadows=st.shadows) if st.instructions else None
         t2 = time.perf_counter()
     report = compare_report.build(out, specs, exps, variants, quality, timed, budget=st.budget,
                                   load_before=load_before, strict=st.strict, instructions=counts,
                                   settings=st.record())
-    report["durations"] = {"quality_s": round(t1 - t0, 1), "timing_s": round(t_timed - t1, 1),
-                           **({"instructions_s": round(t2 - t_timed, 1)} if st.instructions else {}),
+    t_quiet = max(t1, t_counted)  # the timing phase starts once both are done
+    report["durations"] = {"quality_s": round(t1 - t0, 1), "timing_s": round(t2 - t_quiet, 1),
+                           **({"instructions_s": round(t_counted - t0, 1),
+                               "instructions_after_quality_s": round(t_quiet - t1, 1)} if st.instructions else {}),
                            "report_s": round(time.perf_counter() - t2, 1), "total_s": round(time.perf_counter() - t0, 1)}
     compare_report.write(out, report)
     return report

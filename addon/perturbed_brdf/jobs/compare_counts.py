@@ -42,11 +42,12 @@ def key_parts(engine: str, shadows: bool, size: int) -> dict:
 
 
 def count(specs, exps, variants, work: Path, *, user_map=None, engine: str = "cycles",
-          shadows: bool = True) -> dict:
+          shadows: bool = True, slots=None) -> dict:
     """scene -> row name -> its count (``harness.instructions.per_sample``'s record, with
     ``cached``), at each scene's first exponent (the exponent does not change a shader's work):
     from the cache where it has the row, else counted (the rows a scene lacks in one process,
-    two processes at a time) and stored. A failed count is the row's ``error``, not stored."""
+    two processes at a time, or each holding one of ``slots``: ``compare`` shares them with its
+    quality renders) and stored. A failed count is the row's ``error``, not stored."""
     from ..harness import cache, instructions
     from . import compare_worker
     from .runner import Progress
@@ -79,7 +80,7 @@ def count(specs, exps, variants, work: Path, *, user_map=None, engine: str = "cy
         print(f"compare: {instructions.MISSING}: no counts for the other rows", file=sys.stderr)
     pg = Progress(len(tasks), f"counted ({sum(len(n) for n in names.values())} rows, callgrind)", "scenes")
     done = instructions.many_variants(tasks, names, compare_worker.COUNT_COMMAND, work=work, jobs=2,
-                                      on_done=lambda k, r: pg.step())
+                                      on_done=lambda k, r: pg.step(), slots=slots)
     pg.close()
     for scene, rows in done.items():
         for name, r in rows.items():
