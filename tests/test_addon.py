@@ -436,7 +436,8 @@ def test_auto_backend_picks_nodes_for_eevee_and_gpu_and_osl_for_cpu(tmp_path):
             kinds = sorted({n.bl_idname for n in mat.node_tree.nodes if n.bl_idname in ("ShaderNodeScript", "ShaderNodeGroup")})
             rec = json.loads(mat["perturbed_brdf"])
             got[name] = [rec["backend"], kinds, scene.render.engine]
-            got[name + "_filtered"] = [rec["filtered"], rec["footprint"]["max_texels_per_pixel"]]
+            got[name + "_filtered"] = [rec["filtered"], rec["footprint"]["max_texels_per_pixel"],
+                                       rec["neighbours"]["max_deg"]]
         # EEVEE mip-maps: a quarter of the resolution puts four texels in a pixel
         scene.render.engine = runtime.eevee_engine()
         scene.render.resolution_percentage = 25
@@ -454,9 +455,13 @@ def test_auto_backend_picks_nodes_for_eevee_and_gpu_and_osl_for_cpu(tmp_path):
     assert r["eevee"] == ["nodes", ["ShaderNodeGroup"], r["eevee_id"]]  # EEVEE stays EEVEE
     assert r["gpu"] == ["nodes", ["ShaderNodeGroup"], "CYCLES"]
     assert r["cpu"] == ["osl", ["ShaderNodeScript"], "CYCLES"]
-    # the auto filtered-map choice: one texel a pixel is never minified; a quarter of the resolution is
+    # the auto filtered-map choice: one texel a pixel is never minified, so the map's neighbours
+    # decide (renormalized where the two most unlike, blended, lose over half an 8-bit level of
+    # the n = 60 lobe's peak: 1 - cos(angle / 2)^60); a quarter of the resolution is minified
     for name in ("eevee", "gpu", "cpu"):
-        assert r[name + "_filtered"][0] == "none" and r[name + "_filtered"][1] == pytest.approx(1.0, abs=1e-3)
+        f, rho, worst = r[name + "_filtered"]
+        unlike = 1 - np.cos(np.radians(worst) / 2) ** 60 > 0.5 / 255
+        assert f == ("renormalize" if unlike else "none") and rho == pytest.approx(1.0, abs=1e-3), (f, worst)
     f, rho, why = r["eevee_minified"]
     assert f == "renormalize" and rho == pytest.approx(4.0, rel=1e-3) and "minified" in why
     assert r["cycles_minified"] == "renormalize"

@@ -188,6 +188,38 @@ def test_auto_renormalizes_only_where_a_filtering_renderer_minifies_the_map():
         choice.choose_filtered("isotropic", "renormalize", filters=True, max_texels_per_pixel=3.0)
 
 
+@pytest.mark.parametrize("apart_deg", [0.1, 0.5, 2.0, 5.0, 20.0])
+@pytest.mark.parametrize("exponent", [1.0, 20.0, 200.0, 10000.0])
+def test_auto_renormalizes_a_magnified_map_whose_neighbours_are_unlike_enough_to_dim_the_lobe(apart_deg, exponent):
+    """Magnified, a Linear or Cubic read blends two neighbours: exact renormalizes where its
+    blended offset, unrenormalized, would lose more than half an 8-bit level of the lobe's peak.
+    The reference: the even blend of two unit normals that far apart, in float64, and the
+    lobe cos^n of it against that of its renormalized direction."""
+    from perturbed_brdf.core import choice
+    t = np.radians(apart_deg / 2)
+    a, b = np.array([np.sin(t), 0.0, np.cos(t)]), np.array([-np.sin(t), 0.0, np.cos(t)])
+    m = 0.5 * (a + b)
+    loss = 1.0 - float(np.dot(m, m / np.linalg.norm(m))) ** exponent
+    want = "renormalize" if loss > 0.5 / 255 else "none"
+    got, why = choice.choose_filtered("exact", max_texels_per_pixel=0.4, neighbours={"max_deg": apart_deg},
+                                      exponent=exponent)
+    assert got == want, (loss, why)
+    assert why["lobe_loss"] == pytest.approx(loss, rel=1e-9, abs=1e-15)
+    assert ("magnified, but" in why["filtered"]) == (want == "renormalize")
+
+
+def test_the_map_neighbours_decide_only_where_the_map_is_magnified_and_read_filtered():
+    from perturbed_brdf.core import choice
+    sharp = {"max_deg": 20.0}
+    assert choice.choose_filtered("exact", max_texels_per_pixel=0.4, exponent=20.0)[0] == "none"  # not measured
+    assert choice.choose_filtered("exact", filters=False, max_texels_per_pixel=0.4, neighbours=sharp,
+                                  exponent=20.0)[0] == "none"  # Closest: nothing blended
+    assert choice.choose_filtered("exact", max_texels_per_pixel=3.0, neighbours={"max_deg": 0.0},
+                                  exponent=20.0)[0] == "renormalize"  # minified: many texels, as before
+    for m in ("classic", "isotropic", "signed"):
+        assert choice.choose_filtered(m, max_texels_per_pixel=0.4, neighbours=sharp, exponent=20.0)[0] == "none"
+
+
 def test_the_comparison_plan_adds_the_filter_aware_variants_only_where_maps_are_filtered():
     from perturbed_brdf.jobs import runner
     plain = [v["name"] for v in runner.plan(["exact"], ["exact"])]

@@ -5,6 +5,7 @@ so files and datablocks go through the same checks and the same atomic writer.
 """
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -184,6 +185,9 @@ def load_map(path: str | os.PathLike, pack: bool, layout: str | None = None) -> 
     img.use_half_precision = False
     if layout:
         img["perturbed_brdf_layout"] = layout
+    neighbours = _file_meta(path).get("neighbours")
+    if neighbours:  # kept on the image too, like the layout
+        img[NEIGHBOURS] = json.dumps(neighbours)
     if pack and Path(path).parent in _UNSAVED:
         # an unsaved file's map lives in the file from now on, packed under the path Unpack
         # writes it to beside the saved .blend (the packed file keeps the path it was packed from)
@@ -200,11 +204,32 @@ def map_layout(image: bpy.types.Image) -> str | None:
     """The layout recorded in a baked map's metadata (None when unknown)."""
     if "perturbed_brdf_layout" in image:
         return image["perturbed_brdf_layout"]
-    path = bpy.path.abspath(image.filepath) if image.filepath else ""
-    if path and os.path.isfile(path):
+    return _file_meta(bpy.path.abspath(image.filepath) if image.filepath else "").get("layout")
+
+
+#: The image's property that keeps its map's neighbour spread (``core.spread``), as JSON.
+NEIGHBOURS = "perturbed_brdf_neighbours"
+
+
+def map_neighbours(image: bpy.types.Image | None) -> dict | None:
+    """How unlike a baked map's neighbouring texels are (``core.spread``'s record, which the bake
+    writes in the map's metadata); None when the map does not say (baked by an older version)."""
+    if image is None:
+        return None
+    if NEIGHBOURS in image:
         try:
-            with imageio.Reader(path) as r:
-                return r.info.meta.get("layout")
-        except imageio.ImageError:
+            return json.loads(image[NEIGHBOURS])
+        except (TypeError, ValueError):
             return None
-    return None
+    return _file_meta(bpy.path.abspath(image.filepath) if image.filepath else "").get("neighbours")
+
+
+def _file_meta(path: str) -> dict:
+    """A baked map file's metadata ({} when there is no readable file)."""
+    if not path or not os.path.isfile(path):
+        return {}
+    try:
+        with imageio.Reader(path) as r:
+            return dict(r.info.meta or {})
+    except imageio.ImageError:
+        return {}

@@ -148,17 +148,21 @@ def twin_of(mat: bpy.types.Material):
                  in json.loads(m.get(material.RECORD, "{}"))), None)
 
 
-def _filtered(mat, plan, settings, scene, backend: str) -> tuple[str, dict]:
-    """``choice.choose_filtered`` for a material: the largest footprint over the objects that
-    use it, unknown where the artist's texture coordinates (a Mapping node) reach the map."""
-    mapped = node_nav.source(mat.node_tree.nodes[plan.image_node].inputs["Vector"]).linked
+def _filtered(mat, plan, settings, scene, neighbours: dict | None, exponent: float) -> tuple[str, dict]:
+    """``choice.choose_filtered`` for a material: its map read with the artist's interpolation,
+    the largest footprint over the objects that use it (unknown where the artist's texture
+    coordinates, a Mapping node, reach the map), the baked map's ``neighbours`` and the largest
+    ``exponent`` its roughness gives."""
+    node = mat.node_tree.nodes[plan.image_node]
+    mapped = node_nav.source(node.inputs["Vector"]).linked
     worst = None
     if not mapped:
         for ob in users_of(mat):
             m = filtering.texels_per_pixel(ob, scene, plan.image)["max_texels_per_pixel"]
             worst = m if worst is None or (m is not None and m > worst) else worst
     return choice.choose_filtered(settings.method, getattr(settings, "filtered", choice.AUTO),
-                                  max_texels_per_pixel=worst)
+                                  filters=node.interpolation != "Closest", max_texels_per_pixel=worst,
+                                  neighbours=neighbours, exponent=exponent)
 
 
 def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, lamps: list, scene,
@@ -176,8 +180,6 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     worst_n = pbr.N_MAX if rough.linked else float(pbr.exponent(rough.value))
     sine_g, sine_dg, why = choice.choose_sines(settings.method, layout, worst_n, props.budget(settings),
                                                settings.sine_g, settings.sine_dg)
-    filtered, fwhy = _filtered(mat, plan, settings, scene, backend)
-    why.update(filtered=filtered, filtered_reason=fwhy["filtered"])
     opts = baking.options_from_settings(settings, source="normal", convention="opengl", flip_x=False,
                                         normal_strength=plan.strength)
     # the classic image: the artist's own, unless Blender reads it as colour or the strength
@@ -195,6 +197,11 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
         offset, normal, _ = bakes[key]
         result = None
     lines += [("WARNING", w) for w in (result.warnings if result else [])]
+    interpolation = mat.node_tree.nodes[plan.image_node].interpolation
+    neighbours = None if classic else baking.map_neighbours(offset)
+    filtered, fwhy = _filtered(mat, plan, settings, scene, neighbours, worst_n)
+    why.update(filtered=filtered, filtered_reason=fwhy["filtered"], neighbours=neighbours,
+               interpolation=interpolation)
 
     twin = mat.copy()
     twin.name = mat.name + SUFFIX
@@ -236,9 +243,10 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
                                        links=links, into=twin, **kw)
     node[material.ROLE] = "lamp"
     out = node_nav.surface_output(tree)
-    if vector.linked:  # the artist's texture coordinates (a Mapping node, another UV map)
-        for t in tree.nodes:
-            if t.bl_idname == "ShaderNodeTexImage" and t.label in ("OffsetMap", "NormalMap"):
+    for t in tree.nodes:
+        if t.bl_idname == "ShaderNodeTexImage" and t.label in ("OffsetMap", "NormalMap"):
+            t.interpolation = interpolation  # the map read as the artist's normal map was
+            if vector.linked:  # the artist's texture coordinates (a Mapping node, another UV map)
                 tree.links.new(vector.socket, t.inputs["Vector"])
     if displacement.linked:
         tree.links.new(displacement.socket, out.inputs["Displacement"])

@@ -142,14 +142,16 @@ class PERTURBED_BRDF_OT_create_material(_SceneOperator, bpy.types.Operator):
             engine_msg = self._engine_check(scene, s) if backend == "osl" else ""
             view = filtering.texels_per_pixel(ob, scene, img)
             # the material's image nodes interpolate Linear: every read averages texels
+            neighbours = None if classic else baking.map_neighbours(img)
             filtered, fwhy = choice.choose_filtered(s.method, s.filtered,
-                                                    max_texels_per_pixel=view["max_texels_per_pixel"])
+                                                    max_texels_per_pixel=view["max_texels_per_pixel"],
+                                                    neighbours=neighbours, exponent=s.exponent)
             wiring.refuse_linked(self._wired_before(ob)[0])  # the rebuild re-wires them: refused first
         except ValueError as e:  # ChoiceError, or a lamp the wiring refuses
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
         why.update(backend=backend, backend_reason=backend_why, filtered=filtered,
-                   filtered_reason=fwhy["filtered"], footprint=view)
+                   filtered_reason=fwhy["filtered"], footprint=view, neighbours=neighbours, interpolation="Linear")
         lamps, gone = self._wired_before(ob)
         mat, _, kept = material.build_for_object(ob, s, sine_g=sine_g, sine_dg=sine_dg, layout=layout,
                                                  record=why, backend=backend, filtered=filtered)

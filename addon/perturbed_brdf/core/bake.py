@@ -20,7 +20,9 @@ Conventions
   ========== ============================== ==========================================
 
 The file's metadata (``ImageDescription``, JSON after ``perturbed_brdf ``) records layout,
-source, strength, filter, edges, convention and encoding; ``load_offset_map`` reads it back.
+source, strength, filter, edges, convention and encoding, and how unlike neighbouring texels are
+(``neighbours``, ``core.spread``: measured in a first pass over the source, since the header is
+written first); ``load_offset_map`` reads it back.
 """
 from __future__ import annotations
 
@@ -34,7 +36,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import brdf
+from . import brdf, spread
 from .imageio import (DATA_COLORSPACE, AtomicWriter, FORMATS, ImageError, Reader, alpha_holds_data,
                       channel_names, format_for)
 
@@ -127,6 +129,8 @@ class BakeResult:
     normal_output: str | None = None
     warnings: list[str] = field(default_factory=list)
     invalid_texels: int = 0
+    #: how unlike neighbouring texels are (``core.spread``'s record), also in the map's metadata
+    neighbours: dict | None = None
 
 
 # ---------------------------------------------------------------------------------------
@@ -410,39 +414,17 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
         meta = _metadata(opts, src, fmt, info)
         result = BakeResult(str(src), str(dst), info.width, info.height,
                             str(nout) if nout else None)
+        # a first pass measures how unlike neighbouring texels are (the header comes first)
+        neighbours = spread.Spread(opts.edges if opts.source == "height" else "wrap")
+        for _, _, n in _normals(r, src, info, opts, band_rows):
+            neighbours.add(n)
+        meta["neighbours"] = result.neighbours = neighbours.record()
         stats = _Stats(opts, fmt)
         with AtomicWriter(dst, info.width, info.height, channel_names(len(LAYOUTS[opts.layout])),
                           fmt, meta) as w, \
                 _maybe_writer(nout, info, nfmt, {**meta, "layout": "normal", "channels": ["x", "y", "z"],
                                                   "signed_encoding": "(v+1)/2"}) as wn:
-            if opts.source == "height":
-                ch, average = _height_channels(info, opts.channel)
-                read = _HaloBands(r, opts.edges, ch, band_rows).band
-            else:
-                read = lambda y0, y1: r.rows(y0, y1, 0, min(3, info.nchannels))  # noqa: E731
-            spans = [(y0, min(info.height, y0 + band_rows)) for y0 in range(0, info.height, band_rows)]
-            for (y0, y1), band in zip(spans, _prefetched(read, spans)):
-                if opts.source == "height":
-                    stats.heights(band)
-                    h = band.mean(axis=-1) if average else band[..., 0]
-                    if not np.all(np.isfinite(h)):
-                        bad = int(np.count_nonzero(~np.isfinite(h)))
-                        raise ImageError(f"{src}: height has NaN or Inf ({bad} texel{'s' if bad != 1 else ''} "
-                                         f"in rows {y0}-{y1 - 1})")
-                    n = normals_from_height(h, opts.strength, opts.filter, opts.edges, halo=True)
-                    if not np.all(n[..., 2] > 0):  # slopes overflowed float32 (heights far beyond [0, 1])
-                        raise ImageError(f"{src}: strength {opts.strength:g} is too large for these heights "
-                                         f"(range {float(h.min()):g} to {float(h.max()):g}): the slopes "
-                                         f"overflow float32; lower it")
-                else:
-                    rgb = band
-                    if rgb.shape[-1] == 2:
-                        rgb = np.concatenate([rgb, np.zeros_like(rgb[..., :1])], -1)
-                    lengths: list = []
-                    n, bad = decode_normals(rgb, _convention(opts), opts.normal_encoding, opts.flip_x, lengths,
-                                            opts.normal_strength)
-                    result.invalid_texels += int(bad.sum())
-                    stats.normals(rgb, lengths[0], bad)
+            for y0, y1, n in _normals(r, src, info, opts, band_rows, stats, result):
                 enc = encode_layout(n, opts.layout)
                 stats.encoded(n, enc)
                 w.write_rows(enc)
@@ -460,6 +442,49 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
                 raise
     result.warnings += stats.warnings(src, dst, info, result.invalid_texels)
     return result
+
+
+def _normals(r, src: Path, info, opts: BakeOptions, band_rows: int, stats=None, result=None):
+    """(first row, end row, unit normals) of the source band by band: from heights (``stats``
+    sees them) or decoded from a normal map (``stats`` and ``result`` count its invalid texels);
+    a height with NaN or Inf, or one too steep for float32, is an ``ImageError``."""
+    if opts.source == "height":
+        ch, average = _height_channels(info, opts.channel)
+        read = _HaloBands(r, opts.edges, ch, band_rows).band
+    else:
+        read = lambda y0, y1: r.rows(y0, y1, 0, min(3, info.nchannels))  # noqa: E731
+    spans = [(y0, min(info.height, y0 + band_rows)) for y0 in range(0, info.height, band_rows)]
+    for (y0, y1), band in zip(spans, _prefetched(read, spans)):
+        if opts.source == "height":
+            if stats is not None:
+                stats.heights(band)
+            yield y0, y1, _from_height(band[..., 0] if not average else band.mean(axis=-1), src, opts, y0, y1)
+            continue
+        rgb = band
+        if rgb.shape[-1] == 2:
+            rgb = np.concatenate([rgb, np.zeros_like(rgb[..., :1])], -1)
+        lengths: list = []
+        n, bad = decode_normals(rgb, _convention(opts), opts.normal_encoding, opts.flip_x, lengths,
+                                opts.normal_strength)
+        if result is not None:
+            result.invalid_texels += int(bad.sum())
+        if stats is not None:
+            stats.normals(rgb, lengths[0], bad)
+        yield y0, y1, n
+
+
+def _from_height(h: np.ndarray, src: Path, opts: BakeOptions, y0: int, y1: int) -> np.ndarray:
+    """One band's normals from its heights (with the halo rows ``_HaloBands`` adds)."""
+    if not np.all(np.isfinite(h)):
+        bad = int(np.count_nonzero(~np.isfinite(h)))
+        raise ImageError(f"{src}: height has NaN or Inf ({bad} texel{'s' if bad != 1 else ''} "
+                         f"in rows {y0}-{y1 - 1})")
+    n = normals_from_height(h, opts.strength, opts.filter, opts.edges, halo=True)
+    if not np.all(n[..., 2] > 0):  # slopes overflowed float32 (heights far beyond [0, 1])
+        raise ImageError(f"{src}: strength {opts.strength:g} is too large for these heights "
+                         f"(range {float(h.min()):g} to {float(h.max()):g}): the slopes "
+                         f"overflow float32; lower it")
+    return n
 
 
 def _convention(opts: BakeOptions) -> str:

@@ -6,7 +6,9 @@ whose worst radiance error at this exponent is within the budget.
 """
 from __future__ import annotations
 
-from . import accuracy, bake, brdf, contract, footprint, sines
+import math
+
+from . import accuracy, bake, brdf, contract, footprint, sines, spread
 
 AUTO = "AUTO"
 MAP = brdf.SINE_DG_FROM_MAP
@@ -79,18 +81,23 @@ def choose_sines(method: str, layout: str | None, exponent: float, budget: float
 
 
 def choose_filtered(method: str, requested: str = AUTO, *, filters: bool = True,
-                    max_texels_per_pixel: float | None) -> tuple[str, dict]:
+                    max_texels_per_pixel: float | None, neighbours: dict | None = None,
+                    exponent: float | None = None) -> tuple[str, dict]:
     """(the ``Filtered`` choice, the reasoning) for one material: what it should know of a
     filtered map. ``filters``: the map's reads average texels (every interpolation but Closest:
-    EEVEE and OSL's file textures mip-map, Cycles' Linear reads four texels); ``max_texels_per_pixel``:
-    the largest footprint of a pixel in the camera's view (``core.footprint``; None: not known).
+    EEVEE and OSL's file textures mip-map, Linear and Cubic reads blend neighbours);
+    ``max_texels_per_pixel``: the largest footprint of a pixel in the camera's view
+    (``core.footprint``; None: not known); ``neighbours``: the map's neighbour spread
+    (``core.spread``'s record; None: not measured) and ``exponent`` the material's.
 
-    Auto asks for nothing where the reads average nothing or the map is never minified (at most
-    one texel a pixel: neighbouring texels are alike where a map is magnified); otherwise exact
-    renormalizes the filtered offset (``AUTO_FILTERED``): measured on the built-in scenes, never
-    further from the truth than without (within 0.01 dB) in Cycles, closer in 5 of 6 in EEVEE.
-    The other methods are left as they are: classic renormalizes its normal anyway, isotropic and
-    signed read no direction to renormalize."""
+    Auto asks for nothing where the reads average nothing. Where the map is minified (or the
+    footprint is not known) exact renormalizes the filtered offset (``AUTO_FILTERED``): measured
+    on the built-in scenes, never further from the truth than without (within 0.01 dB) in Cycles,
+    closer in 5 of 6 in EEVEE. Where it is magnified a read blends two neighbours at most, and
+    exact renormalizes when the map's most unlike neighbours would lose more of the lobe than
+    ``LOBE_LOSS_LIMIT`` (``spread.lobe_loss``), else asks for nothing. The other methods are left
+    as they are: classic renormalizes its normal anyway, isotropic and signed read no direction
+    to renormalize."""
     allowed = tuple(f for f in brdf.FILTERED if method in brdf.FILTERED_METHODS[f])
     why: dict = {"filters": filters, "max_texels_per_pixel": max_texels_per_pixel}
     if requested != AUTO:
@@ -108,14 +115,35 @@ def choose_filtered(method: str, requested: str = AUTO, *, filters: bool = True,
         why["filtered"] = "the map is read texel by texel (Closest): nothing is averaged"
         return "none", why
     if max_texels_per_pixel is not None and max_texels_per_pixel <= footprint.MINIFIED_ABOVE:
-        why["filtered"] = (f"never minified in the camera's view (at most {max_texels_per_pixel:.2g} "
-                           "texels a pixel)")
-        return "none", why
+        return _magnified(auto, why, max_texels_per_pixel, neighbours, exponent)
     why["filtered"] = ("minified in the camera's view, where a filter's average of texels is shorter than one"
                        if max_texels_per_pixel is not None else
                        "no camera view to measure: the filtered offset is assumed")
     if max_texels_per_pixel is not None:
         why["filtered"] += f" (up to {max_texels_per_pixel:.3g} texels a pixel)"
+    return auto, why
+
+
+#: The most of the lobe's peak a blend of two neighbours may lose unrenormalized: half an 8-bit
+#: level of the peak (``choose_filtered``, where a map is magnified).
+LOBE_LOSS_LIMIT = 0.5 / 255
+
+
+def _magnified(auto: str, why: dict, texels: float, neighbours: dict | None, exponent: float | None):
+    """``choose_filtered`` where a pixel covers at most one texel: the reads blend two neighbours."""
+    view = f"never minified in the camera's view (at most {texels:.2g} texels a pixel)"
+    if not neighbours or exponent is None:
+        why["filtered"] = view + "; the map's neighbours not measured: taken as alike"
+        return "none", why
+    worst = float(neighbours["max_deg"])
+    loss = spread.lobe_loss(math.radians(worst), exponent)
+    why.update(neighbour_max_deg=worst, lobe_loss=loss)
+    if loss <= LOBE_LOSS_LIMIT:
+        why["filtered"] = (f"{view}, and its neighbouring texels alike (at most {worst:.3g} degrees apart: "
+                           f"a blend of two loses {loss:.2g} of the lobe at n = {exponent:g})")
+        return "none", why
+    why["filtered"] = (f"magnified, but neighbouring texels up to {worst:.3g} degrees apart: a Linear or "
+                       f"Cubic read between them loses {loss:.2g} of the lobe at n = {exponent:g} unrenormalized")
     return auto, why
 
 

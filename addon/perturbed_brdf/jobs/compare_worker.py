@@ -106,8 +106,9 @@ def _builtin(task: dict) -> dict:
             results[key] = {"status": "error", "error": f"{type(ex).__name__}: {ex}"}
     truths = {}
     if not timed:  # how far the camera minifies the map: what the auto choice reads
-        from ..blender import filtering
+        from ..blender import baking, filtering
         results["_footprint"] = filtering.texels_per_pixel(h["object"], h["scene"], h["maps"]["cos_sin_tilt"])
+        results["_neighbours"] = baking.map_neighbours(h["maps"]["cos_sin_tilt"])
     if not timed and task.get("truth_samples"):
         for e in task["exponents"]:
             mat = sb.add_truth(h, e)

@@ -117,10 +117,10 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
             stem = f"{spec.name}_n{e:g}"
             truth_info = _truth(q.get("_truth", {}).get(f"{e:g}"), rows, img_dir, stem, out)
             _errors_and_images(rows, img_dir, stem)
-            view = q.get("_footprint", {})
-            picks = _auto_picks(rows, e, budget, view) if auto else {}
+            view, neighbours = q.get("_footprint", {}), q.get("_neighbours")
+            picks = _auto_picks(rows, e, budget, view, neighbours) if auto else {}
             ex_out.append({"exponent": e, "label": f"n = {e:g}", "reference": rows[0][0], "truth": truth_info,
-                           "footprint": view or None, "variants": [r for r, _ in rows[1:]],
+                           "footprint": view or None, "neighbours": neighbours, "variants": [r for r, _ in rows[1:]],
                            **_marks(rows, picks, clock), **count_marks([r for r, _ in rows[1:]])})
         scenes_out.append({"name": spec.name, "title": spec.title, "notes": spec.notes, "exponents": ex_out})
     if instructions:
@@ -192,15 +192,17 @@ def _errors_and_images(rows, img_dir: Path, stem: str) -> None:
         row["image"], row["diff_image"] = f"images/{stem}_{safe}.png", f"images/{stem}_{safe}_diff.png"
 
 
-def _auto_picks(rows, exponent: float, budget: float, view: dict) -> dict[str, str]:
-    """Method -> the variant the add-on's auto choice builds at this exponent and footprint."""
+def _auto_picks(rows, exponent: float, budget: float, view: dict, neighbours: dict | None = None) -> dict[str, str]:
+    """Method -> the variant the add-on's auto choice builds at this exponent and footprint, for
+    a map whose ``neighbours`` are these (``core.spread``)."""
     picks = {}
     for m in sorted({r["method"] for r, _ in rows if r["role"] == "variant"} - {"classic"}):
         # exact is rendered both ways; auto serves it the map that stores sin dg
         layout = choice.STORED_SIN_LAYOUT if m == "exact" else choice.LAYOUT_FOR.get(m)
         try:
             g, dg, _ = choice.choose_sines(m, layout, exponent, budget)
-            f, _ = choice.choose_filtered(m, max_texels_per_pixel=view.get("max_texels_per_pixel"))
+            f, _ = choice.choose_filtered(m, max_texels_per_pixel=view.get("max_texels_per_pixel"),
+                                          neighbours=neighbours, exponent=exponent)
         except choice.ChoiceError:  # not a method the add-on builds (a failed variant)
             continue
         name = f"{m}/{dg if m == 'exact' else g}"
