@@ -206,3 +206,14 @@ def test_emission_is_added_and_alpha_kept(tmp_path, backend):
     r = call_in_blender("convert_cases.emission_and_alpha", str(tmp_path), backend)
     assert r["r"] == ["FINISHED"] and r["added"] == ["emission", "alpha"]
     assert np.allclose(r["mean"], [0.2, 0.4, 0.6], atol=1e-4) and r["spread"] < 1e-5, r
+
+
+def test_the_twin_reads_its_map_with_the_artists_interpolation_and_says_so(tmp_path):
+    """Linear, Cubic, Closest and Smart: the offset map's nodes read as the artist's normal map
+    did, the record names it, and Closest (nothing blended) asks nothing of a filtered map; the
+    record keeps the map's neighbours (the wavy map's: a few degrees, most at its wrapped border)."""
+    r = call_in_blender("convert_cases.interpolations", str(tmp_path))
+    for interp, g in r.items():
+        assert g["r"] == ["FINISHED"] and g["reads"] == [interp] and g["record"] == interp, (interp, g)
+        assert 1 < g["neighbours"]["max_deg"] < 10, g["neighbours"]
+    assert r["Closest"]["filtered"] == "none" and "Closest" in r["Closest"]["reason"]

@@ -397,3 +397,35 @@ def emission_and_alpha(out: str, backend: str) -> dict:
     rec = json.loads(ob.active_material[material.RECORD])
     return {"r": list(r), "mean": px.reshape(-1, 3).mean(0).tolist(), "spread": float(px.std(axis=(0, 1)).max()),
             "added": rec[convert.CONVERTED]["added"]}
+
+
+def interpolations(out: str) -> dict:
+    """A normal-mapped plane converted (exact, nodes) once per interpolation of its normal map's
+    Image Texture node: what the twin's map nodes read with and what its record says."""
+    perturbed_brdf.register()
+    got = {}
+    for interp in ("Linear", "Cubic", "Closest", "Smart"):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        scene = bpy.context.scene
+        exact_cycles(scene, N)
+        bpy.ops.mesh.primitive_plane_add(size=2.0)
+        ob = bpy.context.active_object
+        sun = lamp("SUN", energy=3.0, name="Sun")
+        _toward(sun, (0.15, -0.1, 1.0))
+        mat = bpy.data.materials.new("Wavy")
+        if mat.node_tree is None:
+            mat.use_nodes = True
+        p = next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeBsdfPrincipled")
+        normal_mapped(mat.node_tree, p, 32)
+        next(n for n in mat.node_tree.nodes if n.bl_idname == "ShaderNodeTexImage").interpolation = interp
+        ob.data.materials.append(mat)
+        s = scene.perturbed_brdf
+        s.output_dir, s.method, s.backend, s.world_ambient = f"{out}/{interp}", "exact", "nodes", False
+        r = bpy.ops.perturbed_brdf.convert_materials(object_names=ob.name, lights="Sun")
+        twin = ob.active_material
+        rec = json.loads(twin[material.RECORD])
+        got[interp] = {"r": list(r), "record": rec["interpolation"], "filtered": rec["filtered"],
+                       "reason": rec["filtered_reason"], "neighbours": rec["neighbours"],
+                       "reads": sorted({n.interpolation for n in twin.node_tree.nodes
+                                        if n.bl_idname == "ShaderNodeTexImage" and n.label == "OffsetMap"})}
+    return got
