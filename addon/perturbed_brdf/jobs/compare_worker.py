@@ -63,7 +63,7 @@ def _count(task: dict) -> int:
             def put():
                 me = h["object"].data
                 if native or list(me.materials) != slots:
-                    sb.use(h, mat, native, engine, shadows)
+                    sb.use(h, mat if native else slots[0], native, engine, shadows)
                     if not native:  # every row's material in a slot: each shader compiled once, in
                         for m in slots[1:]:  # the uninstrumented warm-up, none in a counted render
                             me.materials.append(m)
