@@ -9,7 +9,7 @@ length and its lobe dimmer (``lobe_loss``): on a glossy material the difference 
 
 The measure streams: a bake adds its normals band by band (``Spread.add``), so a map of any
 size is measured in its bake's memory; the angles are binned at ``BIN_DEG``, the largest kept
-exactly.
+to 1e-5 degrees.
 """
 from __future__ import annotations
 
@@ -53,12 +53,10 @@ class Spread:
         self._rows = 0
 
     def _count(self, angles: np.ndarray) -> None:
-        if angles.size == 0:
-            return
-        deg = np.degrees(angles.ravel())
-        deg = np.where(np.isfinite(deg), deg, 180.0)  # a zero-length normal: as unlike as can be
-        self.largest = max(self.largest, float(deg.max()))
-        self.hist += np.bincount(np.minimum((deg / BIN_DEG).astype(np.int64), _BINS - 1), minlength=_BINS)
+        if angles.size:
+            hist, largest = _binned(angles)
+            self.hist += hist
+            self.largest = max(self.largest, largest)
 
     def add(self, normals: np.ndarray) -> None:
         """The next rows (rows x W x 3, unit normals) of the map."""
@@ -86,10 +84,9 @@ class Spread:
         hist = self.hist.copy()
         largest = self.largest
         if self.edges == "wrap" and self._rows > 1:  # the last row's neighbour is the first
-            extra = np.degrees(pair_angles(self._last, self._first))
-            extra = np.where(np.isfinite(extra), extra, 180.0)
-            largest = max(largest, float(extra.max()))
-            hist += np.bincount(np.minimum((extra / BIN_DEG).astype(np.int64), _BINS - 1), minlength=_BINS)
+            extra, top = _binned(pair_angles(self._last, self._first))
+            hist += extra
+            largest = max(largest, top)
         pairs = int(hist.sum())
         out = {"pairs": pairs, "edges": self.edges, "max_deg": round(largest, 6)}
         cum = np.cumsum(hist)
@@ -99,6 +96,15 @@ class Spread:
         out["share_above_deg"] = {f"{t:g}": (float(hist[int(round(t / BIN_DEG)):].sum()) / pairs if pairs else 0.0)
                                   for t in SHARE_ABOVE_DEG}
         return out
+
+
+def _binned(angles: np.ndarray) -> tuple[np.ndarray, float]:
+    """(the histogram of ``angles``, radians, in ``BIN_DEG`` bins; the largest, degrees); a
+    zero-length normal's NaN counts as 180 degrees, as unlike as can be."""
+    deg = np.degrees(angles.ravel())
+    deg = np.where(np.isfinite(deg), deg, 180.0)
+    hist = np.bincount(np.minimum((deg / BIN_DEG).astype(np.int64), _BINS - 1), minlength=_BINS)
+    return hist, float(deg.max())
 
 
 def measure(normals: np.ndarray, edges: str = "wrap") -> dict:
