@@ -80,13 +80,15 @@ def freeze_drivers(materials) -> int:
     socket makes Cycles sync the material again, and OSL compile its shader again, whenever the
     scene is tagged (a render at new samples is), which is the costliest part of a counted
     render. The shader Cycles builds is the same, since a driver only sets a socket's value."""
+    driven = [m for m in materials if m and m.node_tree and m.node_tree.animation_data
+              and m.node_tree.animation_data.drivers]
+    if not driven:  # nothing to evaluate (bench-osl's emission plane)
+        return 0
     depsgraph = bpy.context.evaluated_depsgraph_get()
     n = 0
-    for mat in materials:
-        tree = mat.node_tree if mat else None
-        ad = tree.animation_data if tree else None
-        if not ad:
-            continue
+    for mat in driven:
+        tree = mat.node_tree
+        ad = tree.animation_data
         evaluated = mat.evaluated_get(depsgraph).node_tree
         for fc in list(ad.drivers):
             owner, attr = fc.data_path.rsplit(".", 1)
