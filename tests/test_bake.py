@@ -361,19 +361,16 @@ def test_a_bake_records_how_unlike_its_neighbouring_texels_are(tmp_path, band_ro
     metadata and the result say its neighbours are 20 degrees apart at most, one pair in eight
     (wrapped: every cell boundary, across and down); in bands of any height the same record. A
     smooth height bake says its neighbours are alike."""
-    h = w = 32
-    t = math.radians(10.0)
-    yy, xx = np.mgrid[0:h, 0:w]
-    sign = np.where((yy // 8 + xx // 8) % 2 == 0, 1.0, -1.0)
-    n = np.stack([sign * math.sin(t), np.zeros((h, w)), np.full((h, w), math.cos(t))], axis=-1)
+    from inside_blender.sharp_edge_cases import checker
+    w = 32
     src = tmp_path / "checker_normal.exr"
-    imageio.write_image(src, ((n + 1) / 2).astype(np.float32))
+    imageio.write_image(src, checker(w, 8, 20.0))
     r = bake.bake_file(src, tmp_path / "o.exr", bake.BakeOptions(source="normal"), band_rows=band_rows)
     _, meta = bake.load_offset_map(tmp_path / "o.exr")
     assert meta["neighbours"] == r.neighbours
     assert r.neighbours["max_deg"] == pytest.approx(20.0, abs=1e-3)  # float32 texels
     assert r.neighbours["share_above_deg"]["10"] == pytest.approx(1 / 8)
-    heights = (0.5 + 0.5 * np.sin(2 * np.pi * xx / w)).astype(np.float32)
+    heights = (0.5 + 0.5 * np.sin(2 * np.pi * np.mgrid[0:w, 0:w][1] / w)).astype(np.float32)
     imageio.write_image(tmp_path / "h.exr", heights)
     smooth = bake.bake_file(tmp_path / "h.exr", tmp_path / "s.exr", bake.BakeOptions(strength=1.0),
                             band_rows=band_rows).neighbours

@@ -148,20 +148,20 @@ def twin_of(mat: bpy.types.Material):
                  in json.loads(m.get(material.RECORD, "{}"))), None)
 
 
-def _filtered(mat, plan, settings, scene, neighbours: dict | None, exponent: float) -> tuple[str, dict]:
-    """``choice.choose_filtered`` for a material: its map read with the artist's interpolation,
-    the largest footprint over the objects that use it (unknown where the artist's texture
-    coordinates, a Mapping node, reach the map), the baked map's ``neighbours`` and the largest
-    ``exponent`` its roughness gives."""
-    node = mat.node_tree.nodes[plan.image_node]
-    mapped = node_nav.source(node.inputs["Vector"]).linked
+def _filtered(mat, plan, settings, scene, interpolation: str, neighbours: dict | None,
+              exponent: float) -> tuple[str, dict]:
+    """``choice.choose_filtered`` for a material: its map read with the artist's
+    ``interpolation``, the largest footprint over the objects that use it (unknown where the
+    artist's texture coordinates, a Mapping node, reach the map), the baked map's ``neighbours``
+    and the largest ``exponent`` its roughness gives."""
+    mapped = node_nav.source(mat.node_tree.nodes[plan.image_node].inputs["Vector"]).linked
     worst = None
     if not mapped:
         for ob in users_of(mat):
             m = filtering.texels_per_pixel(ob, scene, plan.image)["max_texels_per_pixel"]
             worst = m if worst is None or (m is not None and m > worst) else worst
     return choice.choose_filtered(settings.method, getattr(settings, "filtered", choice.AUTO),
-                                  filters=node.interpolation != "Closest", max_texels_per_pixel=worst,
+                                  filters=interpolation != "Closest", max_texels_per_pixel=worst,
                                   neighbours=neighbours, exponent=exponent)
 
 
@@ -199,7 +199,7 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     lines += [("WARNING", w) for w in (result.warnings if result else [])]
     interpolation = mat.node_tree.nodes[plan.image_node].interpolation
     neighbours = None if classic else baking.map_neighbours(offset)
-    filtered, fwhy = _filtered(mat, plan, settings, scene, neighbours, worst_n)
+    filtered, fwhy = _filtered(mat, plan, settings, scene, interpolation, neighbours, worst_n)
     why.update(filtered=filtered, filtered_reason=fwhy["filtered"], neighbours=neighbours,
                interpolation=interpolation)
 

@@ -92,16 +92,13 @@ def freeze_drivers(materials) -> int:
         evaluated = mat.evaluated_get(depsgraph).node_tree
         for fc in list(ad.drivers):
             owner, attr = fc.data_path.rsplit(".", 1)
-            value = getattr(evaluated.path_resolve(owner), attr)
-            if not isinstance(value, (int, float, bool, str)):
-                value = value[fc.array_index]
-            index = fc.array_index
+            value, index = getattr(evaluated.path_resolve(owner), attr), fc.array_index
             ad.drivers.remove(fc)
             target = tree.path_resolve(owner)
-            if isinstance(getattr(target, attr), (int, float, bool, str)):
+            if isinstance(value, (int, float, bool, str)):
                 setattr(target, attr, value)
-            else:
-                getattr(target, attr)[index] = value
+            else:  # one component of a vector or colour socket
+                getattr(target, attr)[index] = value[index]
             n += 1
     return n
 

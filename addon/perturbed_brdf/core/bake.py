@@ -458,7 +458,7 @@ def _normals(r, src: Path, info, opts: BakeOptions, band_rows: int, stats=None, 
         if opts.source == "height":
             if stats is not None:
                 stats.heights(band)
-            yield y0, y1, _from_height(band[..., 0] if not average else band.mean(axis=-1), src, opts, y0, y1)
+            yield y0, y1, _from_height(band.mean(axis=-1) if average else band[..., 0], src, opts, y0, y1)
             continue
         rgb = band
         if rgb.shape[-1] == 2:
