@@ -390,9 +390,13 @@ def test_a_changed_texture_beside_a_blend_redoes_that_convert_and_nothing_else(t
 
 
 def _descendant(pid: int, word: str):
+    """A descendant of ``pid`` whose command line has ``word``, not a fork of ``pid`` itself: a
+    process the batch forks (to exec a Dask worker or a tool) has the batch's own command line
+    until its exec, and the batch's has the word too (killing it for a task once failed the test)."""
     try:
+        own = psutil.Process(pid).cmdline()
         return next((c for c in psutil.Process(pid).children(recursive=True)
-                     if word in " ".join(c.cmdline())), None)
+                     if word in " ".join(cmd := c.cmdline()) and cmd != own), None)
     except psutil.Error:
         return None
 

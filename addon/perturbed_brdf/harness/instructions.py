@@ -42,7 +42,11 @@ from . import valgrind_request as vr
 #: Samples of the two counted renders. 20, not 68 as before: on bench-osl's SVM exact/map row the
 #: figure is 7665.9 against 7666.1 (3e-5), and a count takes 16 s instead of 23 s.
 LOW, HIGH = 4, 20
-SIZE = 64  # px, square: 4096 pixels, 65 536 pixel samples between the two renders
+#: Px, square: 2304 pixels, 36 864 pixel samples between the two renders. The smallest size whose
+#: counts are stable to 1e-3: every row of ``./run report`` (42, three scenes) at 48 px against
+#: 64 px, ratios to classic within 3.9e-4 (at 32 px the disk's native row moved by 2.7e-3); a
+#: cold report's counts take 82 s after the quality renders instead of 107 s.
+SIZE = 48
 #: What the figure is, in the words every report prints beside it.
 NOTE = ("An instruction count, not time: a square root or a division counts as one instruction, "
         "which is exactly where the sine approximations trade, so the clock decides their speed; "

@@ -56,6 +56,13 @@ def _count(task: dict) -> int:
             return sb.add_variant(h, f"counted {i}", v["method"], v["sine_g"], v["sine_dg"], e, v.get("layout"),
                                   backend=scenes.ENGINE_BACKEND[engine], filtered=v.get("filtered", "none")), False
         made = [make(i, v) for i, v in enumerate(task["variants"])]
+        for m, _ in made:
+            # An OSL row's radiance is an emission closure, so Cycles takes every face it shades
+            # for a lamp: on the sphere (9 216 triangles) a light tree over them, rebuilt in every
+            # render, was 327 M of a LOW render's 440 M instructions. None of them lights another
+            # face here (one object, nothing beside it), so none is sampled as a lamp: the counts
+            # per sample change by 1e-4, a row costs 2.4 times less to count.
+            m.cycles.emission_sampling = "NONE"
 
         slots = [m for m, n in made if not n]
 
