@@ -89,7 +89,7 @@ def test_two_counts_agree_a_specialized_tree_executes_fewer_than_the_generic_gro
     spec, again, generic, n20, n200 = (r[k]["per_sample"] for k in ("spec", "again", "generic", "n20", "n200"))
     assert abs(spec - again) / spec < 1e-3, (spec, again)  # a figure no neighbour moves
     # the generic group evaluates every switchable branch's nodes; the built tree only its own
-    assert generic > 1.03 * spec, (generic, spec)  # measured: 6.4 % more on the plane, against 0.04 % noise
+    assert generic > 1.03 * spec, (generic, spec)  # measured: 21 % more on the plane (48 px), against 1e-5 noise
     # compare times each variant at its scene's first exponent and shows it at every one: the
     # exponent is a parameter of the same shader (libm's pow takes a path per argument: not zero)
     assert abs(n20 - n200) / n20 < 3e-3, (n20, n200)

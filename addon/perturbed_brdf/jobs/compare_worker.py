@@ -61,7 +61,7 @@ def _count(task: dict) -> int:
             # for a lamp: on the sphere (9 216 triangles) a light tree over them, rebuilt in every
             # render, was 327 M of a LOW render's 440 M instructions. None of them lights another
             # face here (one object, nothing beside it), so none is sampled as a lamp: the counts
-            # per sample change by 1e-4, a row costs 2.4 times less to count.
+            # per sample change by 1e-4, and a 3-row sphere process took 39 s instead of 92 s.
             m.cycles.emission_sampling = "NONE"
 
         slots = [m for m, n in made if not n]
