@@ -10,10 +10,10 @@ classic no better than classic on a float normal map equals classic on the 8-bit
 
 About 40 s under software GL.
 """
-import argparse
 import sys
-import tempfile
 from pathlib import Path
+
+from scene_file_run import measured
 
 CLASSIC = {"name": "classic", "method": "classic", "sine_g": "exact", "sine_dg": "exact"}
 
@@ -73,20 +73,16 @@ def measure(blend: str, work: Path) -> dict:
         bpy.ops.render.render(write_still=True)
         sf.save_display(scene, view, path.with_suffix(".png"))
         return imageio.read_image(path)[0][..., :3], attribution.read_levels(path.with_suffix(".png"))
-    (lin_a, disp_a) = render("byte")
+    lin_a, disp_a = render("byte")
     changed = _float_copies([bpy.data.materials[t] for t in twins.values()])
-    (lin_b, disp_b) = render("float")
+    lin_b, disp_b = render("float")
     per = attribution.per_material(lin_a, lin_b, ids, names, set(rec["converted"]), (disp_a, disp_b))
     return {m: dict(r.get("display") or {}, changed=any(t in changed for o, t in twins.items() if o == m))
             for m, r in per.items()}
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("blend", help="the scene file (a .blend; examples/scene_file.py writes one)")
-    a = ap.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        r = measure(str(Path(a.blend).resolve()), Path(tmp))
+    r = measured(__doc__, measure)
     for m, d in r.items():
         if not d.get("changed"):
             print(f"{m:24s} reads no 8-bit normal map")

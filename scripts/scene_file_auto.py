@@ -10,11 +10,11 @@ off), as the file shows them. One line per engine and material.
 
 About a minute under software GL.
 """
-import argparse
 import json
 import sys
-import tempfile
 from pathlib import Path
+
+from scene_file_run import measured
 
 ROWS = ({"name": "classic", "method": "classic", "sine_g": "exact", "sine_dg": "exact"},
         {"name": "auto", "method": "exact", "sine_g": "AUTO", "sine_dg": "AUTO", "layout": "cos_dxdy",
@@ -62,11 +62,7 @@ def measure(blend: str, work: Path) -> dict:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("blend", help="the scene file (a .blend; examples/scene_file.py writes one)")
-    a = ap.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        r = measure(str(Path(a.blend).resolve()), Path(tmp))
+    r = measured(__doc__, measure)
     for m, c in r["chosen"].items():
         print(f"{m}: auto chose filtered {c['filtered']} ({c['filtered_reason']}); reads {c['interpolation']}")
     for engine in (k for k in r if k != "chosen"):
