@@ -77,7 +77,7 @@ def measure(blend: str, work: Path) -> dict:
     changed = _float_copies([bpy.data.materials[t] for t in twins.values()])
     lin_b, disp_b = render("float")
     per = attribution.per_material(lin_a, lin_b, ids, names, set(rec["converted"]), (disp_a, disp_b))
-    return {m: dict(r.get("display") or {}, changed=any(t in changed for o, t in twins.items() if o == m))
+    return {m: dict(r.get("display") or {}, changed=twins.get(m) in changed)
             for m, r in per.items()}
 
 
