@@ -46,7 +46,7 @@ def test_a_checkerboard_of_two_tilts_20_degrees_apart_has_its_edges_at_20_degree
     cell = 8
     r = spread.measure(_checker(32, 48, cell, 20.0))
     assert r["pairs"] == 2 * 32 * 48
-    assert r["max_deg"] == pytest.approx(20.0, abs=1e-4)
+    assert r["max_deg"] == pytest.approx(20.0, abs=1e-5)
     # wrapped, every cell boundary is an edge: one pair in ``cell`` across and down
     assert r["share_above_deg"]["10"] == pytest.approx(1 / cell)
     assert r["share_above_deg"]["1"] == r["share_above_deg"]["10"]
@@ -65,7 +65,7 @@ def test_the_record_agrees_with_every_pair_measured_alone(edges):
     ref = _all_pairs(n, edges == "wrap")
     r = spread.measure(n, edges)
     assert r["pairs"] == ref.size
-    assert r["max_deg"] == pytest.approx(ref.max(), abs=1e-4)  # float32: 1e-5
+    assert r["max_deg"] == pytest.approx(ref.max(), abs=1e-5)  # float32
     for p in spread.PERCENTILES:
         want = np.percentile(ref, p, method="inverted_cdf")
         assert want - 1e-9 <= r[f"p{p:g}_deg"] <= want + spread.BIN_DEG + 1e-9, (p, r, want)
@@ -97,7 +97,7 @@ def test_a_sine_relief_spreads_as_its_slope_changes():
     n = np.stack([-np.sin(tilt), np.zeros(w), np.cos(tilt)], axis=-1)[None].repeat(4, axis=0)
     want = np.degrees(np.abs(np.diff(np.concatenate([tilt, tilt[:1]]))))
     r = spread.measure(n)
-    assert r["max_deg"] == pytest.approx(want.max(), abs=1e-4)
+    assert r["max_deg"] == pytest.approx(want.max(), abs=1e-5)
     assert r["share_above_deg"]["1"] == pytest.approx(np.mean(want > 1.0) / 2)  # the down pairs are 0
 
 
