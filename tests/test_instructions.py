@@ -154,14 +154,18 @@ def test_a_cached_count_is_reused_and_a_changed_shader_source_is_counted_again(t
     exps = {"disk": [50.0], "sphere": [200.0]}
     rows = runner.plan(["isotropic", "exact"], ["exact"])
 
-    def run():
-        return compare_counts.count(specs, exps, rows, tmp_path / "work")
+    def run(engine="cycles"):
+        return compare_counts.count(specs, exps, rows, tmp_path / "work", engine=engine)
     first = run()
     assert len(calls) == 1 and sorted(calls[0]) == ["disk", "sphere"]
-    assert calls[0]["disk"][-1] == "native" and len(calls[0]["disk"]) == len(rows)  # native last: SVM
+    # native renders in SVM beside OSL rows: not counted, and said why
+    assert "native" not in calls[0]["disk"] and len(calls[0]["disk"]) == len(rows) - 1
+    assert first["disk"]["native"] == {"not_counted": compare_counts.NATIVE_NOT_COUNTED}
+    first = {s: {n: r for n, r in v.items() if n != "native"} for s, v in first.items()}
     assert all(not r["cached"] and r["per_sample"] == 100 + len(n) for s in first.values() for n, r in s.items())
     second = run()
     assert len(calls) == 1, "a warm run counted again"
+    second = {s: {n: r for n, r in v.items() if n != "native"} for s, v in second.items()}
     assert all(r["cached"] for s in second.values() for r in s.values())
     assert {s: {n: r["per_sample"] for n, r in v.items()} for s, v in second.items()} == \
         {s: {n: r["per_sample"] for n, r in v.items()} for s, v in first.items()}
@@ -172,7 +176,10 @@ def test_a_cached_count_is_reused_and_a_changed_shader_source_is_counted_again(t
     osl.write_text(osl.read_text() + "\n// a changed shader\n")
     third = run()
     assert len(calls) == 2 and sorted(calls[1]) == ["disk", "sphere"], calls
-    assert all(not r["cached"] for s in third.values() for r in s.values())
+    assert all(not r["cached"] for s in third.values() for n, r in s.items() if n != "native")
+    svm = run("svm")  # in SVM native is a row like the others: counted, last (it takes a bounce)
+    assert len(calls) == 3 and calls[2]["disk"][-1] == "native" and len(calls[2]["disk"]) == len(rows)
+    assert svm["disk"]["native"]["per_sample"] == 100 + len("native")
 
 
 def test_compare_counts_every_row_once_and_a_second_run_takes_them_from_the_cache(tmp_path):
@@ -195,17 +202,20 @@ def test_compare_counts_every_row_once_and_a_second_run_takes_them_from_the_cach
     (r1, md1, err1), (r2, md2, err2) = runs
     block1, block2 = r1["scenes"][0]["exponents"][0], r2["scenes"][0]["exponents"][0]
     assert block1["reference"]["instructions_per_sample"] > 1000
-    for v in block1["variants"]:  # native and exact/map cos_dxdy
-        assert v["instructions_per_sample"] > 1000 and v["instructions_ratio"] > 0.5, v
-    for v in [block1["reference"], *block1["variants"]]:
+    native, mine = block1["variants"]
+    assert mine["instructions_per_sample"] > 1000 and mine["instructions_ratio"] > 0.5, mine
+    # native renders in SVM: no count beside OSL rows, and the report says why
+    assert "instructions_per_sample" not in native and native["instructions_not_counted"]
+    assert f"`native` has no count: it {native['instructions_not_counted']}." in md1
+    for v in [block1["reference"], mine]:
         # the LOW render is its samples and little else: no shader compiled in it (a driven
         # material compiled again each render: 168 M instructions against 39 M for 4 samples)
         low = instructions.LOW * instructions.SIZE ** 2 * v["instructions_per_sample"]
         assert v["instructions_counts"][0] < 1.5 * low, (v["name"], v["instructions_counts"], low)
-    assert "counted in this run" in md1 and "counted (3 rows" in err1
-    assert "3 rows' instruction counts from the cache" in err2 and "all 3 rows from the cache" in md2
-    assert [v["instructions_per_sample"] for v in block2["variants"]] == \
-        [v["instructions_per_sample"] for v in block1["variants"]]
+    assert "counted in this run" in md1 and "counted (2 rows" in err1
+    assert "2 rows' instruction counts from the cache" in err2 and "all 2 rows from the cache" in md2
+    assert [v.get("instructions_per_sample") for v in [block2["reference"], *block2["variants"]]] == \
+        [v.get("instructions_per_sample") for v in [block1["reference"], *block1["variants"]]]
 
 
 def test_the_report_names_the_rows_cheaper_by_count_the_front_by_count_and_where_the_clock_disagrees():

@@ -14,6 +14,9 @@ KIND = "instructions"
 #: The counted renders' map size: small, since every instruction is counted under Valgrind; the
 #: count per pixel sample does not depend on it (the maps are read texel by texel, one read a sample).
 MAP_SIZE = 64
+#: Why ``native`` has no count where the rows render in OSL (it also cost 4 s of a 51 s counted
+#: process on the disk): the report says it after the row's name.
+NATIVE_NOT_COUNTED = "renders in SVM, and counts are never compared across shading systems"
 
 
 def _own_sources() -> dict:
@@ -47,31 +50,36 @@ def count(specs, exps, variants, work: Path, *, user_map=None, engine: str = "cy
     ``cached``), at each scene's first exponent (the exponent does not change a shader's work):
     from the cache where it has the row, else counted (the rows a scene lacks in one process,
     two processes at a time, or each holding one of ``slots``: ``compare`` shares them with its
-    quality renders) and stored. A failed count is the row's ``error``, not stored."""
-    from ..harness import cache, instructions
+    quality renders) and stored. A failed count is the row's ``error``, not stored; ``native``
+    where the rows render in OSL is ``not_counted`` (``NATIVE_NOT_COUNTED``)."""
+    from ..harness import cache, instructions, scenes
     from . import compare_worker
     from .runner import Progress
     size = instructions.SIZE
     common = key_parts(engine, shadows, size)
     out: dict = {s.name: {} for s in specs}
     keys, tasks, names = {}, {}, {}
+    osl = scenes.osl_rows(engine)
     for s in specs:
         e0 = exps[s.name][0]
         todo = []
         for v in variants:
+            if osl and v["method"] == "native":
+                out[s.name][v["name"]] = {"not_counted": NATIVE_NOT_COUNTED}
+                continue
             k = keys[(s.name, v["name"])] = row_key(common, s.name, v, e0, user_map)
             hit = cache.load(KIND, k)
             if hit:
                 out[s.name][v["name"]] = dict(hit[1]["count"], cached=True)
             else:
                 todo.append(v)
-        # native switches Cycles to SVM: last, so that the OSL rows share one shading system
+        # native takes a bounce (max_bounces 1): last, so that the other rows share one integrator
         todo.sort(key=lambda v: v["method"] == "native")
         if todo:
             tasks[s.name] = compare_worker.count_task(s.name, todo, e0, size=size, map_size=MAP_SIZE,
                                                       user_map=user_map, engine=engine, shadows=shadows)
             names[s.name] = [v["name"] for v in todo]
-    cached = sum(len(rows) for rows in out.values())
+    cached = sum(1 for rows in out.values() for r in rows.values() if r.get("cached"))
     if cached:
         print(f"compare: {cached} rows' instruction counts from the cache", file=sys.stderr)
     if not tasks:

@@ -125,7 +125,7 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
         scenes_out.append({"name": spec.name, "title": spec.title, "notes": spec.notes, "exponents": ex_out})
     if instructions:
         from ..harness import instructions as counting
-        rows = [r for by_row in instructions.values() for r in by_row.values()]
+        rows = [r for by_row in instructions.values() for r in by_row.values() if "not_counted" not in r]
         summary["instructions"] = {"note": counting.NOTE, "size": counting.SIZE,
                                    "samples": [counting.LOW, counting.HIGH],
                                    "tool": counting.TOOL, "rows": len(rows),
@@ -168,6 +168,8 @@ def _row(v: dict, r: dict, tm: dict, out: Path) -> tuple[dict, str | None]:
             row["instructions_ratio"] = ic["per_sample"] / ref_ic["per_sample"]
     elif "error" in ic:
         row["instructions_error"] = ic["error"]
+    elif "not_counted" in ic:
+        row["instructions_not_counted"] = ic["not_counted"]
     return row, r.get("path")
 
 
@@ -466,7 +468,10 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
         lines += [f"`instructions / classic`: instructions executed per pixel sample over classic's, counted with "
                   f"Valgrind's callgrind ({ic['size']}x{ic['size']} px, one thread, renders at {ic['samples'][0]} and "
                   f"{ic['samples'][1]} samples, one process a scene; the count in brackets; {made}). {ic['note']} "
-                  "`front`: on the speed/error front by the clock's intervals (yes) and by the count (count).", ""]
+                  "`front`: on the speed/error front by the clock's intervals (yes) and by the count (count)."
+                  + "".join(sorted({f" `{v['name']}` has no count: it {v['instructions_not_counted']}."
+                                    for s in r["scenes"] for x in s["exponents"] for v in x["variants"]
+                                    if "instructions_not_counted" in v})), ""]
     for s in r["scenes"]:
         for x in s["exponents"]:
             frames = any(v.get("frames_s") for v in [x["reference"], *x["variants"]])
@@ -490,7 +495,8 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
                 ic = ""
                 if counted:
                     ic = (f"{_fmt(v.get('instructions_ratio'), '.4f')} ({v['instructions_per_sample']:.0f}) | "
-                          if "instructions_per_sample" in v else f"{v.get('instructions_error', '—')} | ")
+                          if "instructions_per_sample" in v else
+                          f"{v.get('instructions_error', '—')} | ")
                 lines.append(f"| {v['name']} | {v['status']} | {ratio_cell(v)} | {ratio_cell(v, 'end_to_end')} | {ic}{_fmt(v.get('rmse'))} | "
                              f"{_fmt(v.get('psnr_db'), '.1f')} | {_fmt(v.get('max_abs'))} | {_fmt(v.get('flip_mean'))} | "
                              f"{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'} | "
