@@ -49,6 +49,7 @@ def _count(task: dict) -> int:
                      map_size=task["map_size"])
         shadows = task.get("shadows", True)
         sb.cast_shadows(h, engine, shadows)
+        _footprint_once()
 
         def make(i: int, v: dict):  # as the quality and timing phases build it (``_builtin``)
             if v["method"] == "native":
@@ -81,6 +82,23 @@ def _count(task: dict) -> int:
             return put
         instructions.counted_variants(h["scene"], bpy.ops.render.render, [show(m, n) for m, n in made])
     return 0
+
+
+def _footprint_once() -> None:
+    """In the counted process, Create Material's footprint of the map in the camera's view measured
+    once for each object and map size: every row's is the same figure here (nothing moves between
+    rows), and under Valgrind the sphere's cost 15 s of its process's 77 (13 rows)."""
+    import functools
+    from ..blender import filtering
+    measure, memo = filtering.texels_per_pixel, {}
+
+    @functools.wraps(measure)
+    def once(ob, scene, image):
+        key = (ob.name, scene.name, tuple(image.size) if image is not None else None)
+        if key not in memo:
+            memo[key] = measure(ob, scene, image)
+        return dict(memo[key])
+    filtering.texels_per_pixel = once
 
 
 def _builtin(task: dict) -> dict:
