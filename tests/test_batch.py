@@ -567,19 +567,3 @@ def test_a_tasks_blender_dies_with_its_worker_even_when_silent(tmp_path, scenes)
     finally:
         if child.is_running():
             child.kill()
-
-
-@pytest.mark.skipif(not NEWEST, reason="the timed path's arithmetic is version-independent: the newest Blender only")
-def test_a_timed_batch_compare_holds_the_machine_and_reports_the_tuned_choice(tmp_path, scenes):
-    out = tmp_path / "out"
-    p = _batch("compare", scenes / "scene.blend", "--out", out,
-               "--job-args=--quick --tune --methods exact --sines exact --resolution 48x36 --time-budget 2")
-    assert p.returncode == 0, p.stderr
-    assert "a LocalCluster of 1 single-threaded worker" in p.stderr  # a timed compare: one at a time
-    row = _rows(out)["scene.blend"]
-    r = json.loads((out / "scene" / "results.json").read_text())
-    assert row["detail"]["choice"] == r["tuned"]["choice"] and row["detail"]["timed"]
-    md = (out / "report.md").read_text()
-    for mat, c in r["tuned"]["choice"].items():
-        assert f"| scene.blend | {mat} | {c['variant']} (tuned) | {c['ratio']:.3g}" in md
-    assert (out / "scene" / "tuned.blend").is_file()

@@ -284,14 +284,27 @@ def test_display_errors_count_levels_as_a_person_sees_them():
     assert metrics.display_errors(lv[1:]) == {"levels_p99": 0, "levels_max": 0, "share_over_1_level": 0.0}
 
 
-@pytest.mark.skipif(not NEWEST, reason="the tie rule and the intervals are version-independent arithmetic (one tuned run per "
-                                       "Blender above): the newest Blender only")
-def test_a_second_tuned_run_gives_the_same_choices(scene, tmp_path):
-    """Answers that hold: the same command run again chooses the same variant per material (the
-    timings differ from run to run; the choice is made by intervals, ties to classic)."""
-    again, _ = _compare(scene["blend"], tmp_path / "again", "--tune")
+@pytest.mark.skipif(not NEWEST, reason="the tie rule, the intervals and the batch's timed path are version-independent "
+                                       "(one tuned run per Blender above): the newest Blender only")
+def test_a_second_tuned_run_as_a_timed_batch_task_holds_the_machine_and_gives_the_same_choices(scene, tmp_path):
+    """Answers that hold: the same command run again, as ``batch compare``'s task, chooses the same
+    variant per material (the timings differ from run to run; the choice is made by intervals, ties
+    to classic). A timed compare holds the machine (a cluster of one single-threaded worker), and
+    the library's report gives the tuned choice."""
+    out = tmp_path / "batch"
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "batch", "compare", str(scene["blend"]), "--out",
+                        str(out), "--quiet", "--job-args=" + " ".join([*ARGS, "--tune"])],
+                       capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-4000:]
+    assert "a LocalCluster of 1 single-threaded worker" in p.stderr  # a timed compare: one at a time
+    again = json.loads((out / "scene" / "results.json").read_text())
     first = {m: c["variant"] for m, c in scene["report"]["tuned"]["choice"].items()}
     assert {m: c["variant"] for m, c in again["tuned"]["choice"].items()} == first
     assert all(c.get("rule") for c in again["tuned"]["choice"].values())
-    record = json.loads(call_in_blender("scene_file_cases.tuned_record", str(tmp_path / "again" / "tuned.blend")))
+    record = json.loads(call_in_blender("scene_file_cases.tuned_record", str(out / "scene" / "tuned.blend")))
     assert {m: r["variant"] for m, r in record.items()} == first and all(r["rule"] for r in record.values())
+    row = next(r for r in json.loads((out / "report.json").read_text())["rows"] if r["name"] == "scene.blend")
+    assert row["detail"]["choice"] == again["tuned"]["choice"] and row["detail"]["timed"]
+    md = (out / "report.md").read_text()
+    for mat, c in again["tuned"]["choice"].items():
+        assert f"| scene.blend | {mat} | {c['variant']} (tuned) | {c['ratio']:.3g}" in md
