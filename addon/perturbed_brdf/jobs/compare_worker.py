@@ -87,7 +87,7 @@ def _count(task: dict) -> int:
 def _footprint_once() -> None:
     """In the counted process, Create Material's footprint of the map in the camera's view measured
     once for each object and map size: every row's is the same figure here (nothing moves between
-    rows), and under Valgrind the sphere's cost 15 s of its process's 77 (13 rows)."""
+    rows), and under Valgrind the sphere's 13 measures took 15 s of its 73 s process."""
     import functools
     from ..blender import filtering
     measure, memo = filtering.texels_per_pixel, {}

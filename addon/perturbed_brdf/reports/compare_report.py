@@ -495,8 +495,7 @@ def to_markdown(r: dict, intro: list[str] = (), sections: list[str] = ()) -> str
                 ic = ""
                 if counted:
                     ic = (f"{_fmt(v.get('instructions_ratio'), '.4f')} ({v['instructions_per_sample']:.0f}) | "
-                          if "instructions_per_sample" in v else
-                          f"{v.get('instructions_error', '—')} | ")
+                          if "instructions_per_sample" in v else f"{v.get('instructions_error', '—')} | ")
                 lines.append(f"| {v['name']} | {v['status']} | {ratio_cell(v)} | {ratio_cell(v, 'end_to_end')} | {ic}{_fmt(v.get('rmse'))} | "
                              f"{_fmt(v.get('psnr_db'), '.1f')} | {_fmt(v.get('max_abs'))} | {_fmt(v.get('flip_mean'))} | "
                              f"{_fmt(v.get('share_8bit_differs'), '.2%') if v.get('share_8bit_differs') is not None else '—'} | "
