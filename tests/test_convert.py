@@ -172,9 +172,10 @@ def test_an_unevenly_scaled_object_matches_blenders_normal_map_node(tmp_path, mo
     # in a world frame, p99 50 % off on the model scaled (2, 1, 1); now the frame is measured
     # with Blender's own node (ObjectScale), for the classic and the exact method (whose offset
     # map is interpolated unlike the normal map it came from: 1.1 % p99 at (1, 2.5, 0.6))
-    for method, bar in (("classic", 0.01), ("exact", 0.02)):
-        r = call_in_blender("convert_cases.khronos_diffuse", model, backend, str(tmp_path / method), scale,
-                            False, 1.0, method)
+    bars = {"classic": 0.01, "exact": 0.02}
+    got = call_in_blender("convert_cases.khronos_diffuse_methods", model, backend, str(tmp_path), scale, list(bars))
+    for method, bar in bars.items():
+        r = got[method]
         c = r["cmp"]
         assert r["object_scale"] is True
         assert c["lit"] > 1500 and c["p99_rel"] < bar and c["over_1pct"] <= bar * c["lit"], (method, c)

@@ -125,6 +125,12 @@ def khronos_diffuse(model: str, backend: str, out: str, scale=(1.0, 1.0, 1.0), s
             "record": rec[convert.CONVERTED], "lamps": rec.get("lamps"), "object_scale": rec.get("object_scale")}
 
 
+def khronos_diffuse_methods(model: str, backend: str, out: str, scale, methods) -> dict:
+    """``khronos_diffuse`` for each of ``methods`` in this one process (the file read afresh for
+    each: one Blender start-up for all)."""
+    return {m: khronos_diffuse(model, backend, f"{out}/{m}", scale, False, 1.0, m) for m in methods}
+
+
 # ------------------------------------------------------------------ textures that vary
 
 def _image(name: str, values: np.ndarray) -> bpy.types.Image:
