@@ -72,11 +72,11 @@ def _backdrop_material():
     return mat
 
 
-def build() -> bpy.types.Scene:
-    """The example scene in the current (emptied) Blender session."""
+def build(model: Path = MODEL) -> bpy.types.Scene:
+    """The example scene in the current (emptied) Blender session, around ``model`` (a .glb)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     addon_utils.enable("io_scene_gltf2", default_set=True)
-    bpy.ops.import_scene.gltf(filepath=str(MODEL))
+    bpy.ops.import_scene.gltf(filepath=str(model))
     scene = bpy.context.scene
     model = next(o for o in scene.objects if o.type == "MESH")
     bpy.context.view_layer.update()
@@ -117,10 +117,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/scene/scene.blend", help="the .blend to write")
     ap.add_argument("--glb", help="also export the scene as this .glb")
+    ap.add_argument("--model", type=Path, default=MODEL,
+                    help=f"the glTF model (.glb) at the scene's centre (default {MODEL.relative_to(ROOT)})")
     args = ap.parse_args()
+    if not args.model.is_file():
+        ap.error(f"--model {args.model}: no such file")
     out = Path(args.out).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
-    build()
+    build(args.model)
     bpy.context.preferences.filepaths.save_version = 0
     bpy.ops.wm.save_as_mainfile(filepath=str(out), compress=True)
     print(f"wrote {out}")

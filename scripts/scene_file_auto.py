@@ -1,11 +1,12 @@
 """Auto's choice on a scene file, as an artist's Convert Materials makes it: every material
 converted twice, classic and exact with every choice Auto (the sines, the default layout and the
 Filtered choice, which judges the map's neighbours, the camera's footprint and the artist's
-interpolation), rendered at 320x240 and 16 samples in Cycles SVM and in EEVEE; per material
-the display errors of Auto's twin against classic's (p99 levels, the share more than one level
-off), as the file shows them. One line per engine and material.
+interpolation), rendered at 320x240 and 16 samples: the node twins in Cycles SVM and in EEVEE,
+the OSL twins in Cycles OSL; per material the display errors of Auto's twin against classic's
+(p99 levels, the share more than one level off), as the file shows them. One line per engine
+and material.
 
-    .venv/bin/python examples/scene_file.py --out out/scene/scene.blend
+    .venv/bin/python examples/scene_file.py --out out/scene/scene.blend [--model MODEL.glb]
     .venv/bin/python scripts/scene_file_auto.py out/scene/scene.blend
 
 About a minute under software GL.
@@ -33,38 +34,46 @@ def measure(blend: str, work: Path) -> dict:
     bpy.ops.wm.open_mainfile(filepath=blend)
     sf.ensure_registered()
     scene = bpy.context.scene
-    rec = sf.convert_all(scene, list(ROWS), work / "maps", "eevee")
-    if rec["failed"]:
-        raise RuntimeError(f"conversion failed: {rec['failed']}")
-    chosen = {m: {k: json.loads(bpy.data.materials[t][material.RECORD]).get(k)
-                  for k in ("filtered", "filtered_reason", "interpolation", "chosen_sine_g", "chosen_sine_dg")}
-              for m, t in rec["twins"]["auto"].items()}
+    recs = {}
+    for backend in ("eevee", "cycles"):  # node twins, then OSL twins, each from the originals
+        sf.show(scene, {})
+        recs[backend] = sf.convert_all(scene, list(ROWS), work / f"maps_{backend}", backend)
+        if recs[backend]["failed"]:
+            raise RuntimeError(f"conversion failed: {recs[backend]['failed']}")
+    chosen = {b: {m: {k: json.loads(bpy.data.materials[t][material.RECORD]).get(k)
+                      for k in ("filtered", "filtered_reason", "interpolation", "chosen_sine_g", "chosen_sine_dg")}
+                  for m, t in rec["twins"]["auto"].items()} for b, rec in recs.items()}
     sf.prepare(scene, resolution=(320, 240), samples=16, threads=2)
-    scene.cycles.shading_system, scene.eevee.taa_render_samples = False, 16
+    scene.eevee.taa_render_samples = 16
     view = sf.file_view(scene)
     names = sf.material_ids(scene, work / "ids.exr")
     ids = attribution.read_ids(work / "ids.exr")
     out = {"chosen": chosen}
-    for engine in ("CYCLES", runtime.eevee_engine()):
+    for label, engine, backend in (("Cycles SVM", "CYCLES", "eevee"), ("EEVEE", runtime.eevee_engine(), "eevee"),
+                                   ("Cycles OSL", "CYCLES", "cycles")):
+        rec = recs[backend]
         scene.render.engine = engine
+        scene.cycles.shading_system = label == "Cycles OSL"
         lin, disp = [], []
         for row in ROWS:
             sf.show(scene, rec["twins"][row["name"]])
-            path = work / f"{engine}_{row['name']}.exr"
+            path = work / f"{label.replace(' ', '_')}_{row['name']}.exr"
             scene.render.filepath = str(path)
             bpy.ops.render.render(write_still=True)
             lin.append(imageio.read_image(path)[0][..., :3].astype(np.float64))
             sf.save_display(scene, view, path.with_suffix(".png"))
             disp.append(attribution.read_levels(path.with_suffix(".png")))
         per = attribution.per_material(lin[0], lin[1], ids, names, set(rec["converted"]), (disp[0], disp[1]))
-        out[engine] = {m: r.get("display") for m, r in per.items()}
+        out[label] = {m: r.get("display") for m, r in per.items()}
     return out
 
 
 def main() -> int:
     r = measured(__doc__, measure)
-    for m, c in r["chosen"].items():
-        print(f"{m}: auto chose filtered {c['filtered']} ({c['filtered_reason']}); reads {c['interpolation']}")
+    for backend, by in r["chosen"].items():
+        for m, c in by.items():
+            print(f"{m} ({'OSL' if backend == 'cycles' else 'nodes'}): auto chose filtered {c['filtered']} "
+                  f"({c['filtered_reason']}); reads {c['interpolation']}")
     for engine in (k for k in r if k != "chosen"):
         for m, d in r[engine].items():
             if d:
