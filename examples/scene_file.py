@@ -13,6 +13,7 @@ included), which ``compare --scene-file`` reads through Blender's glTF importer.
 """
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import bpy
@@ -120,8 +121,9 @@ def main() -> None:
     ap.add_argument("--model", type=Path, default=MODEL,
                     help=f"the glTF model (.glb) at the scene's centre (default {MODEL.relative_to(ROOT)})")
     args = ap.parse_args()
-    if not args.model.is_file():
-        ap.error(f"--model {args.model}: no such file")
+    if not args.model.is_file():  # one line, exit 2, nothing written
+        print(f"scene_file.py: --model {args.model}: no such file", file=sys.stderr)
+        sys.exit(2)
     out = Path(args.out).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
     build(args.model)
