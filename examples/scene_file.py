@@ -73,11 +73,11 @@ def _backdrop_material():
     return mat
 
 
-def build(model: Path = MODEL) -> bpy.types.Scene:
-    """The example scene in the current (emptied) Blender session, around ``model`` (a .glb)."""
+def build(glb: Path = MODEL) -> bpy.types.Scene:
+    """The example scene in the current (emptied) Blender session, around the model ``glb``."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     addon_utils.enable("io_scene_gltf2", default_set=True)
-    bpy.ops.import_scene.gltf(filepath=str(model))
+    bpy.ops.import_scene.gltf(filepath=str(glb))
     scene = bpy.context.scene
     model = next(o for o in scene.objects if o.type == "MESH")
     bpy.context.view_layer.update()
