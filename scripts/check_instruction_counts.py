@@ -3,7 +3,7 @@
     .venv/bin/python scripts/check_instruction_counts.py   (about 2 minutes, two processes at a time)
 
 ``harness.instructions`` counts the LOW and HIGH renders alone inside one process under callgrind
-(start-up uninstrumented, persistent data, client requests). The independent count here is the
+(start-up uninstrumented, persistent data, client requests; here one row a process). The independent count here is the
 old one: two fresh processes under ``valgrind --tool=cachegrind``, each rendering once at LOW or
 at HIGH samples with no client request, their whole-process totals differenced. Prints both per
 pixel sample for an SVM row and an OSL row, and their relative difference.
@@ -28,22 +28,23 @@ from perturbed_brdf.blender import runtime  # noqa: F401 - bpy's paths first
 import bpy
 from perturbed_brdf.jobs import bench_osl as b
 t = json.loads(Path(sys.argv[1]).read_text())
-v = {x.name: x for x in b.variants(t["methods"], t["sines"], t["formats"], 0, t["svm"], False)}[t["name"]]
+(name, exponent), = t["rows"]
+v = {x.name: x for x in b.variants(t["methods"], t["sines"], t["formats"], 0, t["svm"], False)}[name]
 scene, mesh = b.bench_scene(size=t["size"], samples=t["samples"], threads=1, osl=v.backend == "osl")
 with tempfile.TemporaryDirectory() as tmp:
     images = b.load_maps(b.make_maps(Path(tmp), t["map_size"], [v.format or t["formats"][0]]))
-    mesh.materials.append(b.material_for(v, images, t.get("exponent") or b.EXPONENT))
+    mesh.materials.append(b.material_for(v, images, exponent or b.EXPONENT))
     bpy.ops.render.render()
 """
 
 
 def _task(name, exponent):
-    return bench_osl.count_task(name, size=instructions.SIZE, map_size=64, methods=list(brdf.METHODS),
-                                sines=["exact"], formats=["exr"], svm=True, exponent=exponent)
+    return bench_osl.count_task([(name, exponent)], size=instructions.SIZE, map_size=64, methods=list(brdf.METHODS),
+                                sines=["exact"], formats=["exr"], svm=True)
 
 
 def _whole(task: dict, samples: int, work: Path) -> int:
-    f = work / f"{abs(hash((task['name'], task['exponent'], samples)))}.json"
+    f = work / f"{abs(hash((*task['rows'][0], samples)))}.json"
     f.write_text(json.dumps(dict(task, samples=samples)))
     out = work / f"{f.stem}.cg"
     subprocess.run(["valgrind", "--tool=cachegrind", "--cache-sim=no", f"--cachegrind-out-file={out}",
@@ -55,7 +56,8 @@ def main() -> int:
     lo, hi = instructions.LOW, instructions.HIGH
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        new = instructions.many({k: _task(*v) for k, v in ROWS.items()}, bench_osl.COUNT_COMMAND, work=work)
+        new = {k: by[k] for k, by in instructions.many_variants(
+            {k: _task(*v) for k, v in ROWS.items()}, {k: [k] for k in ROWS}, bench_osl.COUNT_COMMAND, work=work).items()}
         runs = [(k, n) for k in ROWS for n in (lo, hi)]
         with ThreadPoolExecutor(2) as ex:
             totals = dict(zip(runs, ex.map(lambda r: _whole(_task(*ROWS[r[0]]), r[1], work), runs)))

@@ -31,7 +31,8 @@ def test_a_client_request_is_a_no_op_natively():
     assert valgrind_request.request(valgrind_request.RUNNING_ON_VALGRIND) == 0
 
 
-#: A counted process without bpy: a "scene" whose render runs a loop of 1000 x samples steps.
+#: A counted process without bpy: a "scene" whose render runs a loop of 1000 x samples steps,
+#: its one variant counted by ``counted_variants`` (three dumps, the last two its counts).
 _LOOP = """
 import sys, types
 from perturbed_brdf.harness import instructions
@@ -47,75 +48,83 @@ if sys.argv[1] == "stale":  # a render that keeps its first samples, as untagged
         first.append(scene.cycles.samples)
         scene.cycles.samples = first[0]
         _r()
-if sys.argv[1] == "variants":  # counted_variants with one variant: three dumps, the last two its counts
-    instructions.counted_variants(scene, render, [lambda: None])
-else:
-    instructions.counted_renders(scene, render)
+instructions.counted_variants(scene, render, [lambda: None] * int(sys.argv[2]))
 """
 
 
 def test_only_the_two_renders_are_counted_and_a_stale_render_is_an_error(tmp_path):
-    """count() under the real tool, without bpy: the two dumps hold the loop's renders alone (the
-    interpreter's start-up, a hundred million instructions, is not in them), the same count twice,
-    and a HIGH render that kept the warm-up's samples is refused."""
+    """count_pairs() under the real tool, without bpy: a variant's two counted dumps hold its loop
+    renders alone (the interpreter's start-up, a hundred million instructions, is not in them, nor
+    the settling render before them), the same count twice and for a second variant in the same
+    process, and a HIGH render that kept the warm-up's samples is refused."""
     script = tmp_path / "loop.py"
     script.write_text(_LOOP)
-    runs = [instructions.count([sys.executable, str(script), "ok"]) for _ in range(2)]
+    runs = [instructions.count_pairs([sys.executable, str(script), "ok", "1"], 1)[0],
+            *instructions.count_pairs([sys.executable, str(script), "ok", "2"], 2)]
     lo, hi = runs[0]
     per_step = (hi - lo) / ((instructions.HIGH - instructions.LOW) * 1000)
     assert 10 < per_step < 1000, per_step  # a Python loop step: tens of instructions
     assert lo < 2 * instructions.LOW * 1000 * per_step, (lo, per_step)  # no start-up in the LOW count
-    assert abs(runs[1][1] - hi) / hi < 1e-3 and abs(runs[1][0] - lo) / lo < 1e-2, runs
+    assert abs(hi / lo - instructions.HIGH / instructions.LOW) < 0.3, (lo, hi)  # nor the settling render
+    for lo2, hi2 in runs[1:]:
+        assert abs(hi2 - hi) / hi < 1e-2 and abs(lo2 - lo) / lo < 1e-2, runs
     with pytest.raises(RuntimeError, match="did not render its samples"):
-        instructions.count([sys.executable, str(script), "stale"])
-    # one variant of counted_variants is read from its own dumps (its settling render is not a count)
-    (vlo, vhi), = instructions.count_pairs([sys.executable, str(script), "variants"], 1)
-    assert abs(vhi / vlo - instructions.HIGH / instructions.LOW) < 0.3 and abs(vhi - hi) / hi < 1e-2, (vlo, vhi, lo, hi)
+        instructions.count_pairs([sys.executable, str(script), "stale", "1"], 1)
 
 
-def _bench(name, exponent=None):
-    return bench_osl.count_task(name, size=instructions.SIZE, map_size=64, methods=list(brdf.METHODS),
-                                sines=["exact"], formats=["exr"], svm=True, exponent=exponent)
+_KW = dict(size=instructions.SIZE, map_size=64, methods=list(brdf.METHODS), sines=["exact"], formats=["exr"],
+           svm=True)
 
 
 def test_two_counts_agree_a_specialized_tree_executes_fewer_than_the_generic_group_and_n_changes_nothing(
         tmp_path: Path):
-    # five counted processes, two at a time (each about 16 s: start-up runs uninstrumented)
-    r = instructions.many({"spec": _bench("exact/map exr svm"), "again": _bench("exact/map exr svm"),
-                           "generic": _bench("exact/map exr svm-generic"),
-                           "n20": _bench("exact/map exr", 20.0), "n200": _bench("exact/map exr", 200.0)},
-                          bench_osl.COUNT_COMMAND, work=tmp_path, jobs=2)
+    # three counted processes, two at a time (start-up runs uninstrumented), each as compare
+    # counts (one start-up, the rows in turn): the built tree alone, the built tree and then the
+    # generic group, and one OSL row at two exponents
+    spec, generic = "exact/map exr svm", "exact/map exr svm-generic"
+    tasks = {"alone": bench_osl.count_task([(spec, None)], **_KW),
+             "pair": bench_osl.count_task([(spec, None), (generic, None)], **_KW),
+             "exponents": bench_osl.count_task([("exact/map exr", 20.0), ("exact/map exr", 200.0)], **_KW)}
+    names = {"alone": ["alone"], "pair": ["spec", "generic"], "exponents": ["n20", "n200"]}
+    r = {k: x for by in instructions.many_variants(tasks, names, bench_osl.COUNT_COMMAND, work=tmp_path,
+                                                   jobs=2).values() for k, x in by.items()}
     assert all("per_sample" in x for x in r.values()), r
-    spec, again, generic, n20, n200 = (r[k]["per_sample"] for k in ("spec", "again", "generic", "n20", "n200"))
-    assert abs(spec - again) / spec < 1e-3, (spec, again)  # a figure no neighbour moves
+    alone, spec_, generic_, n20, n200 = (r[k]["per_sample"] for k in ("alone", "spec", "generic", "n20", "n200"))
+    # a figure no neighbour moves: the same row in two processes, one with another row's material
+    # in the scene (the generic group goes last: a row after it counted 1.6e-3 more, bench_osl)
+    assert abs(spec_ - alone) / alone < 1e-3, (spec_, alone)
     # the generic group evaluates every switchable branch's nodes; the built tree only its own
-    assert generic > 1.03 * spec, (generic, spec)  # measured: 21 % more on the plane (48 px), against 1e-5 noise
+    assert generic_ > 1.03 * spec_, (generic_, spec_)  # measured: 21 % more on the plane (48 px), against 1e-5 noise
     # compare times each variant at its scene's first exponent and shows it at every one: the
     # exponent is a parameter of the same shader (libm's pow takes a path per argument: not zero)
     assert abs(n20 - n200) / n20 < 3e-3, (n20, n200)
 
 
 def test_every_task_is_counted_once_and_a_failure_is_a_result(tmp_path, monkeypatch):
-    """many(): one counted process a task, jobs at a time; its two counts give the figure; a
-    failed count fails its task and no other (the counter is faked: a fixed cost plus samples x
-    pixels x a per-task cost)."""
+    """many_variants(): one counted process a task, jobs at a time; each variant's two counts give
+    its figure; a failed process fails its task's variants and no other (the counter is faked: a
+    fixed cost plus samples x pixels x a per-variant cost)."""
     import json
     seen = []
 
-    def fake(argv, timeout=0):
+    def fake(argv, pairs, timeout=0):
         t = json.loads(Path(argv[-1]).read_text())
         seen.append(t["name"])
         if t["name"] == "bad":
             raise RuntimeError("counted process failed")
-        return tuple(3_000_000 + n * instructions.SIZE ** 2 * t["cost"] for n in (instructions.LOW, instructions.HIGH))
-    monkeypatch.setattr(instructions, "count", fake)
+        assert pairs == len(t["costs"])
+        return [tuple(3_000_000 + n * instructions.SIZE ** 2 * c for n in (instructions.LOW, instructions.HIGH))
+                for c in t["costs"]]
+    monkeypatch.setattr(instructions, "count_pairs", fake)
     monkeypatch.setattr(instructions, "valgrind", lambda: "valgrind")
-    tasks = {"a": {"name": "a", "cost": 5}, "c": {"name": "bad", "cost": 1}, "e": {"name": "e", "cost": 3}}
+    tasks = {"a": {"name": "a", "costs": [5, 7]}, "c": {"name": "bad", "costs": [1]}, "e": {"name": "e", "costs": [3]}}
+    names = {"a": ["a5", "a7"], "c": ["c1"], "e": ["e3"]}
     done = []
-    r = instructions.many(tasks, ["counted"], work=tmp_path, jobs=2, on_done=lambda k, x: done.append(k))
-    assert r["a"]["per_sample"] == pytest.approx(5) and r["e"]["per_sample"] == pytest.approx(3)
-    assert "failed" in r["c"]["error"] and sorted(seen) == ["a", "bad", "e"] and sorted(done) == ["a", "c", "e"]
-    assert list(r) == list(tasks)
+    r = instructions.many_variants(tasks, names, ["counted"], work=tmp_path, jobs=2,
+                                   on_done=lambda k, x: done.append(k))
+    assert r["a"]["a5"]["per_sample"] == pytest.approx(5) and r["a"]["a7"]["per_sample"] == pytest.approx(7)
+    assert r["e"]["e3"]["per_sample"] == pytest.approx(3) and "failed" in r["c"]["c1"]["error"]
+    assert sorted(seen) == ["a", "bad", "e"] and sorted(done) == ["a", "c", "e"] and list(r) == list(tasks)
 
 
 def _package_copy(tmp_path: Path) -> Path:

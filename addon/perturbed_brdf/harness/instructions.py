@@ -9,18 +9,18 @@ instruction). What it is for: relations that must hold without flakiness, in tes
 (a specialized node tree executes fewer instructions than the generic group; the exponent does
 not change a shader's work).
 
-How: each variant is rendered in one fresh process under ``valgrind --tool=callgrind
---instr-atstart=no``, one thread. bpy's start-up, the scene's build and a one-sample warm-up
-render (shader compilation, first-use costs) run uninstrumented, at Valgrind's bare speed:
-that is what makes a count cheap (importing bpy is 2.4 billion instructions). The process then
-renders at ``LOW`` and at ``HIGH`` samples, each render alone instrumented and dumped
-(``counted_renders``, by client requests from inside the process); the difference of the two
-counts over (HIGH - LOW) x pixels is the count per pixel sample, free of the scene sync and
-the film, which both renders pay alike. The counted process is the caller's
-(``jobs.bench_osl.COUNT_COMMAND``, ``jobs.compare_worker.COUNT_COMMAND``): a command that takes
-a task file, imports bpy by ``blender.bpy_import.one_thread`` (else an idle scheduler thread
-spins beside the render and its instructions are counted too: four counts of one row spread
-5.5e-4 instead of 1e-5), builds what it names and calls ``counted_renders``.
+How: the variants of one task are rendered in one fresh process under ``valgrind
+--tool=callgrind --instr-atstart=no``, one thread. bpy's start-up, the scene's build and a
+one-sample warm-up render (shader compilation, first-use costs) run uninstrumented, at
+Valgrind's bare speed: that is what makes a count cheap (importing bpy is 2.4 billion
+instructions). The process then renders each variant at ``LOW`` and at ``HIGH`` samples, each
+render alone instrumented and dumped (``counted_variants``, by client requests from inside the
+process); the difference of the two counts over (HIGH - LOW) x pixels is the count per pixel
+sample, free of the scene sync and the film, which both renders pay alike. The counted process
+is the caller's (``jobs.bench_osl.COUNT_COMMAND``, ``jobs.compare_worker.COUNT_COMMAND``): a
+command that takes a task file, imports bpy by ``blender.bpy_import.one_thread`` (else an idle
+scheduler thread spins beside the render and its instructions are counted too: four counts of
+one row spread 5.5e-4 instead of 1e-5), builds what it names and calls ``counted_variants``.
 """
 from __future__ import annotations
 
@@ -73,25 +73,6 @@ def total(out_file: Path) -> int:
     return int(m.group(1))
 
 
-def counted_renders(scene, render) -> None:
-    """In the counted process: ``scene`` (a Cycles scene) kept between renders (persistent data:
-    the shader is compiled once, in the uninstrumented one-sample warm-up ``render()``), then one
-    render at ``LOW`` and one at ``HIGH`` samples, each dumped alone. Instrumentation is switched
-    on once for both (switched off and on between them, the second render lost 7 % of its
-    count). Natively (not under Valgrind) the same renders run and nothing is counted.
-
-    The scene must drive nothing (``blender.wiring.freeze_drivers``): each render at new samples
-    tags the scene, and a driven material is then synced again and its OSL shader compiled again
-    (168 M instructions a render on the disk, more than its twenty samples)."""
-    scene.render.use_persistent_data = True
-    scene.cycles.samples = 1
-    render()
-    vr.request(vr.START_INSTRUMENTATION)
-    for n in (LOW, HIGH):
-        _dumped(scene, render, n)
-    vr.request(vr.STOP_INSTRUMENTATION)
-
-
 def _dumped(scene, render, samples: int) -> None:
     vr.request(vr.ZERO_STATS)
     scene.cycles.samples = samples
@@ -101,14 +82,19 @@ def _dumped(scene, render, samples: int) -> None:
 
 
 def counted_variants(scene, render, shows) -> None:
-    """``counted_renders`` for several variants in one process: one start-up, one scene and one
-    switch of the instrumentation for all (each switch discards Valgrind's translations: 25 s
+    """In the counted process: the variants' renders, one start-up, one scene (a Cycles scene,
+    kept between renders: persistent data) and one switch of the instrumentation for all (each switch discards Valgrind's translations: 25 s
     to make again). The first variant's warm-up runs uninstrumented; then for each callable of
     ``shows`` (which puts its variant on the scene) a one-sample render that takes the switch's
     own work (the mesh synced again), then the LOW and the HIGH render: three dumps a variant,
     ``3 i + 2`` and ``3 i + 3`` its counts. (Without the one-sample render the LOW render pays
-    the switch and counts more than the HIGH one.) As for ``counted_renders`` nothing may be
-    driven; and where every variant's material is in the scene from the first (in unused
+    the switch and counts more than the HIGH one.) Instrumentation is switched on once for all
+    (switched off and on between two renders, the second lost 7 % of its count). Natively (not
+    under Valgrind) the same renders run and nothing is counted.
+
+    The scene must drive nothing (``blender.wiring.freeze_drivers``): each render at new samples
+    tags the scene, and a driven material is then synced again and its OSL shader compiled again
+    (168 M instructions a render on the disk, more than its twenty samples); and where every variant's material is in the scene from the first (in unused
     slots), every shader is compiled in the warm-up and a switch compiles none: under the
     instrumentation a compile costs more than the variant's counted renders."""
     scene.render.use_persistent_data = True
@@ -126,10 +112,8 @@ def counted_variants(scene, render, shows) -> None:
 
 #: A counted process's time limit grows by this much a variant (measured: 13 s a variant in OSL)
 VARIANT_TIMEOUT_S = 120.0
-#: Dumps a variant of ``counted_variants`` leaves, and which two of them are its counts; the
-#: same for ``counted_renders``.
+#: Dumps a variant of ``counted_variants`` leaves, and which two of them are its counts.
 VARIANT_DUMPS, VARIANT_COUNTED = 3, (1, 2)
-RENDERS_DUMPS = (2, (0, 1))
 
 
 def _checked(lo: int, hi: int) -> tuple[int, int]:
@@ -143,16 +127,9 @@ def _checked(lo: int, hi: int) -> tuple[int, int]:
     return lo, hi
 
 
-def count(argv: list[str], *, timeout: float = TIMEOUT_S) -> tuple[int, int]:
-    """The instructions of the LOW and the HIGH render of the counted process ``argv``."""
-    return count_pairs(argv, 1, timeout=timeout, dumps=RENDERS_DUMPS)[0]
-
-
-def count_pairs(argv: list[str], pairs: int, *, timeout: float = TIMEOUT_S,
-                dumps: tuple[int, tuple[int, int]] = (VARIANT_DUMPS, VARIANT_COUNTED)) -> list[tuple[int, int]]:
+def count_pairs(argv: list[str], pairs: int, *, timeout: float = TIMEOUT_S) -> list[tuple[int, int]]:
     """The (LOW, HIGH) instructions of each of the ``pairs`` variants the counted process ``argv``
-    renders in turn: ``dumps`` (dumps a variant, which two are its counts) is
-    ``counted_variants``' by default, ``RENDERS_DUMPS`` for ``counted_renders``."""
+    renders in turn (``counted_variants``)."""
     vg = valgrind()
     if not vg:
         raise RuntimeError(MISSING)
@@ -163,7 +140,7 @@ def count_pairs(argv: list[str], pairs: int, *, timeout: float = TIMEOUT_S,
         env = dict(os.environ, PYTHONHASHSEED="0")  # the same dict orders, the same code paths
         p = subprocess.run([vg, *TOOL_ARGS, f"--callgrind-out-file={out}", *argv],
                            capture_output=True, text=True, timeout=timeout, env=env)
-        per, (lo, hi) = dumps
+        per, (lo, hi) = VARIANT_DUMPS, VARIANT_COUNTED
         files = [Path(tmp) / f"callgrind.out.{i}" for i in range(1, per * pairs + 1)]
         if p.returncode != 0 or not all(d.is_file() for d in files):
             tail = (p.stderr or p.stdout).strip().splitlines()[-3:]
@@ -208,24 +185,13 @@ def _task_file(task: dict, work: Path) -> Path:
     return f
 
 
-def many(tasks: dict[str, dict], command: list[str], *, work: Path, jobs: int = 2, on_done=None) -> dict[str, dict]:
-    """Instructions per pixel sample of every task's renders (``command + [task file]``, counted
-    once: ``{"per_sample", "counts", ...}``), ``jobs`` counted processes at a time; a failure is a
-    result (``{"error": ...}``); ``on_done(key, result)`` as each task completes."""
-    if not valgrind():
-        return {k: {"error": MISSING} for k in tasks}
-
-    def one(key, task_file):
-        lo, hi = count([*command, str(task_file)])
-        return per_sample(lo, hi, tasks[key].get("size", SIZE) ** 2)
-    return _in_pool(tasks, one, lambda key, error: {"error": error}, work, jobs, on_done)
-
-
 def many_variants(tasks: dict, names: dict, command: list[str], *, work: Path, jobs: int = 2,
                   on_done=None, slots: threading.Semaphore | None = None) -> dict[str, dict[str, dict]]:
-    """Like ``many`` for processes that count several variants each (``counted_variants``):
-    ``names[key]`` the variants task ``key`` renders, in its order; returns key -> name ->
-    result, every name of a failed process with its error; ``on_done(key, results)``. With
+    """Instructions per pixel sample of the variants of every task's counted process (``command +
+    [task file]``, ``counted_variants``), ``jobs`` processes at a time: ``names[key]`` the variants
+    task ``key`` renders, in its order; returns key -> name -> ``{"per_sample", "counts", ...}``,
+    every name of a failed process with its one-line error (``{"error": ...}``);
+    ``on_done(key, results)`` as each task completes. With
     ``slots`` each process runs while it holds one (shared with other work), not ``jobs`` at a time."""
     if not valgrind():
         return {k: {n: {"error": MISSING} for n in names[k]} for k in tasks}

@@ -219,15 +219,24 @@ def count_instructions(vs: list[Variant], rows: list[dict], work: Path, *, metho
     if not instructions.valgrind():
         print(f"bench-osl: {instructions.MISSING}", file=sys.stderr)
         return {"error": instructions.MISSING}
+    # One counted process a backend, its rows in turn: one start-up for all. The generic group
+    # has its own: a built tree counted after it in one process counted 1.6e-3 more (persistent
+    # data keeps the kernel features the group turned on); after another built tree, the same to
+    #2e-5. Blender's Normal Map node goes last of its system's rows, lest its node do as much.
+    groups: dict[str, list[Variant]] = {}
+    for v in sorted(todo, key=lambda v: bool(v.normal_node)):
+        groups.setdefault(v.backend, []).append(v)
     done = [0]
 
     def step(key, r):
-        done[0] += 1
+        done[0] += len(r)
         print(f"\rbench-osl: counted {done[0]}/{len(todo)} rows ", end="", file=sys.stderr, flush=True)
-    tasks = {v.name: count_task(v.name, size=COUNT_SIZE, map_size=COUNT_MAP_SIZE, methods=methods,
-                                sines=sines, formats=formats, svm=svm, lamp_cost=lamp_cost)
-             for v in todo}
-    counts = instructions.many(tasks, COUNT_COMMAND, work=work, jobs=2, on_done=step)
+    kw = dict(size=COUNT_SIZE, map_size=COUNT_MAP_SIZE, methods=methods, sines=sines, formats=formats, svm=svm,
+              lamp_cost=lamp_cost)
+    tasks = {k: count_task([(v.name, None) for v in g], **kw) for k, g in groups.items()}
+    by_group = instructions.many_variants(tasks, {k: [v.name for v in g] for k, g in groups.items()}, COUNT_COMMAND,
+                                          work=work, jobs=2, on_done=step)
+    counts = {name: c for g in by_group.values() for name, c in g.items()}
     print(file=sys.stderr)
     by = {r["name"]: r for r in rows}
     for name, c in counts.items():
@@ -247,13 +256,14 @@ def count_instructions(vs: list[Variant], rows: list[dict], work: Path, *, metho
 COUNT_COMMAND = [sys.executable, "-m", "perturbed_brdf.jobs.bench_osl"]
 
 
-def count_task(variant_name: str, *, size: int, map_size: int, methods, sines, formats, svm: bool,
-               lamp_cost: bool = False, exponent: float | None = None) -> dict:
-    """The task of one counted row, by name (its Variant is rebuilt from the same arguments), at
-    ``exponent`` (default: bench-osl's own)."""
-    return {"name": variant_name, "size": size, "map_size": map_size, "methods": list(methods),
-            "sines": list(sines), "formats": list(formats), "svm": svm, "lamp_cost": lamp_cost,
-            "exponent": exponent}
+def count_task(rows: list[tuple[str, float | None]], *, size: int, map_size: int, methods, sines, formats,
+               svm: bool, lamp_cost: bool = False) -> dict:
+    """The task of one counted process: ``rows`` of one shading system, each (variant name,
+    exponent or None for bench-osl's own), each Variant rebuilt from the same arguments; counted
+    in turn by ``harness.instructions.counted_variants`` (``instructions.many_variants``): one
+    start-up and one switch of the instrumentation for all."""
+    return {"rows": [[n, e] for n, e in rows], "size": size, "map_size": map_size, "methods": list(methods),
+            "sines": list(sines), "formats": list(formats), "svm": svm, "lamp_cost": lamp_cost}
 
 
 def bench_scene(*, size: int, samples: int, threads: int, osl: bool):
@@ -269,8 +279,9 @@ def bench_scene(*, size: int, samples: int, threads: int, osl: bool):
 
 
 def count_render(task_file: str) -> int:
-    """The counted process (``harness.instructions``): the bench scene with one row, its counted
-    renders on one thread."""
+    """The counted process (``harness.instructions``): the bench scene on one thread, every row's
+    material in a slot of the plane from the start (compiled in the uninstrumented warm-up), then
+    each row's counted renders in turn (``count_task``)."""
     task = json.loads(Path(task_file).read_text())
     from ..blender import bpy_import
     bpy = bpy_import.one_thread()  # no idle worker's spinning in the count
@@ -279,13 +290,27 @@ def count_render(task_file: str) -> int:
     from ..harness import instructions
     vs = {v.name: v for v in variants(task["methods"], task["sines"], task["formats"], 0, task["svm"],
                                       task.get("lamp_cost", False))}
-    v = vs[task["name"]]
-    scene, mesh = bench_scene(size=task["size"], samples=1, threads=1, osl=v.backend == "osl")
+    rows = [(vs[n], e) for n, e in task["rows"]]
+    osl = {v.backend == "osl" for v, _ in rows}
+    if len(osl) != 1:
+        raise ValueError("the rows of one counted process render in one shading system")
+    scene, mesh = bench_scene(size=task["size"], samples=1, threads=1, osl=osl.pop())
     with tempfile.TemporaryDirectory(prefix="pb_count_") as tmp:
-        images = load_maps(make_maps(Path(tmp), task["map_size"], [v.format or task["formats"][0]]))
-        mesh.materials.append(material_for(v, images, task.get("exponent") or EXPONENT))
+        images = load_maps(make_maps(Path(tmp), task["map_size"],
+                                     sorted({v.format or task["formats"][0] for v, _ in rows})))
+        for v, e in rows:
+            mesh.materials.append(material_for(v, images, e or EXPONENT))
+            # the plane is no lamp: its emission lights nothing here (sampled as one, Auto, it
+            # cost 18 instructions a sample of every row)
+            mesh.materials[-1].cycles.emission_sampling = "NONE"
         wiring.freeze_drivers(mesh.materials)  # a driven material compiles again every render
-        instructions.counted_renders(scene, bpy.ops.render.render)
+
+        def show(i):
+            def put():
+                mesh.polygons.foreach_set("material_index", [i] * len(mesh.polygons))
+                mesh.update()
+            return put
+        instructions.counted_variants(scene, bpy.ops.render.render, [show(i) for i in range(len(rows))])
     return 0
 
 
