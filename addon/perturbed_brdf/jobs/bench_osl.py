@@ -222,7 +222,7 @@ def count_instructions(vs: list[Variant], rows: list[dict], work: Path, *, metho
     # One counted process a backend, its rows in turn: one start-up for all. The generic group
     # has its own: a built tree counted after it in one process counted 1.6e-3 more (persistent
     # data keeps the kernel features the group turned on); after another built tree, the same to
-    #2e-5. Blender's Normal Map node goes last of its system's rows, lest its node do as much.
+    # 2e-5. Blender's Normal Map node goes last of its system's rows, lest its node do as much.
     groups: dict[str, list[Variant]] = {}
     for v in sorted(todo, key=lambda v: bool(v.normal_node)):
         groups.setdefault(v.backend, []).append(v)
