@@ -25,19 +25,30 @@ def srgb8(linear):
     return np.round(v * 255)
 
 
-# The timing phase (half of a quick compare) is harness code that renders what the rows render:
-# the same on every Blender, so the older ones compare without it and its checks run on the newest.
+# The timing phase (most of a quick compare: 66 s of its 78 s) is harness code that renders what
+# the rows render: the same on every Blender and on every scene, so the rows of all three scenes
+# are compared untimed, and the timing's checks run on the newest on one scene, timed.
 TIMED = NEWEST
 timed_only = pytest.mark.skipif(not TIMED, reason="the timing phase is version-independent: the newest Blender only")
 
 
-@pytest.fixture(scope="module")
-def report(tmp_path_factory):
-    out = tmp_path_factory.mktemp("compare")
-    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--out", str(out), "--quick",
-                        *([] if TIMED else ["--no-timing"])], capture_output=True, text=True, timeout=600, cwd=ROOT)
+def _quick_compare(out, *extra):
+    p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--out", str(out), "--quick", *extra],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
     return out, json.loads((out / "results.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    """Every built-in scene's rows, untimed."""
+    return _quick_compare(tmp_path_factory.mktemp("compare"), "--no-timing")
+
+
+@pytest.fixture(scope="module")
+def timed(tmp_path_factory):
+    """One scene's rows, timed (the disk: its timing phase is the shortest, 15 s of the three's 57)."""
+    return _quick_compare(tmp_path_factory.mktemp("compare_timed"), "--scene", "disk")
 
 
 def test_report_files_and_structure(report):
@@ -56,8 +67,9 @@ def test_report_files_and_structure(report):
 
 
 @timed_only
-def test_every_ratio_and_interval_is_recomputed_from_the_measurements(report):
-    out, r = report
+def test_every_ratio_and_interval_is_recomputed_from_the_measurements(timed):
+    out, r = timed
+    assert [s["name"] for s in r["scenes"]] == ["disk"]
     for s in r["scenes"]:
         for x in s["exponents"]:
             assert x["reference"]["status"] == "ok" and x["reference"]["median_s"] > 0
@@ -115,8 +127,8 @@ def test_metrics_recomputed_from_the_saved_renders_match(report):
 
 
 @timed_only
-def test_pareto_auto_and_cheapest_identical_are_consistent(report):
-    _, r = report
+def test_pareto_auto_and_cheapest_identical_are_consistent(timed):
+    _, r = timed
     for s in r["scenes"]:
         for x in s["exponents"]:
             every = [v for v in x["variants"] if v["role"] == "variant"]
@@ -158,8 +170,8 @@ def test_pareto_auto_and_cheapest_identical_are_consistent(report):
 
 
 @timed_only
-def test_page_loads_in_headless_chromium_with_every_image(report, tmp_path):
-    out, _ = report
+def test_page_loads_in_headless_chromium_with_every_image(timed, tmp_path):
+    out, _ = timed
     shot = tmp_path / "page.png"
     p = subprocess.run([sys.executable, str(ROOT / "scripts" / "check_report_page.py"), str(out / "report.html"),
                         "--screenshot", str(shot)], capture_output=True, text=True, timeout=400)

@@ -26,10 +26,12 @@ def _rmse_psnr(a, b):
 
 @pytest.fixture(scope="module")
 def eevee(tmp_path_factory):
+    """The disk at 64 x 48 (a frame's cost is mostly fixed under software GL: 71 s against 92 s at
+    the quick 128 x 96; the map still minified, 6 texels a pixel)."""
     out = tmp_path_factory.mktemp("eevee")
     p = subprocess.run([sys.executable, "-m", "perturbed_brdf.cli", "compare", "--out", str(out), "--quick",
                         "--engine", "eevee", "--scene", "disk", "--methods", "exact", "--sines", "exact",
-                        "--variants", *VARIANTS, "--repeats", "1"],
+                        "--variants", *VARIANTS, "--repeats", "1", "--resolution", "64", "48"],
                        capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-4000:]
     return out, json.loads((out / "results.json").read_text())
