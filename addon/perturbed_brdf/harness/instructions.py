@@ -82,21 +82,22 @@ def _dumped(scene, render, samples: int) -> None:
 
 
 def counted_variants(scene, render, shows) -> None:
-    """In the counted process: the variants' renders, one start-up, one scene (a Cycles scene,
-    kept between renders: persistent data) and one switch of the instrumentation for all (each switch discards Valgrind's translations: 25 s
-    to make again). The first variant's warm-up runs uninstrumented; then for each callable of
-    ``shows`` (which puts its variant on the scene) a one-sample render that takes the switch's
-    own work (the mesh synced again), then the LOW and the HIGH render: three dumps a variant,
-    ``3 i + 2`` and ``3 i + 3`` its counts. (Without the one-sample render the LOW render pays
-    the switch and counts more than the HIGH one.) Instrumentation is switched on once for all
-    (switched off and on between two renders, the second lost 7 % of its count). Natively (not
-    under Valgrind) the same renders run and nothing is counted.
+    """In the counted process: the variants' renders, with one start-up, one scene (a Cycles
+    scene kept between renders: persistent data) and one switch of the instrumentation for all
+    (each switch discards Valgrind's translations: 25 s to make again; switched off and on
+    between two renders, the second lost 7 % of its count). The first variant's warm-up runs
+    uninstrumented; then for each callable of ``shows`` (which puts its variant on the scene) a
+    one-sample render that takes the switch's own work (the mesh synced again), then the LOW and
+    the HIGH render: three dumps a variant, ``3 i + 2`` and ``3 i + 3`` its counts. (Without the
+    one-sample render the LOW render pays the switch and counts more than the HIGH one.)
+    Natively (not under Valgrind) the same renders run and nothing is counted.
 
     The scene must drive nothing (``blender.wiring.freeze_drivers``): each render at new samples
     tags the scene, and a driven material is then synced again and its OSL shader compiled again
-    (168 M instructions a render on the disk, more than its twenty samples); and where every variant's material is in the scene from the first (in unused
-    slots), every shader is compiled in the warm-up and a switch compiles none: under the
-    instrumentation a compile costs more than the variant's counted renders."""
+    (168 M instructions a render on the disk, more than its twenty samples). Where every
+    variant's material is in the scene from the first (in unused slots), every shader is compiled
+    in the warm-up and a switch compiles none: under the instrumentation a compile costs more
+    than the variant's counted renders."""
     scene.render.use_persistent_data = True
     for i, show in enumerate(shows):
         show()

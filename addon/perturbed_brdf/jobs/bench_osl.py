@@ -301,7 +301,7 @@ def count_render(task_file: str) -> int:
         for v, e in rows:
             mesh.materials.append(material_for(v, images, e or EXPONENT))
             # the plane is no lamp: its emission lights nothing here (sampled as one, Auto, it
-            # cost 18 instructions a sample of every row)
+            # cost 17-18 instructions a sample of every row)
             mesh.materials[-1].cycles.emission_sampling = "NONE"
         wiring.freeze_drivers(mesh.materials)  # a driven material compiles again every render
 
