@@ -96,7 +96,7 @@ def build(out: Path, specs, exps, variants, quality, timed, *, budget: float, se
           load_before: dict | None = None, strict: bool = False, instructions: dict | None = None,
           auto: bool = True) -> dict:
     """The report's data: per scene and exponent every row's error, time ratio, front and auto
-    marks; ``instructions`` (scene -> variant name -> a result of ``harness.instructions.many``, or
+    marks; ``instructions`` (scene -> variant name -> a result of ``harness.instructions.many_variants``, or
     None) adds the instruction count beside the time. ``auto``: mark the add-on's auto choice at
     each exponent (a scene file's materials have their own exponents: no such mark)."""
     img_dir = out / "images"
