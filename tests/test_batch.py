@@ -198,6 +198,8 @@ def test_small_bakes_are_chunked_and_scene_files_are_not(tmp_path):
 
 
 def test_leftovers_are_found_in_one_listing_and_nothing_else_goes(tmp_path):
+    from perturbed_brdf.jobs import refusal
+    assert refusal.PROBE_PREFIX == ".perturbed-brdf-probe-"  # the names below
     tasks = [batch_plan.Task("bake", tmp_path / "m" / f"h{i}.png", tmp_path / f"h{i}_offset.exr") for i in range(3)]
     tasks.append(batch_plan.Task("compare", tmp_path / "s.blend", tmp_path / "s"))
     keep = [tmp_path / n for n in ("h0_offset.exr", ".batch.lock", ".h9_offset.exr.x1.exr", ".h0_offset.exrX", "batch.json")]
@@ -209,8 +211,14 @@ def test_leftovers_are_found_in_one_listing_and_nothing_else_goes(tmp_path):
     stage, old = tmp_path / ".s.partial-x1", tmp_path / ".s.old-q"
     (stage / "deep").mkdir(parents=True)
     (old / "s").mkdir(parents=True)
+    # a probe folder a killed task left (refusal.writable_folder): empty, it goes; with anything
+    # in it, it is no probe of ours and stays
+    probe, full = tmp_path / ".perturbed-brdf-probe-k1", tmp_path / ".perturbed-brdf-probe-k2"
+    probe.mkdir()
+    (full / "x").mkdir(parents=True)
+    keep.append(full)
     batch_tasks.clean_all(tasks)
-    assert all(p.exists() for p in keep) and not any(p.exists() for p in gone + [stage, old])
+    assert all(p.exists() for p in keep) and not any(p.exists() for p in gone + [stage, old, probe])
 
 
 def test_job_args_are_the_jobs_own_and_never_the_batchs(tmp_path):

@@ -159,7 +159,7 @@ class Runner:
         import uuid
         from distributed import Event, as_completed
         from tqdm import tqdm
-        with self._client() as client:
+        with contextlib.ExitStack() as quiet, self._client() as client:
             self._say(self.workers_line + (f"; dashboard {client.dashboard_link}" if self._dashboard(client) else ""))
             cancel = Event(f"perturbed-brdf-batch-cancel-{uuid.uuid4().hex}", client=client)
             futures = self._submit(client, cancel.name)
@@ -172,6 +172,11 @@ class Runner:
                     done.add(fut)
                     self._take(fut, futures[fut], bar)
             except KeyboardInterrupt:
+                # stopped (Ctrl-C, SIGTERM): distributed's log silenced until the cluster is shut
+                # down; a local cluster's scheduler, closed with the client, logged a closed comm
+                # as CRITICAL with its traceback (a SIGTERM to the whole group: once in four suite runs),
+                # and the batch says in one line what stopped it
+                quiet.enter_context(_quiet_client())
                 if self.args.scheduler:  # a cluster's workers go on: stop their tasks, take what finished
                     self._stop(client, cancel, [f for f in futures if f not in done], futures, bar)
                 raise
@@ -260,10 +265,10 @@ def _lost(error: Exception, fut) -> bool:
 
 @contextlib.contextmanager
 def _quiet_client():
-    """A cluster's client without distributed's log of its reconnect attempts and tracebacks
-    (a lost scheduler is said in one line: ``SchedulerLost``)."""
+    """Distributed's log silenced: a cluster client's reconnect attempts and tracebacks (a lost
+    scheduler is said in one line: ``SchedulerLost``), or a local cluster's shutdown mid-batch."""
     loggers = [logging.getLogger(n) for n in ("distributed", "distributed.client", "distributed.core",
-                                              "distributed.comm", "distributed.batched")]
+                                              "distributed.comm", "distributed.batched", "distributed.scheduler")]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
         lg.setLevel(logging.CRITICAL + 1)

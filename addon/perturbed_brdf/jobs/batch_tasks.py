@@ -31,7 +31,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..core.io_atomic import atomic_write_text, temp_folder_beside
-from . import batch_keys
+from . import batch_keys, refusal
 from .batch_plan import STAGING, Task
 
 
@@ -292,7 +292,8 @@ def clean(task: Task) -> None:
 def clean_all(tasks: list[Task]) -> None:
     """``clean`` for many tasks, their output folder listed once (not once a task: a library of
     ten thousand inputs would list a folder of ten thousand files ten thousand times). A hidden
-    name is a task's when it begins with one of the prefixes ``clean`` looks for."""
+    name is a task's when it begins with one of the prefixes ``clean`` looks for; an empty probe
+    folder of ``refusal.writable_folder`` that a killed task left is removed too."""
     prefixes: dict[str, Task] = {}
     for t in tasks:
         prefixes[f".{t.out.name}."] = t  # temporaries_of and the replaced report (.NAME.old-...)
@@ -304,6 +305,10 @@ def clean_all(tasks: list[Task]) -> None:
         except OSError:
             continue
         for e in hidden:
+            if e.name.startswith(refusal.PROBE_PREFIX):  # a killed task's probe: removed if empty
+                with contextlib.suppress(OSError):
+                    os.rmdir(e.path)
+                continue
             cuts = [i + 1 for i, c in enumerate(e.name) if c in ".-"]
             if any(e.name[:i] in prefixes for i in cuts):
                 if e.is_dir(follow_symlinks=False):

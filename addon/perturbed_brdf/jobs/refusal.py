@@ -27,6 +27,9 @@ IMAGE_SUFFIXES = (".png", ".exr", ".tif", ".tiff", ".jpg", ".jpeg", ".tga", ".bm
 
 #: A .blend's first bytes: plain, gzip-compressed (before 3.0) or zstd-compressed (3.0 on).
 _BLEND_MAGIC = (b"BLENDER", b"\x1f\x8b", b"\x28\xb5\x2f\xfd")
+#: The name of ``writable_folder``'s probe folder (a killed process can leave one: ``batch``
+#: removes an empty one from its output folder, ``batch_tasks.clean_all``).
+PROBE_PREFIX = ".perturbed-brdf-probe-"
 
 
 class Refused(Exception):
@@ -114,9 +117,11 @@ def writable_folder(path: str | Path, named: Path | None = None) -> Path:
     if not anc.is_dir():
         raise Refused(f"{who}: {anc} is a file, not a folder")
     try:
-        os.rmdir(tempfile.mkdtemp(prefix=".perturbed-brdf-probe-", dir=anc))
+        probe = tempfile.mkdtemp(prefix=PROBE_PREFIX, dir=anc)
     except OSError as e:
         raise Refused(f"{who}: cannot be written ({e.strerror or e})") from None
+    with contextlib.suppress(FileNotFoundError):  # a batch's clean-up took it: it was written
+        os.rmdir(probe)
     return p
 
 
