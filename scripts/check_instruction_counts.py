@@ -3,10 +3,11 @@
     .venv/bin/python scripts/check_instruction_counts.py   (about 2 minutes, two processes at a time)
 
 ``harness.instructions`` counts the LOW and HIGH renders alone inside one process under callgrind
-(start-up uninstrumented, persistent data, client requests; here one row a process). The independent count here is the
-old one: two fresh processes under ``valgrind --tool=cachegrind``, each rendering once at LOW or
-at HIGH samples with no client request, their whole-process totals differenced. Prints both per
-pixel sample for an SVM row and an OSL row, and their relative difference.
+(start-up uninstrumented, persistent data, client requests; here one row a process). The
+independent count here is the old one: two fresh processes under ``valgrind --tool=cachegrind``,
+each rendering once at LOW or at HIGH samples with no client request, their whole-process totals
+differenced. Prints both per pixel sample for an SVM row and an OSL row, and their relative
+difference.
 """
 import json
 import subprocess

@@ -66,8 +66,8 @@ def test_only_the_two_renders_are_counted_and_a_stale_render_is_an_error(tmp_pat
     assert 10 < per_step < 1000, per_step  # a Python loop step: tens of instructions
     assert lo < 2 * instructions.LOW * 1000 * per_step, (lo, per_step)  # no start-up in the LOW count
     assert abs(hi / lo - instructions.HIGH / instructions.LOW) < 0.3, (lo, hi)  # nor the settling render
-    for lo2, hi2 in runs[1:]:
-        assert abs(hi2 - hi) / hi < 1e-2 and abs(lo2 - lo) / lo < 1e-2, runs
+    assert abs(runs[1][1] - hi) / hi < 1e-3 and abs(runs[1][0] - lo) / lo < 1e-2, runs  # another process
+    assert abs(runs[2][1] - hi) / hi < 1e-2 and abs(runs[2][0] - lo) / lo < 1e-2, runs  # its second variant
     with pytest.raises(RuntimeError, match="did not render its samples"):
         instructions.count_pairs([sys.executable, str(script), "stale", "1"], 1)
 
