@@ -35,6 +35,7 @@ scene, mesh = b.bench_scene(size=t["size"], samples=t["samples"], threads=1, osl
 with tempfile.TemporaryDirectory() as tmp:
     images = b.load_maps(b.make_maps(Path(tmp), t["map_size"], [v.format or t["formats"][0]]))
     mesh.materials.append(b.material_for(v, images, exponent or b.EXPONENT))
+    mesh.materials[0].cycles.emission_sampling = "NONE"  # as the counted process has it: no lamp
     bpy.ops.render.render()
 """
 
