@@ -97,8 +97,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "1/pi and the bump correction), against the paper's lamp in the same run")
     p.add_argument("--instructions", action="store_true",
                    help="also count the instructions each method row executes per pixel sample with Valgrind's "
-                        "callgrind (an instruction count, not time; about 16 s a row, two rows at a time; "
-                        "narrow with --methods, --sines, --formats)")
+                        "callgrind (an instruction count, not time; one counted process a backend, its rows "
+                        "in turn, two processes at a time; narrow with --methods, --sines, --formats)")
     p.add_argument("--quick", action="store_true", help="tiny renders, one repeat (for tests)")
 
 
