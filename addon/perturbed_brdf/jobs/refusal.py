@@ -120,7 +120,9 @@ def writable_folder(path: str | Path, named: Path | None = None) -> Path:
         probe = tempfile.mkdtemp(prefix=PROBE_PREFIX, dir=anc)
     except OSError as e:
         raise Refused(f"{who}: cannot be written ({e.strerror or e})") from None
-    with contextlib.suppress(FileNotFoundError):  # a batch's clean-up took it: it was written
+    # it was written; gone already, a batch's clean-up took it (batch_tasks.clean_all), and any
+    # other failure to remove it is no reason to refuse
+    with contextlib.suppress(OSError):
         os.rmdir(probe)
     return p
 
