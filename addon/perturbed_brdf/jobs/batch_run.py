@@ -174,8 +174,8 @@ class Runner:
             except KeyboardInterrupt:
                 # stopped (Ctrl-C, SIGTERM): distributed's log silenced until the cluster is shut
                 # down; a local cluster's scheduler, closed with the client, logged a closed comm
-                # as CRITICAL with its traceback (a SIGTERM to the whole group: once in four suite runs),
-                # and the batch says in one line what stopped it
+                # as CRITICAL with its traceback (a SIGTERM to the whole group: once in five
+                # suite runs), and the batch says in one line what stopped it
                 quiet.enter_context(_quiet_client())
                 if self.args.scheduler:  # a cluster's workers go on: stop their tasks, take what finished
                     self._stop(client, cancel, [f for f in futures if f not in done], futures, bar)
