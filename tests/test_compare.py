@@ -204,7 +204,9 @@ def test_a_failed_variant_and_a_crashed_worker_are_results_not_the_end(tmp_path)
     from perturbed_brdf.reports import compare_report
     variants = [v for v in compare.plan(["exact"], ["exact"]) if v["name"] in ("classic", "exact/map")]
     variants.append({"name": "bogus/exact", "method": "bogus", "sine_g": "exact", "sine_dg": "exact", "role": "variant"})
-    base = {"scene": "disk", "exponents": [20.0], "variants": variants, "resolution": [48, 36], "samples": 1,
+    # 96 x 72 px at 32 samples: a sweep's slope stands clear of a busy machine's noise (at 48 x 36
+    # and 16 samples the per-sample cost was a third of it, and CI once failed classic's timing)
+    base = {"scene": "disk", "exponents": [20.0], "variants": variants, "resolution": [96, 72], "samples": 32,
             "threads": 1, "repeats": 1, "map_size": 64, "user_map": None}
     results = {}
     for mode in ("quality", "timing"):
@@ -231,7 +233,7 @@ def test_a_failed_variant_and_a_crashed_worker_are_results_not_the_end(tmp_path)
     # the report is still written, with the failure in it
     spec = scenes.SCENES["disk"]
     r = compare_report.build(tmp_path, [spec], {"disk": [20.0]}, variants, {"disk": q}, {"disk": results["timing"]},
-                             budget=0.5 / 255, settings={"resolution": [48, 36], "samples": 1, "repeats": 1, "threads": 1})
+                             budget=0.5 / 255, settings={"resolution": [96, 72], "samples": 32, "repeats": 1, "threads": 1})
     compare_report.write(tmp_path, r)
     rows = {v["name"]: v for v in r["scenes"][0]["exponents"][0]["variants"]}
     assert rows["bogus/exact"]["status"] == "error" and rows["exact/map"]["status"] == "ok"
