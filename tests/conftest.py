@@ -79,9 +79,19 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "alone: measures the machine's load; runs while no other test does")
     if not hasattr(config, "workerinput"):  # the controller (or a plain run): the workers inherit these
         from perturbed_brdf.harness import cache
+        made = config._pb_made = []  # removed when the run ends (they were left in /tmp, two a run)
         if not _os.environ.get(cache.ENV):  # one fresh truth cache per suite run, shared by its workers
             _os.environ[cache.ENV] = _tempfile.mkdtemp(prefix="pb_test_cache_")
-        _os.environ.setdefault(_plan.LOCK_ENV, _tempfile.mkdtemp(prefix="pb_test_lock_"))
+            made.append(_os.environ[cache.ENV])
+        if not _os.environ.get(_plan.LOCK_ENV):
+            _os.environ[_plan.LOCK_ENV] = _tempfile.mkdtemp(prefix="pb_test_lock_")
+            made.append(_os.environ[_plan.LOCK_ENV])
+
+
+def pytest_unconfigure(config):
+    import shutil
+    for folder in getattr(config, "_pb_made", ()):
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def pytest_collection_modifyitems(config, items):
