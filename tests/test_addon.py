@@ -120,6 +120,8 @@ def test_bake_and_convert_work_in_an_unsaved_file_and_the_maps_travel_with_it(tm
     assert r["twin_maps"] and r["twins_packed"]
     assert "first.blend" in r["written"] and any(f.startswith("bumps_offset") for f in r["written"]), r["written"]
     assert "Pack Maps" in r["refused"] and "Output Folder" in r["refused"], r["refused"]
+    # the temporary folders the maps were packed out of are gone once Blender has quit
+    assert r["unsaved_folders"] and not [f for f in r["unsaved_folders"] if os.path.exists(f)], r["unsaved_folders"]
 
 
 @pytest.mark.parametrize("backend", ["osl", "nodes"])

@@ -443,8 +443,10 @@ def bake_and_convert_in_an_unsaved_file(out: str) -> dict:
         refused = list(bpy.ops.perturbed_brdf.bake_offset_map())
     except RuntimeError as e:
         refused = str(e)
+    from perturbed_brdf.blender import baking
     return {"bake": r_bake, "material": r_mat, "convert": r_conv, "baked": baked, "twin_maps": twin_maps,
-            "twins_packed": packed, "written": written, "refused": refused}
+            "twins_packed": packed, "written": written, "refused": refused,
+            "unsaved_folders": sorted(str(f) for f in baking._UNSAVED)}
 
 
 def frozen_drivers_render_the_same(out: str) -> dict:

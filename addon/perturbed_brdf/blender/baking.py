@@ -5,6 +5,7 @@ so files and datablocks go through the same checks and the same atomic writer.
 """
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import tempfile
@@ -52,6 +53,15 @@ def file_of(image: bpy.types.Image, tmp: Path) -> Path | None:
 _UNSAVED: set[Path] = set()
 
 
+def _remove_empty_unsaved() -> None:
+    """At exit, the unsaved file's folders its maps were packed out of (a run left one a convert)."""
+    for folder in _UNSAVED:
+        try:
+            folder.rmdir()  # only if empty: a map not yet packed stays where the file names it
+        except OSError:
+            pass
+
+
 def output_folder(setting: str, pack: bool = False) -> Path:
     """The output folder, resolved against the .blend; created if missing; must be writable. In
     a file not saved yet, ``//`` with ``pack`` is a temporary folder: the maps are packed into the
@@ -61,6 +71,8 @@ def output_folder(setting: str, pack: bool = False) -> Path:
             raise BakeInputError("the output folder is relative to the .blend, which is not saved yet: turn "
                                  "on Pack Maps, save the file, or choose an absolute Output Folder")
         folder = Path(tempfile.mkdtemp(prefix="pb_unsaved_"))
+        if not _UNSAVED:
+            atexit.register(_remove_empty_unsaved)
         _UNSAVED.add(folder)
         return folder
     folder = Path(bpy.path.abspath(setting or "//"))
