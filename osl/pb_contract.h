@@ -38,8 +38,9 @@
 #define PB_LAYOUT_COS_TILT 2
 #define PB_LAYOUT_COS_SIN_TILT 3
 #define PB_LAYOUT_COS_DXDY 4
+#define PB_LAYOUT_NORMAL 5
 #define PB_DEFAULT_LAYOUT PB_LAYOUT_COS_SIN_TILT
-#define PB_HELP_LAYOUT "the offset map's channels, signed parts stored as (v + 1) / 2: 0 cos, 1 cos_sin, 2 cos_tilt, 3 cos_sin_tilt, 4 cos_dxdy"
+#define PB_HELP_LAYOUT "the offset map's channels, signed parts stored as (v + 1) / 2: 0 cos, 1 cos_sin, 2 cos_tilt, 3 cos_sin_tilt, 4 cos_dxdy, 5 normal"
 
 // Filtered
 #define PB_FILTERED_NONE 0
@@ -113,6 +114,13 @@ void pb_decode_offset(int layout, color m, float alpha, output float cos_dg,
         cos_dg = clamp(m[0], -1.0, 1.0);
         dx = 2.0 * m[1] - 1.0;
         dy = 2.0 * m[2] - 1.0;
+        sin_dg = sqrt(dx * dx + dy * dy);
+        scaled = 1;
+    }
+    else if (layout == PB_LAYOUT_NORMAL) {
+        cos_dg = clamp(2.0 * m[2] - 1.0, -1.0, 1.0);
+        dx = 2.0 * m[0] - 1.0;
+        dy = 2.0 * m[1] - 1.0;
         sin_dg = sqrt(dx * dx + dy * dy);
         scaled = 1;
     }

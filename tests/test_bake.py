@@ -194,11 +194,11 @@ def test_round_trip_and_metadata(tmp_path, fmt, ext, layout):
     assert meta["layout"] == layout and meta["format"] == fmt and meta["strength"] == 2.5
     assert meta["filter"] == "scharr" and meta["edges"] == "clamp" and meta["source_file"] == "h.exr"
     n = bake.normals_from_height(h, 2.5, "scharr", "clamp")
-    step = bake.cos_step_near_one(fmt)
+    step = bake.cos_step_near_one(fmt, layout)  # twice the storage's where cos is signed (normal)
     assert np.max(np.abs(tx.cos - n[..., 2])) <= max(step, 1e-7) * 0.51 + 1e-7
     # offset angle error: bounded by the worst case near cos = 1
     dg_err = np.abs(np.degrees(np.arccos(np.clip(tx.cos, -1, 1))) - np.degrees(np.arccos(n[..., 2])))
-    assert dg_err.max() <= bake.quantization_angle_error_deg(fmt) * 1.01 + 1e-4
+    assert dg_err.max() <= bake.quantization_angle_error_deg(fmt, layout) * 1.01 + 1e-4
 
 
 def test_quantization_table_is_what_the_storage_does():
@@ -370,6 +370,10 @@ def test_a_bake_records_how_unlike_its_neighbouring_texels_are(tmp_path, band_ro
     assert meta["neighbours"] == r.neighbours
     assert r.neighbours["max_deg"] == pytest.approx(20.0, abs=1e-3)  # float32 texels
     assert r.neighbours["share_above_deg"]["10"] == pytest.approx(1 / 8)
+    # measured alone (Convert, before it decides whether to bake), the same record, nothing written
+    before = sorted(tmp_path.iterdir())
+    assert bake.measure_neighbours(src, bake.BakeOptions(source="normal"), band_rows=band_rows) == r.neighbours
+    assert sorted(tmp_path.iterdir()) == before
     heights = (0.5 + 0.5 * np.sin(2 * np.pi * np.mgrid[0:w, 0:w][1] / w)).astype(np.float32)
     imageio.write_image(tmp_path / "h.exr", heights)
     smooth = bake.bake_file(tmp_path / "h.exr", tmp_path / "s.exr", bake.BakeOptions(strength=1.0),

@@ -50,7 +50,7 @@ def decode(e: E, lay: contract.LayoutDecode, rgb, alpha, exact_sine):
     fewer nodes: ``decode_specialized``)."""
     def ch(i):
         return alpha if i == contract.ALPHA_CHANNEL else rgb[i]
-    cos_dg = e.clamp(ch(lay.cos), -1.0, 1.0)
+    cos_dg = e.clamp(e.sub(e.mul(2.0, ch(lay.cos)), 1.0) if lay.cos_signed else ch(lay.cos), -1.0, 1.0)
     if lay.tilt is None:
         dx, dy = 1.0, 0.0
     else:
@@ -75,7 +75,7 @@ def decode_specialized(e: E, lay: contract.LayoutDecode, color, alpha, exact_sin
     """``pb_decode_offset`` for one layout in few nodes: (cos dg, sin dg as the map gives it or
     None, dx, dy), the colour's signed channels remapped by one Vector Math node and (dx, dy) as
     stored (a tilt layout's are made unit by the caller)."""
-    signed = [i for i in (lay.tilt or ()) if i != contract.ALPHA_CHANNEL]
+    signed = [i for i in (*(lay.tilt or ()), *((lay.cos,) if lay.cos_signed else ())) if i != contract.ALPHA_CHANNEL]
     if signed:
         color = e.vmuladd(color, tuple(2.0 if i in signed else 1.0 for i in range(3)),
                           tuple(-1.0 if i in signed else 0.0 for i in range(3)))

@@ -16,6 +16,9 @@ LAYOUTS = {
                 "The isotropic method with its sine stored; no tilt, so no signed or exact method"),
     "cos": ("Offset Only (1 channel, the paper's)",
             "The paper's smallest map: the isotropic method only"),
+    "normal": ("Normal Map (3 channels)",
+               "The tangent-space normal map itself: read and filtered as normal mapping reads it, so "
+               "renormalized it equals normal mapping in every engine; Convert uses the artist's own map"),
 }
 
 #: File formats of a baked map (``core.imageio.FORMATS``).

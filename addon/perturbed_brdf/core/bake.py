@@ -41,15 +41,20 @@ from .imageio import (DATA_COLORSPACE, AtomicWriter, FORMATS, ImageError, Reader
                       channel_names, format_for)
 
 #: The offset map layouts: the parts each stores, channel by channel. ``dx, dy`` is the unit
-#: tilt direction d; ``sdx, sdy`` is sin dg * d (the normal's own x and y). The order is the
-#: shader's ``Layout`` selector (``core.contract``); append, never reorder.
+#: tilt direction d; ``sdx, sdy`` is sin dg * d (the normal's own x and y); ``z`` is cos dg stored
+#: signed, as the normal's z: the ``normal`` layout is the tangent-space normal map itself, so an
+#: artist's map serves as its own offset map, read (and filtered) as classic reads it. The order
+#: is the shader's ``Layout`` selector (``core.contract``); append, never reorder.
 LAYOUTS: dict[str, tuple[str, ...]] = {
     "cos": ("cos",),
     "cos_sin": ("cos", "sin"),
     "cos_tilt": ("cos", "dx", "dy"),
     "cos_sin_tilt": ("cos", "sin", "dx", "dy"),
     "cos_dxdy": ("cos", "sdx", "sdy"),
+    "normal": ("sdx", "sdy", "z"),
 }
+#: The layout that is a tangent-space normal map (OpenGL, (v + 1) / 2): the classic method's image.
+NORMAL_LAYOUT = "normal"
 #: One line per layout, for the panel and the command line.
 LAYOUT_SUMMARY = {
     "cos": "cos dg only: the paper's one-channel map (isotropic)",
@@ -57,6 +62,7 @@ LAYOUT_SUMMARY = {
     "cos_tilt": "cos dg and the unit tilt direction (signed, exact)",
     "cos_sin_tilt": "cos dg, sin dg and the unit tilt: nothing approximated",
     "cos_dxdy": "cos dg and sin dg times the tilt: exact with no sine, no normalization",
+    "normal": "the normal map itself (x, y, z): read and filtered as classic reads it",
 }
 #: The layout a bake writes unless told otherwise: in ``./run report`` (three scenes, two exponents)
 #: it had fewer 8-bit pixels off classic than cos_sin_tilt in all six blocks, needs one channel less, and in EEVEE,
@@ -67,7 +73,7 @@ DEFAULT_LAYOUT = "cos_dxdy"
 #: grazing. The panel, ``bake``, ``compare --height`` and ``convert`` all use it.
 DEFAULT_STRENGTH = 4.0
 #: Parts stored signed, as (v + 1) / 2.
-SIGNED = {"dx", "dy", "sdx", "sdy"}
+SIGNED = {"dx", "dy", "sdx", "sdy", "z"}
 FILTERS = ("central", "sobel", "scharr")
 EDGES = ("wrap", "clamp")
 CONVENTIONS = ("opengl", "directx")
@@ -227,13 +233,19 @@ def decode_normals(rgb: np.ndarray, convention: str = "opengl",
     return n.astype(np.float32), bad
 
 
+def is_offset_layout(layout) -> bool:
+    """Whether a map's metadata layout makes it an offset map that no bake should take as its
+    source (the normal layout is a normal map, which a bake may take)."""
+    return layout in LAYOUTS and layout != NORMAL_LAYOUT
+
+
 def encode_layout(n: np.ndarray, layout: str) -> np.ndarray:
     """Map channels (..., k) of unit tangent-space normals for ``layout``."""
     names = LAYOUTS[layout]
     n = np.asarray(n, dtype=np.float32)
     out = np.empty(n.shape[:-1] + (len(names),), np.float32)
     sin = np.hypot(n[..., 0], n[..., 1])
-    parts = {"cos": n[..., 2], "sin": sin, "sdx": n[..., 0], "sdy": n[..., 1]}
+    parts = {"cos": n[..., 2], "z": n[..., 2], "sin": sin, "sdx": n[..., 0], "sdy": n[..., 1]}
     if "dx" in names:
         flat = sin <= np.finfo(np.float32).tiny
         safe = np.where(flat, np.float32(1.0), sin)
@@ -261,7 +273,7 @@ def decode_layout(px: np.ndarray, layout: str, dtype=np.float64) -> brdf.Texels:
     one = t(1.0)
     for c in SIGNED & set(ch):
         ch[c] = t(2) * ch[c] - one
-    cos = np.clip(ch["cos"], -one, one)
+    cos = np.clip(ch["cos"] if "cos" in ch else ch["z"], -one, one)
     scaled = None
     if "sdx" in ch:
         scaled = np.stack([ch["sdx"], ch["sdy"]], -1)
@@ -285,17 +297,18 @@ def decode_layout(px: np.ndarray, layout: str, dtype=np.float64) -> brdf.Texels:
 # Quantization of cos near 1
 
 
-def cos_step_near_one(fmt: str) -> float:
-    """Spacing of representable values just below 1 in the format's storage."""
+def cos_step_near_one(fmt: str, layout: str | None = None) -> float:
+    """Spacing of representable values of cos dg just below 1 in the format's storage (twice
+    the storage's where ``layout`` stores cos signed, as (v + 1) / 2)."""
     pixel_type = FORMATS[fmt][1]
-    return {"uint8": 1 / 255, "uint16": 1 / 65535, "half": 2.0 ** -11,
-            "float": 2.0 ** -24}[pixel_type]
+    step = {"uint8": 1 / 255, "uint16": 1 / 65535, "half": 2.0 ** -11, "float": 2.0 ** -24}[pixel_type]
+    return 2.0 * step if layout is not None and "z" in LAYOUTS[layout] else step
 
 
-def quantization_angle_error_deg(fmt: str) -> float:
+def quantization_angle_error_deg(fmt: str, layout: str | None = None) -> float:
     """Worst error of the offset angle from storing cos dg in ``fmt``: cos in (1 - q/2, 1]
     rounds to 1, so offsets up to arccos(1 - q/2) read back as zero."""
-    return math.degrees(math.acos(1.0 - cos_step_near_one(fmt) / 2.0))
+    return math.degrees(math.acos(1.0 - cos_step_near_one(fmt, layout) / 2.0))
 
 
 # ---------------------------------------------------------------------------------------
@@ -415,10 +428,7 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
         result = BakeResult(str(src), str(dst), info.width, info.height,
                             str(nout) if nout else None)
         # a first pass measures how unlike neighbouring texels are (the header comes first)
-        neighbours = spread.Spread(opts.edges if opts.source == "height" else "wrap")
-        for _, _, n in _normals(r, src, info, opts, band_rows):
-            neighbours.add(n)
-        meta["neighbours"] = result.neighbours = neighbours.record()
+        meta["neighbours"] = result.neighbours = _neighbours(r, src, info, opts, band_rows)
         stats = _Stats(opts, fmt)
         with AtomicWriter(dst, info.width, info.height, channel_names(len(LAYOUTS[opts.layout])),
                           fmt, meta) as w, \
@@ -442,6 +452,24 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
                 raise
     result.warnings += stats.warnings(src, dst, info, result.invalid_texels)
     return result
+
+
+def _neighbours(r, src: Path, info, opts: BakeOptions, band_rows: int) -> dict:
+    """``core.spread``'s record of the source's normals, band by band."""
+    neighbours = spread.Spread(opts.edges if opts.source == "height" else "wrap")
+    for _, _, n in _normals(r, src, info, opts, band_rows):
+        neighbours.add(n)
+    return neighbours.record()
+
+
+def measure_neighbours(src: os.PathLike | str, opts: BakeOptions, band_rows: int = BAND_ROWS) -> dict:
+    """How unlike the neighbouring texels of the normals a bake of ``src`` would store are
+    (``core.spread``'s record, as a bake's first pass measures it); nothing is written. Raises
+    ``ImageError`` as a bake would."""
+    opts.validate()
+    src = Path(src)
+    with Reader(src) as r:
+        return _neighbours(r, src, r.info, opts, band_rows)
 
 
 def _normals(r, src: Path, info, opts: BakeOptions, band_rows: int, stats=None, result=None):
@@ -555,8 +583,8 @@ class _Stats:
 
     def encoded(self, n: np.ndarray, enc: np.ndarray) -> None:
         self.texels += n.shape[0] * n.shape[1]
-        if "sin" in LAYOUTS[self.opts.layout]:
-            return  # sin dg is stored: a cos that rounds to 1 loses nothing
+        if "sin" in LAYOUTS[self.opts.layout] or "cos" not in LAYOUTS[self.opts.layout]:
+            return  # sin dg is stored, or cos is the normal's z: a cos that rounds to 1 loses nothing
         tilted = np.hypot(n[..., 0], n[..., 1]) > 1e-6
         self.tilted += int(np.count_nonzero(tilted))
         self.flattened += int(np.count_nonzero(tilted & (enc[..., 0] > 1.0 - cos_step_near_one(self.fmt) / 2)))
@@ -568,7 +596,7 @@ class _Stats:
             out.append(f"{src}: looks like a tangent-space normal map (mean colour {r:.2f} {g:.2f} {b:.2f}, "
                        f"unit normals), baked as a height map: bake it with --from normal (the panel: Map, "
                        f"Normal Map)")
-        if info.meta.get("perturbed_brdf") is not None and info.meta.get("layout") in LAYOUTS:
+        if info.meta.get("perturbed_brdf") is not None and is_offset_layout(info.meta.get("layout")):
             out.append(f"{src}: is already a perturbed_brdf offset map (layout {info.meta['layout']}); "
                        f"baking it as a {opts.source} map gives nonsense")
         if opts.source == "height" and info.pixel_type == "uint8":

@@ -135,7 +135,8 @@ def sines_header() -> str:
 def _decode_branch(lay: contract.LayoutDecode) -> list[str]:
     def ch(i: int) -> str:
         return "alpha" if i == contract.ALPHA_CHANNEL else f"m[{i}]"
-    lines = [f"cos_dg = clamp({ch(lay.cos)}, -1.0, 1.0);"]
+    cos = f"2.0 * {ch(lay.cos)} - 1.0" if lay.cos_signed else ch(lay.cos)
+    lines = [f"cos_dg = clamp({cos}, -1.0, 1.0);"]
     if lay.tilt is None:
         lines += ["dx = 1.0;", "dy = 0.0;"]
     else:

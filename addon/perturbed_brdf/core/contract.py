@@ -90,6 +90,7 @@ class LayoutDecode:
 
     ``tilt`` holds d = (dx, dy) encoded as (v + 1) / 2. ``scaled`` layouts store sin dg * d
     instead of the unit d: then sin dg is its length, and the exact method needs neither.
+    ``cos_signed``: cos dg is stored as (v + 1) / 2 too (the normal layout's z).
     """
 
     name: str
@@ -97,16 +98,18 @@ class LayoutDecode:
     sin: int | None
     tilt: tuple[int, int] | None
     scaled: bool
+    cos_signed: bool = False
 
 
 def layout_decode(name: str) -> LayoutDecode:
     """The decode of one layout, read off ``bake.LAYOUTS``."""
     ch = bake.LAYOUTS[name]
+    cos_part = "cos" if "cos" in ch else "z"
+    cos, sin, signed = ch.index(cos_part), ch.index("sin") if "sin" in ch else None, cos_part in bake.SIGNED
     for pair, scaled in ((("dx", "dy"), False), (("sdx", "sdy"), True)):
         if pair[0] in ch:
-            return LayoutDecode(name, ch.index("cos"), ch.index("sin") if "sin" in ch else None,
-                                (ch.index(pair[0]), ch.index(pair[1])), scaled)
-    return LayoutDecode(name, ch.index("cos"), ch.index("sin") if "sin" in ch else None, None, False)
+            return LayoutDecode(name, cos, sin, (ch.index(pair[0]), ch.index(pair[1])), scaled, signed)
+    return LayoutDecode(name, cos, sin, None, False, signed)
 
 
 def help_text(selector: str) -> str:

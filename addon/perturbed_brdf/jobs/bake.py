@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..core.bake import (CONVENTIONS, DEFAULT_LAYOUT, DEFAULT_STRENGTH, EDGES, FILTERS, LAYOUTS,
-                         NORMAL_ENCODINGS, BakeOptions, bake_file)
+                         NORMAL_ENCODINGS, BakeOptions, bake_file, is_offset_layout)
 from ..core.imageio import FORMATS, ImageError, Reader, format_for, native_stderr_silenced
 from ..core.io_atomic import temporaries_of
 from . import refusal
@@ -101,7 +101,7 @@ def _skip_reason(path: Path, source: str) -> str | None:
     if meta is None:
         return None
     made_from = f" (baked from {meta['source_file']})" if meta.get("source_file") else ""
-    if meta.get("layout") in LAYOUTS:
+    if is_offset_layout(meta.get("layout")):
         return f"{path}: already a perturbed_brdf offset map{made_from}; skipped"
     if source == "height":
         return f"{path}: a normal map baked by perturbed_brdf{made_from}; skipped (bake it with --from normal)"

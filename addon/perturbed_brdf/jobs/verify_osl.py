@@ -38,6 +38,7 @@ def tolerance(exponent: float, abs_tol: float = TOL_ABS, per_n: float = TOL_PER_
 #: pattern's shortened texels (``patterns.build``) stand for a filtered map's.
 FILTERED_CASES = (("classic", "exact", "exact", "cos_sin_tilt", "toksvig"),
                   ("exact", "exact", "map", "cos_dxdy", "renormalize"),
+                  ("exact", "exact", "map", "normal", "renormalize"),
                   ("exact", "exact", "map", "cos_dxdy", "toksvig"),
                   ("exact", "exact", "map", "cos_sin_tilt", "renormalize"),
                   ("exact", "cubic", "cubic", "cos_tilt", "toksvig"))
