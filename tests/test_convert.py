@@ -136,8 +136,10 @@ def test_the_convert_command_plans_converts_and_never_replaces_what_is_not_ours(
     said = [x for x in p.stdout.splitlines() if x.startswith(("converted ", "left "))]
     assert said == ["converted 'Material' -> 'Material (Perturbed BRDF)'"], p.stdout[-2000:]
     assert "[1/1] NormalTangentTest_low" in p.stdout  # the progress line
+    # no temporary left, and no map baked: Auto's exact twin reads the model's own 8-bit normal
+    # map (the normal layout), which EEVEE filters as it filters classic's
     maps = sorted(x.name for x in tmp_path.iterdir())
-    assert maps == ["Image_1_offset_cos_dxdy.exr", "mirror.blend"], maps  # no temporary left
+    assert maps == ["mirror.blend"], maps
     before = out.read_bytes()
     # again: refused (an earlier output), and with --force replaced
     p = _cli(glb, "-o", out)
@@ -153,7 +155,7 @@ def test_the_convert_command_plans_converts_and_never_replaces_what_is_not_ours(
     folder = tmp_path / "two"
     folder.mkdir()
     (folder / "Image_1_offset_cos_dxdy.exr").write_bytes(b"a user's file")
-    p = _cli(glb, "-o", folder / "x.blend")
+    p = _cli(glb, "-o", folder / "x.blend", "--method", "isotropic")  # a method whose twin bakes its map
     assert p.returncode == 2 and "not a map baked by perturbed_brdf" in p.stderr
     assert not (folder / "x.blend").exists()
     # the converted file holds both materials, the twin in the slot

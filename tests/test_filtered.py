@@ -241,3 +241,36 @@ def test_a_large_mesh_is_judged_by_an_even_sample_of_its_triangles():
                                      (200, 200), (512, 512))
     assert rho.size <= footprint.MAX_TRIANGLES * 10
     assert np.allclose(rho, 512 * (2 * 4.0 / (200 * 1.5)), rtol=1e-6)  # the same square's footprint
+
+
+def test_an_integer_normal_map_read_as_its_own_offset_map_is_always_renormalized_by_exact():
+    """The normal layout read from an 8-bit map: its texels are not of unit length (classic
+    normalizes them), so exact renormalizes even where nothing is averaged; the methods that read
+    no direction are left alone."""
+    from perturbed_brdf.core import choice
+    for filters, texels in ((False, 9.0), (True, 0.4), (True, None)):
+        f, why = choice.choose_filtered("exact", filters=filters, max_texels_per_pixel=texels, unit_texels=False)
+        assert f == "renormalize" and "not of unit length" in why["filtered"], why
+    assert choice.choose_filtered("isotropic", filters=False, max_texels_per_pixel=None, unit_texels=False)[0] == "none"
+    assert choice.choose_filtered("exact", filters=False, max_texels_per_pixel=9.0, unit_texels=True)[0] == "none"
+
+
+def test_the_normal_layout_is_the_8_bit_normal_map_and_renormalized_it_is_classics_normal():
+    """An 8-bit OpenGL normal map's bytes, decoded as the normal layout: cos dg is z = 2v - 1, the
+    scaled tilt (x, y); renormalized (the length of (x, y, z), as the shader's Filtered does) it is
+    the normal classic computes from the same bytes, normalize(2v - 1), in float64."""
+    from perturbed_brdf.core import bake
+    rng = np.random.default_rng(11)
+    v = rng.normal(size=(17, 13, 3)) * (0.4, 0.4, 1.0)
+    v[..., 2] = np.abs(v[..., 2]) + 0.05
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    px = np.round((v + 1.0) / 2.0 * 255.0) / 255.0  # what the PNG stores, read back
+    classic = 2.0 * px - 1.0
+    classic /= np.linalg.norm(classic, axis=-1, keepdims=True)
+    tx = bake.decode_layout(px, "normal")
+    raw = np.concatenate([tx.scaled, tx.cos[..., None]], -1)
+    assert np.allclose(raw, 2.0 * px - 1.0, atol=1e-15)
+    assert np.allclose(tx.sin, np.hypot(raw[..., 0], raw[..., 1]), atol=1e-15)
+    assert np.allclose(raw / np.linalg.norm(raw, axis=-1, keepdims=True), classic, atol=1e-12)
+    # and the power of the check: unrenormalized, 8-bit texels are off unit length by up to ~0.5 %
+    assert np.max(np.abs(np.linalg.norm(raw, axis=-1) - 1.0)) > 1e-3

@@ -6,6 +6,7 @@ so files and datablocks go through the same checks and the same atomic writer.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import json
 import os
 import tempfile
@@ -131,7 +132,41 @@ def bake_image(image: bpy.types.Image, opts: bake.BakeOptions, folder: Path, nor
     messages name the image, not the temporary file it went through."""
     stem = stem or bpy.path.clean_name(Path(image.name).stem)
     dst, nout = output_paths(stem, opts, folder, normal_output)
-    label = f"image {image.name!r}"
+    with _source_file(image, opts, stem) as (src, relabel):
+        result = relabel(lambda: bake.bake_file(src, dst, opts, normal_out=nout, progress=progress))
+        result.warnings = [relabel.text(w) for w in result.warnings]
+        return result
+
+
+def image_neighbours(image: bpy.types.Image, opts: bake.BakeOptions) -> dict:
+    """How unlike the neighbouring texels of the image's normals are (``core.spread``'s record,
+    as a bake of it would measure), with nothing written."""
+    with _source_file(image, opts, bpy.path.clean_name(Path(image.name).stem)) as (src, relabel):
+        return relabel(lambda: bake.measure_neighbours(src, opts))
+
+
+class _Relabel:
+    """Runs a reader of a temporary copy of an image, its errors naming the image instead."""
+
+    def __init__(self, tmp_src: Path | None, label: str):
+        self.tmp_src, self.label = tmp_src, label
+
+    def text(self, line: str) -> str:
+        return line.replace(str(self.tmp_src), self.label) if self.tmp_src else line
+
+    def __call__(self, read):
+        try:
+            return read()
+        except imageio.ImageError as e:
+            if self.tmp_src is None:
+                raise
+            raise imageio.ImageError(self.text(str(e))) from None
+
+
+@contextlib.contextmanager
+def _source_file(image: bpy.types.Image, opts: bake.BakeOptions, stem: str):
+    """(the file a bake of ``image`` reads, a ``_Relabel``): the user's own file where it is an
+    unedited file, else a temporary copy of its packed bytes or its pixels."""
     with tempfile.TemporaryDirectory(prefix="pb_bake_") as tmp:
         src = file_of(image, Path(tmp))
         if src is None:  # generated, edited or otherwise without its file: its pixels
@@ -140,14 +175,8 @@ def bake_image(image: bpy.types.Image, opts: bake.BakeOptions, folder: Path, nor
             if opts.source == "height":  # colour channels only: alpha is not height
                 px = px[..., :3] if px.shape[-1] >= 3 else px[..., :1]
             imageio.write_image(src, px)
-        if not str(src).startswith(tmp):  # a file the user has: its own path
-            return bake.bake_file(src, dst, opts, normal_out=nout, progress=progress)
-        try:
-            result = bake.bake_file(src, dst, opts, normal_out=nout, progress=progress)
-        except imageio.ImageError as e:
-            raise imageio.ImageError(str(e).replace(str(src), label)) from None
-        result.warnings = [w.replace(str(src), label) for w in result.warnings]
-        return result
+        own = not str(src).startswith(tmp)  # a file the user has: its own path
+        yield src, _Relabel(None if own else src, f"image {image.name!r}")
 
 
 def needs_normal_output(settings) -> bool:

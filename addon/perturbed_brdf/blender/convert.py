@@ -17,7 +17,7 @@ from pathlib import Path
 
 import bpy
 
-from ..core import choice, contract, pbr
+from ..core import bake, choice, contract, pbr
 from . import baking, filtering, image_io, material, node_nav, props, runtime, wiring
 from .node_expr import E
 
@@ -149,7 +149,7 @@ def twin_of(mat: bpy.types.Material):
 
 
 def _filtered(mat, plan, settings, scene, interpolation: str, neighbours: dict | None,
-              exponent: float) -> tuple[str, dict]:
+              exponent: float, unit_texels: bool = True) -> tuple[str, dict]:
     """``choice.choose_filtered`` for a material: its map read with the artist's
     ``interpolation``, the largest footprint over the objects that use it (unknown where the
     artist's texture coordinates, a Mapping node, reach the map), the baked map's ``neighbours``
@@ -162,7 +162,83 @@ def _filtered(mat, plan, settings, scene, interpolation: str, neighbours: dict |
             worst = m if worst is None or (m is not None and m > worst) else worst
     return choice.choose_filtered(settings.method, getattr(settings, "filtered", choice.AUTO),
                                   filters=interpolation != "Closest", max_texels_per_pixel=worst,
-                                  neighbours=neighbours, exponent=exponent)
+                                  neighbours=neighbours, exponent=exponent, unit_texels=unit_texels)
+
+
+@dataclass
+class _Maps:
+    """The images a twin reads and what was chosen for them (``_maps``)."""
+
+    offset: bpy.types.Image
+    normal: bpy.types.Image
+    layout: str
+    filtered: str
+    why: dict
+    neighbours: dict | None
+    interpolation: str
+    warnings: list[str] = field(default_factory=list)
+    layout_reason: str = ""
+
+
+def _reads_own_map(plan, settings) -> bool:
+    """Whether the twin may read the artist's normal map itself as its offset map (the normal
+    layout): asked for, or Auto's choice for the exact method where the map is integer (8 or 16
+    bits), whose filtered reads only the artist's own image gives as classic gets them."""
+    if settings.layout == bake.NORMAL_LAYOUT:
+        return True
+    return (settings.method == "exact" and settings.layout == bake.DEFAULT_LAYOUT and not plan.image.is_float
+            and getattr(settings, "filtered", choice.AUTO) == choice.AUTO)
+
+
+def _maps(mat, plan, settings, scene, folder: Path, exponent: float, progress, bakes: dict | None) -> _Maps:
+    """The twin's offset and classic images, baked where needed (``bakes`` shares them between
+    calls), with the Filtered choice. Where the reads filter an integer map (Auto's choice would
+    renormalize) or the normal layout is asked for, and the artist's map serves classic as it is,
+    the offset map is the artist's map itself: filtered exactly as classic's is, nothing baked."""
+    classic = settings.method == "classic"
+    interpolation = mat.node_tree.nodes[plan.image_node].interpolation
+    opts = baking.options_from_settings(settings, source="normal", convention="opengl", flip_x=False,
+                                        normal_strength=plan.strength)
+    # the classic image: the artist's own, unless Blender reads it as colour or the strength
+    # changes it (then the bake writes one beside the offset map)
+    normal_out = plan.strength != 1.0 or not baking.is_data(plan.image)
+    if not classic and not normal_out and _reads_own_map(plan, settings):
+        neighbours = baking.image_neighbours(plan.image, opts)
+        asked = settings.layout == bake.NORMAL_LAYOUT
+        # (Auto's switch is judged as the default layout's Filtered choice would be)
+        filtered, fwhy = _filtered(mat, plan, settings, scene, interpolation, neighbours, exponent,
+                                   unit_texels=plan.image.is_float or not asked)
+        if asked or filtered == "renormalize":
+            return _Maps(plan.image, plan.image, bake.NORMAL_LAYOUT, filtered, fwhy, neighbours, interpolation,
+                         layout_reason="" if asked else (
+                             "the reads filter this integer normal map: its own image, read as classic "
+                             "reads it, is the offset map (the normal layout), and nothing is baked"))
+    offset, normal, warnings = _baked(plan, opts, folder, normal_out, settings.pack_map, progress, bakes)
+    neighbours = None if classic else baking.map_neighbours(offset)
+    filtered, fwhy = _filtered(mat, plan, settings, scene, interpolation, neighbours, exponent,
+                               unit_texels=opts.layout != bake.NORMAL_LAYOUT or offset.is_float)
+    return _Maps(offset, normal, opts.layout, filtered, fwhy, neighbours, interpolation, warnings)
+
+
+def _baked(plan, opts, folder: Path, normal_out: bool, pack: bool, progress, bakes: dict | None):
+    """(offset map, classic image, the bake's warnings), baked once per key in ``bakes``. A
+    normal-layout offset map is a normal map: it serves classic too, with no second file."""
+    if opts.layout == bake.NORMAL_LAYOUT:
+        normal_out = False
+    stem = bpy.path.clean_name(f"{Path(plan.image.name).stem}")
+    key = (plan.image.name, repr(opts), normal_out, str(folder), bool(pack))
+    if bakes is not None and key in bakes:
+        offset, normal, _ = bakes[key]
+        return offset, normal, []
+    result = baking.bake_image(plan.image, opts, folder, normal_out, progress, stem=stem)
+    offset = baking.load_map(result.output, pack, opts.layout)
+    if opts.layout == bake.NORMAL_LAYOUT and (plan.strength != 1.0 or not baking.is_data(plan.image)):
+        normal = offset
+    else:
+        normal = baking.load_map(result.normal_output, pack) if result.normal_output else plan.image
+    if bakes is not None:
+        bakes[key] = (offset, normal, result.warnings)
+    return offset, normal, result.warnings
 
 
 def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, lamps: list, scene,
@@ -180,26 +256,13 @@ def convert(mat: bpy.types.Material, settings, folder: Path, *, backend: str, la
     worst_n = pbr.N_MAX if rough.linked else float(pbr.exponent(rough.value))
     sine_g, sine_dg, why = choice.choose_sines(settings.method, layout, worst_n, props.budget(settings),
                                                settings.sine_g, settings.sine_dg)
-    opts = baking.options_from_settings(settings, source="normal", convention="opengl", flip_x=False,
-                                        normal_strength=plan.strength)
-    # the classic image: the artist's own, unless Blender reads it as colour or the strength
-    # changes it (then the bake writes one beside the offset map)
-    normal_out = plan.strength != 1.0 or not baking.is_data(plan.image)
-    stem = bpy.path.clean_name(f"{Path(plan.image.name).stem}")
-    key = (plan.image.name, repr(opts), normal_out, str(folder), bool(settings.pack_map))
-    if bakes is None or key not in bakes:
-        result = baking.bake_image(plan.image, opts, folder, normal_out, progress, stem=stem)
-        offset = baking.load_map(result.output, settings.pack_map, opts.layout)
-        normal = baking.load_map(result.normal_output, settings.pack_map) if result.normal_output else plan.image
-        if bakes is not None:
-            bakes[key] = (offset, normal, result.warnings)
-    else:
-        offset, normal, _ = bakes[key]
-        result = None
-    lines += [("WARNING", w) for w in (result.warnings if result else [])]
-    interpolation = mat.node_tree.nodes[plan.image_node].interpolation
-    neighbours = None if classic else baking.map_neighbours(offset)
-    filtered, fwhy = _filtered(mat, plan, settings, scene, interpolation, neighbours, worst_n)
+    maps = _maps(mat, plan, settings, scene, folder, worst_n, progress, bakes)
+    offset, normal, filtered, fwhy, neighbours = maps.offset, maps.normal, maps.filtered, maps.why, maps.neighbours
+    interpolation = maps.interpolation
+    lines += [("WARNING", w) for w in maps.warnings]
+    if not classic and maps.layout != layout:
+        why.update(layout=maps.layout, layout_reason=maps.layout_reason)
+    layout = None if classic else maps.layout
     why.update(filtered=filtered, filtered_reason=fwhy["filtered"], neighbours=neighbours,
                interpolation=interpolation)
 

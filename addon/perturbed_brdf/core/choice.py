@@ -82,7 +82,7 @@ def choose_sines(method: str, layout: str | None, exponent: float, budget: float
 
 def choose_filtered(method: str, requested: str = AUTO, *, filters: bool = True,
                     max_texels_per_pixel: float | None, neighbours: dict | None = None,
-                    exponent: float | None = None) -> tuple[str, dict]:
+                    exponent: float | None = None, unit_texels: bool = True) -> tuple[str, dict]:
     """(the ``Filtered`` choice, the reasoning) for one material: what it should know of a
     filtered map. ``filters``: the map's reads average texels (every interpolation but Closest:
     EEVEE and OSL's file textures mip-map, Linear and Cubic reads blend neighbours);
@@ -97,7 +97,9 @@ def choose_filtered(method: str, requested: str = AUTO, *, filters: bool = True,
     exact renormalizes when the map's most unlike neighbours would lose more of the lobe than
     ``LOBE_LOSS_LIMIT`` (``spread.lobe_loss``), else asks for nothing. The other methods are left
     as they are: classic renormalizes its normal anyway, isotropic and signed read no direction
-    to renormalize."""
+    to renormalize. ``unit_texels`` False (an integer normal map read as its own offset map, the
+    ``normal`` layout) renormalizes wherever exact can: its texels are not of unit length, as
+    classic's normal is not before it normalizes."""
     allowed = tuple(f for f in brdf.FILTERED if method in brdf.FILTERED_METHODS[f])
     why: dict = {"filters": filters, "max_texels_per_pixel": max_texels_per_pixel}
     if requested != AUTO:
@@ -111,6 +113,10 @@ def choose_filtered(method: str, requested: str = AUTO, *, filters: bool = True,
         why["filtered"] = ("classic renormalizes its normal anyway" if method == "classic"
                            else f"the {method} method reads no tilt to renormalize")
         return "none", why
+    if not unit_texels:
+        why["filtered"] = ("the map is an integer normal map, read as classic reads it: its texels are not "
+                           "of unit length, and classic normalizes")
+        return auto, why
     if not filters:
         why["filtered"] = "the map is read texel by texel (Closest): nothing is averaged"
         return "none", why
