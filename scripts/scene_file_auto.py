@@ -26,10 +26,8 @@ def measure(blend: str, work: Path) -> dict:
     """In this (bpy) process: the file's twins of ``ROWS``, each engine's per-material errors of
     auto against classic, and the choices auto made (from the twins' records)."""
     import bpy
-    import numpy as np
     from perturbed_brdf.blender import material, runtime
-    from perturbed_brdf.core import imageio
-    from perturbed_brdf.harness import attribution, scene_file as sf
+    from perturbed_brdf.harness import scene_file as sf, scene_file_levels as levels
     runtime.setup()
     bpy.ops.wm.open_mainfile(filepath=blend)
     sf.ensure_registered()
@@ -41,30 +39,21 @@ def measure(blend: str, work: Path) -> dict:
         if recs[backend]["failed"]:
             raise RuntimeError(f"conversion failed: {recs[backend]['failed']}")
     chosen = {b: {m: {k: json.loads(bpy.data.materials[t][material.RECORD]).get(k)
-                      for k in ("filtered", "filtered_reason", "interpolation", "chosen_sine_g", "chosen_sine_dg")}
+                      for k in ("layout", "filtered", "filtered_reason", "interpolation", "chosen_sine_g",
+                                "chosen_sine_dg")}
                   for m, t in rec["twins"]["auto"].items()} for b, rec in recs.items()}
     sf.prepare(scene, resolution=(320, 240), samples=16, threads=2)
     scene.eevee.taa_render_samples = 16
-    view = sf.file_view(scene)
-    names = sf.material_ids(scene, work / "ids.exr")
-    ids = attribution.read_ids(work / "ids.exr")
+    ids = levels.material_ids(scene, work)
     out = {"chosen": chosen}
     for label, engine, backend in (("Cycles SVM", "CYCLES", "eevee"), ("EEVEE", runtime.eevee_engine(), "eevee"),
                                    ("Cycles OSL", "CYCLES", "cycles")):
         rec = recs[backend]
         scene.render.engine = engine
         scene.cycles.shading_system = label == "Cycles OSL"
-        lin, disp = [], []
-        for row in ROWS:
-            sf.show(scene, rec["twins"][row["name"]])
-            path = work / f"{label.replace(' ', '_')}_{row['name']}.exr"
-            scene.render.filepath = str(path)
-            bpy.ops.render.render(write_still=True)
-            lin.append(imageio.read_image(path)[0][..., :3].astype(np.float64))
-            sf.save_display(scene, view, path.with_suffix(".png"))
-            disp.append(attribution.read_levels(path.with_suffix(".png")))
-        per = attribution.per_material(lin[0], lin[1], ids, names, set(rec["converted"]), (disp[0], disp[1]))
-        out[label] = {m: r.get("display") for m, r in per.items()}
+        rows = {row["name"]: rec["twins"][row["name"]] for row in ROWS}
+        out[label] = levels.against(scene, rows, "classic", rec["converted"], ids, work,
+                                    label.replace(" ", "_"))["auto"]
     return out
 
 
@@ -72,8 +61,8 @@ def main() -> int:
     r = measured(__doc__, measure)
     for backend, by in r["chosen"].items():
         for m, c in by.items():
-            print(f"{m} ({'OSL' if backend == 'cycles' else 'nodes'}): auto chose filtered {c['filtered']} "
-                  f"({c['filtered_reason']}); reads {c['interpolation']}")
+            print(f"{m} ({'OSL' if backend == 'cycles' else 'nodes'}): auto chose layout {c['layout']}, "
+                  f"filtered {c['filtered']} ({c['filtered_reason']}); reads {c['interpolation']}")
     for engine in (k for k in r if k != "chosen"):
         for m, d in r[engine].items():
             if d:

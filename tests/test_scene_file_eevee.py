@@ -68,3 +68,24 @@ def test_the_tuned_file_holds_node_twins_that_render_in_eevee(eevee):
     twins = {n: m for n, m in again["materials"].items() if n != "Backdrop"}
     assert len(twins) == 2 and all(m["eevee_output"] and not m["script"] for m in twins.values()), twins
     assert _rel(_read(d / "tuned.exr"), _read(eevee["out"] / "renders" / "file" / "tuned.exr")) < 0.01
+
+
+def test_auto_reads_an_artists_8_bit_normal_map_itself_and_equals_classic_in_eevee(tmp_path):
+    """Issue 43's case: both Khronos models (8-bit PNG normal maps, read Linear and mip-mapped by
+    EEVEE), every material converted with Auto. Auto reads the artist's map itself (the normal
+    layout, renormalized) and is within 2 display levels of classic at p99, with at most 1 % of
+    the pixels more than one level off. The power check: the offset map baked to float
+    (cos_dxdy, renormalized: Auto's choice before) is more than 10 levels off on every model,
+    what EEVEE's 8-bit reads cost a float copy of the same map."""
+    models = [str(ROOT / "tests" / "data" / "gltf" / f"{m}.glb") for m in ("NormalTangentMirrorTest", "NormalTangentTest")]
+    r = call_in_blender("scene_file_cases.auto_in_eevee", models, str(tmp_path), 160, 120, 8)
+    for model, got in r.items():
+        for m, c in got["chosen"].items():
+            if m != "Floor":  # the floor's map is the example's own float one
+                assert c["layout"] == "normal" and c["reads"] == c["normal_map"] and c["filtered"] == "renormalize", c
+        auto, old = got["levels"]["auto"], got["levels"]["float"]
+        for m, d in auto.items():
+            if d:
+                assert d["levels_p99"] <= 2 and d["share_over_1_level"] <= 0.01, (model, m, d)
+        worst = max(d["levels_p99"] for d in old.values() if d)
+        assert worst > 10, (model, old)

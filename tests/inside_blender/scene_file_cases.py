@@ -223,3 +223,42 @@ def svm_render(blend: str, out: str, width: int, height: int, samples: int) -> d
     _render_linear(scene, out, width, height)
     return {"materials": _materials(scene, lambda n: n.get(material.ROLE) == shadowed_surface.CYCLES_ROLE,
                                     "cycles_surface")}
+
+
+#: Auto's twin (the default layout asked for, every choice Auto), classic's, and the twin Auto
+#: made before it read an integer map itself (cos_dxdy renormalized: the power check).
+AUTO_ROWS = ({"name": "classic", "method": "classic", "sine_g": "exact", "sine_dg": "exact"},
+             {"name": "auto", "method": "exact", "sine_g": "AUTO", "sine_dg": "AUTO", "layout": "cos_dxdy",
+              "filtered": "AUTO"},
+             {"name": "float", "method": "exact", "sine_g": "exact", "sine_dg": "map", "layout": "cos_dxdy",
+              "filtered": "renormalize"})
+
+
+def auto_in_eevee(models: list[str], work: str, width: int, height: int, samples: int) -> dict:
+    """Per model (the example scene built around it): its materials converted as ``AUTO_ROWS``
+    for EEVEE (node twins), rendered in EEVEE; per material the display errors of auto and
+    float against classic, and auto's record (layout, Filtered, the image it reads, the normal
+    map's own name)."""
+    from perturbed_brdf.blender import material, runtime
+    from perturbed_brdf.harness import scene_file as sf, scene_file_levels as levels
+    out = {}
+    for model in models:
+        d = Path(work) / Path(model).stem
+        d.mkdir(parents=True)
+        scene = _example().build(Path(model))
+        sf.ensure_registered()
+        rec = sf.convert_all(scene, list(AUTO_ROWS), d / "maps", "eevee")
+        assert not rec["failed"], rec["failed"]
+        sf.prepare(scene, resolution=(width, height), samples=samples, threads=2)
+        scene.eevee.taa_render_samples = samples
+        ids = levels.material_ids(scene, d)
+        scene.render.engine = runtime.eevee_engine()
+        rows = {r["name"]: rec["twins"][r["name"]] for r in AUTO_ROWS}
+        chosen = {}
+        for m, t in rec["twins"]["auto"].items():
+            r = json.loads(bpy.data.materials[t][material.RECORD])
+            chosen[m] = {"layout": r["layout"], "filtered": r["filtered"],
+                         "reads": r["converted"]["offset_map"], "normal_map": r["converted"]["normal_image"]}
+        out[Path(model).stem] = {"levels": levels.against(scene, rows, "classic", rec["converted"], ids, d, "eevee"),
+                                 "chosen": chosen}
+    return out
