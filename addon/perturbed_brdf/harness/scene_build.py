@@ -11,7 +11,7 @@ from pathlib import Path
 
 import bpy
 
-from ..core import choice, imageio
+from ..core import bake, choice, imageio
 from . import scene as sc, scenes
 
 
@@ -96,8 +96,9 @@ def build(spec: scenes.SceneSpec, work: Path, *, resolution: tuple[int, int], sa
         maps[layout] = st.map_image
     if kind == "normal":  # the user's own normal map is the classic reference's
         from ..blender import baking
-        st.normal_image = baking.load_map(source, True)
+        st.normal_image = baking.load_map(source, True, bake.NORMAL_LAYOUT)
     normal = st.normal_image
+    maps[bake.NORMAL_LAYOUT] = normal  # the normal layout's offset map is classic's image itself
     normal_packed = normal
     if normal.packed_file is None:  # the truth reads the map unfiltered: a packed copy
         normal_packed = normal.copy()

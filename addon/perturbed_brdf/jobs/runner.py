@@ -25,7 +25,8 @@ DEFAULT_SINES = ("exact", "cubic", "heron2")
 #: mip-maps the maps (EEVEE, OSL's file textures) or with ``--filtered``: exact renormalized on
 #: the map auto serves (cos_sin_tilt: always compared, auto's pick where a map is minified) and
 #: on cos_dxdy (whose filtered offset is the filtered normal), Toksvig's exponent for exact and
-#: for classic.
+#: for classic; and exact renormalized on the normal layout: classic's own image as the offset
+#: map (what Convert's Auto reads where the reads filter an integer map).
 FILTERED_VARIANTS = (
     {"name": "exact/map renormalize", "method": "exact", "sine_g": "exact", "sine_dg": "map",
      "filtered": "renormalize"},
@@ -34,6 +35,8 @@ FILTERED_VARIANTS = (
     {"name": "exact/map cos_dxdy toksvig", "method": "exact", "sine_g": "exact", "sine_dg": "map",
      "layout": "cos_dxdy", "filtered": "toksvig"},
     {"name": "classic toksvig", "method": "classic", "sine_g": "exact", "sine_dg": "exact", "filtered": "toksvig"},
+    {"name": "exact/map normal renormalize", "method": "exact", "sine_g": "exact", "sine_dg": "map",
+     "layout": "normal", "filtered": "renormalize"},
 )
 
 
