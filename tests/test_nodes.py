@@ -83,9 +83,9 @@ def test_specialized_trees_hold_only_what_their_choice_evaluates():
 
 def _case_count() -> int:
     # every sine in both places, plus sin dg from the map in each layout the method can use:
-    # isotropic all five, signed and exact the three with a tilt; classic one case
+    # isotropic all six, signed and exact the four with a tilt; classic one case
     # then the filter-aware variants' cases (verify_osl.FILTERED_CASES)
-    return 1 + (len(sines.SINE_NAMES) + 5) + 2 * (len(sines.SINE_NAMES) + 3) + len(FILTERED_CASES)
+    return 1 + (len(sines.SINE_NAMES) + 6) + 2 * (len(sines.SINE_NAMES) + 4) + len(FILTERED_CASES)
 
 
 def test_verify_nodes_reduced(tmp_path):

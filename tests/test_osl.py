@@ -116,10 +116,10 @@ def test_verify_osl_reduced(tmp_path):
     assert r["all_pass"] and r["nan_count"] == 0
     combos = {(c["method"], c["sine"], c["sine_dg"]) for c in r["cases"]}
     assert len(combos) == 1 + 3 * (len(sines.SINE_NAMES) + 1)
-    # sin dg from the map in every layout a method can use (isotropic: all five)
+    # sin dg from the map in every layout a method can use (isotropic: all six)
     layouts = {(c["method"], c["layout"]) for c in r["cases"] if c["sine_dg"] == "map"}
     assert {lay for m, lay in layouts if m == "isotropic"} == set(bake.LAYOUTS)
-    assert {lay for m, lay in layouts if m == "exact"} == {"cos_tilt", "cos_sin_tilt", "cos_dxdy"}
+    assert {lay for m, lay in layouts if m == "exact"} == {"cos_tilt", "cos_sin_tilt", "cos_dxdy", "normal"}
     assert {c["exponent"] for c in r["cases"]} == {1.0, 50.0, 1000.0, 10000.0}
     for c in r["cases"]:
         assert c["pixels"] > 0 and c["max_abs_error"] <= 1e-4 + c["exponent"] * 1e-7
