@@ -72,17 +72,19 @@ def test_shader_compiles_cleanly_and_the_script_node_gets_every_socket():
     params = re.findall(r"^\s+(?:output\s+)?(?:closure\s+)?(?:int|float|color|vector|normal)\s+(\w+)\s*=",
                         signature, re.M)
     out = run_bpy("""
-        import json
+        import json, os, tempfile
         from perturbed_brdf.core import osl_source
         from perturbed_brdf.blender import material
+        tempfile.tempdir = tempfile.mkdtemp()  # this process's own: what the script node leaves there
         c = runtime.compile_osl(osl_source.shader_source())
         mat, node = material.osl_material("t")
         print(json.dumps({"ok": c.ok, "log": c.log, "inputs": [s.identifier for s in node.inputs],
-                          "outputs": [s.identifier for s in node.outputs],
+                          "outputs": [s.identifier for s in node.outputs], "left": os.listdir(tempfile.tempdir),
                           "embedded": node.mode == "INTERNAL" and node.script.as_string() == osl_source.shader_source()}))
     """)
     r = json.loads(out.strip().splitlines()[-1])
     assert r["ok"] and r["log"] == "", r["log"]
+    assert r["left"] == []  # Cycles' update leaves the .oso it compiled; ours removes it
     assert r["embedded"]
     assert r["inputs"] + r["outputs"] == params
     assert r["outputs"] == ["Emission", "Radiance", "CosG", "ShadingNormal"]

@@ -167,6 +167,19 @@ def script_node(tree: bpy.types.NodeTree, source: str, text_name: str,
     return node
 
 
+@contextlib.contextmanager
+def _own_tempdir():
+    """``tempfile``'s folder pointed at one of ours for the call, removed after it: Cycles'
+    ``update_script_node`` leaves in it the .oso it compiles an internal script to (it removes
+    only an external script's; 138 kB a material, 850 files in one suite run)."""
+    with tempfile.TemporaryDirectory(prefix="pb_oso_") as d:
+        old, tempfile.tempdir = tempfile.tempdir, d
+        try:
+            yield
+        finally:
+            tempfile.tempdir = old
+
+
 def update_script(node: bpy.types.Node) -> None:
     """Recompile a script node's text and refresh its sockets; raise ScriptError on failure."""
     setup()
@@ -175,7 +188,7 @@ def update_script(node: bpy.types.Node) -> None:
 
     def report(kind, msg):
         messages.append(f"{'/'.join(sorted(kind))}: {msg}")
-    with _captured_fds() as log:
+    with _captured_fds() as log, _own_tempdir():
         ok = cycles.osl.update_script_node(node, report)
     if not ok or not node.inputs:
         raise ScriptError(f"OSL script {node.script.name if node.script else '?'} failed to compile: "
