@@ -76,6 +76,7 @@ def test_shader_compiles_cleanly_and_the_script_node_gets_every_socket():
         from perturbed_brdf.core import osl_source
         from perturbed_brdf.blender import material
         tempfile.tempdir = tempfile.mkdtemp()  # this process's own: what the script node leaves there
+        bpy.context.scene.render.engine = "CYCLES"  # whose update of a script node compiles it too
         c = runtime.compile_osl(osl_source.shader_source())
         mat, node = material.osl_material("t")
         print(json.dumps({"ok": c.ok, "log": c.log, "inputs": [s.identifier for s in node.inputs],

@@ -161,10 +161,18 @@ def script_node(tree: bpy.types.NodeTree, source: str, text_name: str,
         text.from_string(source)
     node = tree.nodes.new("ShaderNodeScript")
     node.name = node.label = name
-    node.mode = "INTERNAL"
-    node.script = text
-    update_script(node)
+    set_script(node, text)
     return node
+
+
+def set_script(node: bpy.types.Node, text: bpy.types.Text) -> None:
+    """Point a script node at ``text`` (internal mode) and compile it (``update_script``). The
+    assignments run the scene's render engine's update too (Cycles compiles there as well), so
+    they run inside ``_own_tempdir``."""
+    with _own_tempdir():
+        node.mode = "INTERNAL"
+        node.script = text
+    update_script(node)
 
 
 @contextlib.contextmanager

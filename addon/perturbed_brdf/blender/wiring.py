@@ -411,8 +411,7 @@ def wire_lights(mat: bpy.types.Material, lamp_objects: list, *, scene=None, worl
                 node.node_tree = base.node_tree
             else:
                 node = tree.nodes.new("ShaderNodeScript")
-                node.mode, node.script = "INTERNAL", base.script
-                runtime.update_script(node)
+                runtime.set_script(node, base.script)
             _copy_inputs(base, node)
             node.inputs["Ambient"].default_value = 0.0  # the ambient term is added once
             node.location = (base.location[0], base.location[1] - 520 * i)
