@@ -126,14 +126,16 @@ def output_paths(stem: str, opts: bake.BakeOptions, folder: Path, normal: bool) 
 
 
 def bake_image(image: bpy.types.Image, opts: bake.BakeOptions, folder: Path, normal_output: bool,
-               progress: Callable[[float], None] | None = None, stem: str | None = None) -> bake.BakeResult:
+               progress: Callable[[float], None] | None = None, stem: str | None = None,
+               neighbours: dict | None = None) -> bake.BakeResult:
     """Bake an image datablock into ``folder`` (names from ``stem``, default the image's): from
     its file's bytes when it is an unedited file or packed image, else from its pixels. The
     messages name the image, not the temporary file it went through."""
     stem = stem or bpy.path.clean_name(Path(image.name).stem)
     dst, nout = output_paths(stem, opts, folder, normal_output)
     with _source_file(image, opts, stem) as (src, relabel):
-        result = relabel(lambda: bake.bake_file(src, dst, opts, normal_out=nout, progress=progress))
+        result = relabel(lambda: bake.bake_file(src, dst, opts, normal_out=nout, progress=progress,
+                                                neighbours=neighbours))
         result.warnings = [relabel.text(w) for w in result.warnings]
         return result
 

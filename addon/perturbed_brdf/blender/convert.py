@@ -202,8 +202,9 @@ def _maps(mat, plan, settings, scene, folder: Path, exponent: float, progress, b
     # the classic image: the artist's own, unless Blender reads it as colour or the strength
     # changes it (then the bake writes one beside the offset map)
     normal_out = plan.strength != 1.0 or not baking.is_data(plan.image)
+    neighbours = None
     if not classic and not normal_out and _reads_own_map(plan, settings):
-        neighbours = baking.image_neighbours(plan.image, opts)
+        neighbours = _neighbours_of(plan.image, opts, bakes)
         asked = settings.layout == bake.NORMAL_LAYOUT
         # (Auto's switch is judged as the default layout's Filtered choice would be)
         filtered, fwhy = _filtered(mat, plan, settings, scene, interpolation, neighbours, exponent,
@@ -213,16 +214,29 @@ def _maps(mat, plan, settings, scene, folder: Path, exponent: float, progress, b
                          layout_reason="" if asked else (
                              "the reads filter this integer normal map: its own image, read as classic "
                              "reads it, is the offset map (the normal layout), and nothing is baked"))
-    offset, normal, warnings = _baked(plan, opts, folder, normal_out, settings.pack_map, progress, bakes)
+    offset, normal, warnings = _baked(plan, opts, folder, normal_out, settings.pack_map, progress, bakes, neighbours)
     neighbours = None if classic else baking.map_neighbours(offset)
     filtered, fwhy = _filtered(mat, plan, settings, scene, interpolation, neighbours, exponent,
                                unit_texels=opts.layout != bake.NORMAL_LAYOUT or offset.is_float)
     return _Maps(offset, normal, opts.layout, filtered, fwhy, neighbours, interpolation, warnings)
 
 
-def _baked(plan, opts, folder: Path, normal_out: bool, pack: bool, progress, bakes: dict | None):
+def _neighbours_of(image, opts, bakes: dict | None) -> dict:
+    """``baking.image_neighbours``, measured once per image and options in ``bakes``."""
+    key = ("neighbours", image.name, repr(opts))
+    if bakes is None or key not in bakes:
+        got = baking.image_neighbours(image, opts)
+        if bakes is None:
+            return got
+        bakes[key] = got
+    return bakes[key]
+
+
+def _baked(plan, opts, folder: Path, normal_out: bool, pack: bool, progress, bakes: dict | None,
+           neighbours: dict | None = None):
     """(offset map, classic image, the bake's warnings), baked once per key in ``bakes``. A
-    normal-layout offset map is a normal map: it serves classic too, with no second file."""
+    normal-layout offset map is a normal map: it serves classic too, with no second file.
+    ``neighbours``: the source's, measured already (the bake then skips its first pass)."""
     if opts.layout == bake.NORMAL_LAYOUT:
         normal_out = False
     stem = bpy.path.clean_name(f"{Path(plan.image.name).stem}")
@@ -230,7 +244,7 @@ def _baked(plan, opts, folder: Path, normal_out: bool, pack: bool, progress, bak
     if bakes is not None and key in bakes:
         offset, normal, _ = bakes[key]
         return offset, normal, []
-    result = baking.bake_image(plan.image, opts, folder, normal_out, progress, stem=stem)
+    result = baking.bake_image(plan.image, opts, folder, normal_out, progress, stem=stem, neighbours=neighbours)
     offset = baking.load_map(result.output, pack, opts.layout)
     if opts.layout == bake.NORMAL_LAYOUT and (plan.strength != 1.0 or not baking.is_data(plan.image)):
         normal = offset

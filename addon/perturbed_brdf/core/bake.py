@@ -405,9 +405,10 @@ def _height_channels(info, channel: int | None) -> tuple[tuple[int, int], bool]:
 def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
               normal_out: os.PathLike | str | None = None,
               progress: Callable[[float], None] | None = None,
-              band_rows: int = BAND_ROWS) -> BakeResult:
+              band_rows: int = BAND_ROWS, neighbours: dict | None = None) -> BakeResult:
     """Bake one map file. Raises ``ImageError`` (one line, names the file) on any problem;
-    then neither output exists (nor was an existing one changed)."""
+    then neither output exists (nor was an existing one changed). ``neighbours``: the source's
+    record as ``measure_neighbours`` gave it, which spares the bake its first pass."""
     opts.validate()
     src, dst = Path(src), Path(dst)
     nout = Path(normal_out) if normal_out else None
@@ -428,7 +429,7 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
         result = BakeResult(str(src), str(dst), info.width, info.height,
                             str(nout) if nout else None)
         # a first pass measures how unlike neighbouring texels are (the header comes first)
-        meta["neighbours"] = result.neighbours = _neighbours(r, src, info, opts, band_rows)
+        meta["neighbours"] = result.neighbours = neighbours or _neighbours(r, src, info, opts, band_rows)
         stats = _Stats(opts, fmt)
         with AtomicWriter(dst, info.width, info.height, channel_names(len(LAYOUTS[opts.layout])),
                           fmt, meta) as w, \
