@@ -232,6 +232,10 @@ def test_the_comparison_plan_adds_the_filter_aware_variants_only_where_maps_are_
     assert [v["name"] for v in only] == ["classic", "native", "classic toksvig"]
     with pytest.raises(ValueError, match="unknown variant 'exact/map toksvig'"):
         runner.plan(["exact"], ["exact"], filtered=True, only=["exact/map toksvig"])
+    # the normal layout's row only when named (it is no default row)
+    assert "exact/map normal renormalize" not in both
+    named = runner.plan(["exact"], ["exact"], filtered=True, only=["exact/map normal renormalize"])
+    assert [v["name"] for v in named][2:] == ["exact/map normal renormalize"] and named[2]["layout"] == "normal"
 
 
 def test_a_large_mesh_is_judged_by_an_even_sample_of_its_triangles():

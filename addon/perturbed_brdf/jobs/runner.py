@@ -25,8 +25,7 @@ DEFAULT_SINES = ("exact", "cubic", "heron2")
 #: mip-maps the maps (EEVEE, OSL's file textures) or with ``--filtered``: exact renormalized on
 #: the map auto serves (cos_sin_tilt: always compared, auto's pick where a map is minified) and
 #: on cos_dxdy (whose filtered offset is the filtered normal), Toksvig's exponent for exact and
-#: for classic; and exact renormalized on the normal layout: classic's own image as the offset
-#: map (what Convert's Auto reads where the reads filter an integer map).
+#: for classic.
 FILTERED_VARIANTS = (
     {"name": "exact/map renormalize", "method": "exact", "sine_g": "exact", "sine_dg": "map",
      "filtered": "renormalize"},
@@ -35,6 +34,12 @@ FILTERED_VARIANTS = (
     {"name": "exact/map cos_dxdy toksvig", "method": "exact", "sine_g": "exact", "sine_dg": "map",
      "layout": "cos_dxdy", "filtered": "toksvig"},
     {"name": "classic toksvig", "method": "classic", "sine_g": "exact", "sine_dg": "exact", "filtered": "toksvig"},
+)
+#: Filtered variants compared only when ``--variants`` names them: exact renormalized on the
+#: normal layout, classic's own image as the offset map (what Convert's Auto reads where the
+#: reads filter an integer map; on the built-in scenes' float maps it renders as cos_dxdy
+#: renormalize does, so it is no default row).
+NAMED_ONLY_VARIANTS = (
     {"name": "exact/map normal renormalize", "method": "exact", "sine_g": "exact", "sine_dg": "map",
      "layout": "normal", "filtered": "renormalize"},
 )
@@ -43,13 +48,16 @@ FILTERED_VARIANTS = (
 def plan(methods, sines, filtered: bool = False, only=None, auto_row: bool = False) -> list[dict]:
     """The variants of every scene and exponent, reference first; ``filtered``: also the
     variants that know the map was filtered; ``auto_row``: at least the first of them, auto's
-    pick where a map is minified; ``only``: keep these names (and the reference and native),
+    pick where a map is minified; ``only``: keep these names (and the reference and native; a
+    ``NAMED_ONLY_VARIANTS`` row only so, with ``filtered``),
     ``ValueError`` naming the choices for an unknown one."""
     out = _plan(methods, sines)
     out += [dict(v, role="variant") for v in FILTERED_VARIANTS
             if (filtered or (auto_row and v is FILTERED_VARIANTS[0]))
             and (v["method"] == "classic" or v["method"] in methods)]
     if only:
+        out += [dict(v, role="variant") for v in NAMED_ONLY_VARIANTS
+                if v["name"] in only and filtered and v["method"] in methods]
         names = [v["name"] for v in out]
         unknown = [n for n in only if n not in names]
         if unknown:
