@@ -80,9 +80,8 @@ def test_auto_reads_an_artists_8_bit_normal_map_itself_and_equals_classic_in_eev
     models = [str(ROOT / "tests" / "data" / "gltf" / f"{m}.glb") for m in ("NormalTangentMirrorTest", "NormalTangentTest")]
     r = call_in_blender("scene_file_cases.auto_in_eevee", models, str(tmp_path), 160, 120, 8)
     for model, got in r.items():
-        for m, c in got["chosen"].items():
-            if m != "Floor":  # the floor's map is the example's own float one
-                assert c["layout"] == "normal" and c["reads"] == c["normal_map"] and c["filtered"] == "renormalize", c
+        for m, c in got["chosen"].items():  # the models' maps and the floor's are 8-bit PNGs
+            assert c["layout"] == "normal" and c["reads"] == c["normal_map"] and c["filtered"] == "renormalize", c
         auto, old = got["levels"]["auto"], got["levels"]["float"]
         for m, d in auto.items():
             if d:
