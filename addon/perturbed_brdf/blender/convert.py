@@ -223,12 +223,11 @@ def _maps(mat, plan, settings, scene, folder: Path, exponent: float, progress, b
 
 def _neighbours_of(image, opts, bakes: dict | None) -> dict:
     """``baking.image_neighbours``, measured once per image and options in ``bakes``."""
+    if bakes is None:
+        return baking.image_neighbours(image, opts)
     key = ("neighbours", image.name, repr(opts))
-    if bakes is None or key not in bakes:
-        got = baking.image_neighbours(image, opts)
-        if bakes is None:
-            return got
-        bakes[key] = got
+    if key not in bakes:
+        bakes[key] = baking.image_neighbours(image, opts)
     return bakes[key]
 
 
@@ -237,7 +236,8 @@ def _baked(plan, opts, folder: Path, normal_out: bool, pack: bool, progress, bak
     """(offset map, classic image, the bake's warnings), baked once per key in ``bakes``. A
     normal-layout offset map is a normal map: it serves classic too, with no second file.
     ``neighbours``: the source's, measured already (the bake then skips its first pass)."""
-    if opts.layout == bake.NORMAL_LAYOUT:
+    own_normal, wants_normal = opts.layout == bake.NORMAL_LAYOUT, normal_out
+    if own_normal:  # the offset map is then classic's image too: no second file
         normal_out = False
     stem = bpy.path.clean_name(f"{Path(plan.image.name).stem}")
     key = (plan.image.name, repr(opts), normal_out, str(folder), bool(pack))
@@ -246,7 +246,7 @@ def _baked(plan, opts, folder: Path, normal_out: bool, pack: bool, progress, bak
         return offset, normal, []
     result = baking.bake_image(plan.image, opts, folder, normal_out, progress, stem=stem, neighbours=neighbours)
     offset = baking.load_map(result.output, pack, opts.layout)
-    if opts.layout == bake.NORMAL_LAYOUT and (plan.strength != 1.0 or not baking.is_data(plan.image)):
+    if own_normal and wants_normal:
         normal = offset
     else:
         normal = baking.load_map(result.normal_output, pack) if result.normal_output else plan.image

@@ -233,6 +233,12 @@ def decode_normals(rgb: np.ndarray, convention: str = "opengl",
     return n.astype(np.float32), bad
 
 
+def cos_part(layout: str) -> str:
+    """The part of ``layout`` that holds cos dg: ``cos``, or ``z`` (stored signed) in the normal
+    layout."""
+    return "cos" if "cos" in LAYOUTS[layout] else "z"
+
+
 def is_offset_layout(layout) -> bool:
     """Whether a map's metadata layout makes it an offset map that no bake should take as its
     source (the normal layout is a normal map, which a bake may take)."""
@@ -273,7 +279,7 @@ def decode_layout(px: np.ndarray, layout: str, dtype=np.float64) -> brdf.Texels:
     one = t(1.0)
     for c in SIGNED & set(ch):
         ch[c] = t(2) * ch[c] - one
-    cos = np.clip(ch["cos"] if "cos" in ch else ch["z"], -one, one)
+    cos = np.clip(ch[cos_part(layout)], -one, one)
     scaled = None
     if "sdx" in ch:
         scaled = np.stack([ch["sdx"], ch["sdy"]], -1)
@@ -302,7 +308,7 @@ def cos_step_near_one(fmt: str, layout: str | None = None) -> float:
     the storage's where ``layout`` stores cos signed, as (v + 1) / 2)."""
     pixel_type = FORMATS[fmt][1]
     step = {"uint8": 1 / 255, "uint16": 1 / 65535, "half": 2.0 ** -11, "float": 2.0 ** -24}[pixel_type]
-    return 2.0 * step if layout is not None and "z" in LAYOUTS[layout] else step
+    return 2.0 * step if layout is not None and cos_part(layout) in SIGNED else step
 
 
 def quantization_angle_error_deg(fmt: str, layout: str | None = None) -> float:
@@ -433,7 +439,7 @@ def bake_file(src: os.PathLike | str, dst: os.PathLike | str, opts: BakeOptions,
         stats = _Stats(opts, fmt)
         with AtomicWriter(dst, info.width, info.height, channel_names(len(LAYOUTS[opts.layout])),
                           fmt, meta) as w, \
-                _maybe_writer(nout, info, nfmt, {**meta, "layout": "normal", "channels": ["x", "y", "z"],
+                _maybe_writer(nout, info, nfmt, {**meta, "layout": NORMAL_LAYOUT, "channels": ["x", "y", "z"],
                                                   "signed_encoding": "(v+1)/2"}) as wn:
             for y0, y1, n in _normals(r, src, info, opts, band_rows, stats, result):
                 enc = encode_layout(n, opts.layout)
@@ -584,7 +590,7 @@ class _Stats:
 
     def encoded(self, n: np.ndarray, enc: np.ndarray) -> None:
         self.texels += n.shape[0] * n.shape[1]
-        if "sin" in LAYOUTS[self.opts.layout] or "cos" not in LAYOUTS[self.opts.layout]:
+        if "sin" in LAYOUTS[self.opts.layout] or cos_part(self.opts.layout) != "cos":
             return  # sin dg is stored, or cos is the normal's z: a cos that rounds to 1 loses nothing
         tilted = np.hypot(n[..., 0], n[..., 1]) > 1e-6
         self.tilted += int(np.count_nonzero(tilted))

@@ -104,8 +104,8 @@ class LayoutDecode:
 def layout_decode(name: str) -> LayoutDecode:
     """The decode of one layout, read off ``bake.LAYOUTS``."""
     ch = bake.LAYOUTS[name]
-    cos_part = "cos" if "cos" in ch else "z"
-    cos, sin, signed = ch.index(cos_part), ch.index("sin") if "sin" in ch else None, cos_part in bake.SIGNED
+    part = bake.cos_part(name)
+    cos, sin, signed = ch.index(part), ch.index("sin") if "sin" in ch else None, part in bake.SIGNED
     for pair, scaled in ((("dx", "dy"), False), (("sdx", "sdy"), True)):
         if pair[0] in ch:
             return LayoutDecode(name, cos, sin, (ch.index(pair[0]), ch.index(pair[1])), scaled, signed)
