@@ -69,6 +69,7 @@ def call_in_blender(function: str, *args, timeout: float = 600):
 # does, under pytest-xdist too (``suite_plan.Turnstile``).
 import os as _os
 import tempfile as _tempfile
+import time as _time
 
 import pytest as _pytest
 
@@ -120,9 +121,47 @@ def _no_python_processes(request, monkeypatch):
     yield
 
 
+#: A file each test's line is appended to, when set: the suite's timeline (worker, the wall clock
+#: at its turn, past the turnstile and at its end, its CPU seconds with its waited-for children's,
+#: node id).
+TIMELINE_ENV = "PB_TEST_TIMELINE"
+
+
+#: The turnstile an ``alone`` test keeps for the next test, alone too (at most one).
+_HELD: list = []
+
+
+def _alone(item) -> bool:
+    return item.get_closest_marker("alone") is not None
+
+
 @_pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     """The turnstile around a test's whole protocol: the module fixtures its setup makes (a
-    comparison, a built scene) are work beside an ``alone`` test too."""
-    with _plan.Turnstile(alone=item.get_closest_marker("alone") is not None):
+    comparison, a built scene) are work beside an ``alone`` test too. Consecutive ``alone``
+    tests keep it: each let the other workers start a test it then waited for (19 s once)."""
+    t0 = _time.time()
+    if _HELD:  # held over from the alone test before: the machine is ours, once quiet again
+        gate = _HELD.pop()
+        _plan.wait_until_quiet()
+    else:
+        gate = _plan.Turnstile(alone=_alone(item)).__enter__()
+    try:
+        t1, cpu = _time.time(), _cpu_s()
         yield
+    finally:
+        if gate.alone and gate.files and nextitem is not None and _alone(nextitem):
+            _HELD.append(gate)  # the next test is alone too: no drain of the other workers between
+        else:
+            gate.__exit__(None, None, None)
+    if _os.environ.get(TIMELINE_ENV):  # where a run's wall time went, worker by worker
+        worker = _os.environ.get("PYTEST_XDIST_WORKER", "main")
+        with open(_os.environ[TIMELINE_ENV], "a") as f:
+            f.write(f"{worker} {t0:.2f} {t1:.2f} {_time.time():.2f} {_cpu_s() - cpu:.2f} {item.nodeid}\n")
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its children waited for (a test's Blender processes)."""
+    import resource
+    return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                  resource.getrusage(resource.RUSAGE_CHILDREN)))

@@ -16,11 +16,16 @@ from pathlib import Path
 #: counted here only runs on every version.
 BPY_NAMES = frozenset({"run_bpy", "call_in_blender", "subprocess", "Popen", "executable", "artist_run",
                        "COUNT_COMMAND", "compare_worker", "run_worker", "instructions"})
-#: The slowest modules, slowest first (measured with --durations): under pytest-xdist each module
-#: goes to one worker in collection order, so these start first and the short ones fill in.
-SLOWEST_FIRST = ("test_eevee.py", "test_compare.py", "test_instructions.py", "test_eevee_shadows.py", "test_scene_file.py", "test_scene_file_eevee.py",
-                 "test_compare_svm.py", "test_batch.py", "test_batch_cluster.py", "test_cycles_shadows.py", "test_artist_scene.py", "test_timing.py", "test_bake_inputs.py", "test_convert.py",
-                 "test_addon.py", "test_osl.py", "test_truth_cache.py")
+#: The slowest modules, slowest first (their spans in a fresh clone's run, 2026-12-24, 3 workers
+#: on 2 cores, 89-186 s): each module goes to one worker in this order (``run`` turns off
+#: pytest-xdist's own reordering by test count), so the long ones start first and the short ones
+#: fill in at the end.
+SLOWEST_FIRST = ("test_batch.py", "test_scene_file.py", "test_convert.py", "test_scene_file_eevee.py",
+                 "test_instructions.py", "test_compare.py", "test_eevee.py", "test_artist_scene.py",
+                 "test_batch_cluster.py", "test_nodes.py", "test_compare_svm.py", "test_addon.py",
+                 "test_bake_inputs.py", "test_eevee_shadows.py", "test_cycles_shadows.py", "test_osl.py",
+                 "test_timing.py", "test_readme_commands.py", "test_truth_cache.py", "test_sharp_edges.py",
+                 "test_bad_inputs.py", "test_auto_choice.py", "test_sine_report.py", "test_bake.py")
 #: The folder of the turnstile's lock files (set by conftest for the whole run, workers included).
 LOCK_ENV = "PB_TEST_LOCK_DIR"
 

@@ -186,6 +186,39 @@ def test_the_pair_loop_races_stops_and_records_what_happened():
     assert info["failed"] == {"bad": "RuntimeError: no shader"} and ms["bad"] == []
 
 
+def test_the_timed_budget_is_split_by_what_a_scenes_renders_cost():
+    from perturbed_brdf.jobs.runner import budget_split
+    q = {"disk": {"20/classic": {"render_s": 1.0}, "20/exact/map": {"render_s": 1.0}, "20/native": {"render_s": 9.0},
+                  "200/classic": {"render_s": 5.0}, "_footprint": {}},
+         "sphere": {"50/classic": {"render_s": 3.0}, "50/exact/map": {"render_s": 3.0}}}
+    exps = {"disk": [20.0, 200.0], "sphere": [50.0]}
+    # the first exponent's rows only (timing runs there), native not timed: costs 2 and 6
+    assert budget_split(80.0, q, exps) == pytest.approx({"disk": 20.0, "sphere": 60.0})
+    q["sphere"]["50/classic"].pop("render_s")  # a cost unknown: shares by what is known ...
+    assert budget_split(80.0, q, exps) == pytest.approx({"disk": 32.0, "sphere": 48.0})
+    q["sphere"] = {"50/classic": {"status": "error"}}  # ... and none known: equal shares
+    assert budget_split(80.0, q, exps) == pytest.approx({"disk": 40.0, "sphere": 40.0})
+
+
+def test_a_hard_budget_begins_no_pair_past_it_and_says_so():
+    """--quick in EEVEE: the budget is a hard limit, the minimum pairs included; without it
+    every variant gets its two pairs whatever the budget."""
+    rng = np.random.default_rng(7)
+    keys = ["ref", *(f"v{i}" for i in range(6))]
+
+    def measure(key, warm_up):
+        time.sleep(0.02)  # a sweep's cost, on the clock the race reads
+        return _sweep(0.07, 0.01, noise=0.02, rng=rng)
+    ms, info = timing.run_pairs(keys, measure, lambda k: "ref", budget_s=0.2, hard_budget=True)
+    assert info["stopped"] == "hard time budget" and info["hard_budget"]
+    hard_s = info["seconds"]
+    assert hard_s <= 0.2 + 0.15  # at most the pair under way, with room for a busy machine's sleep
+    assert min(info["pairs"].values()) < timing.MIN_PAIRS  # it cut into the minimum
+    ms, info = timing.run_pairs(keys, measure, lambda k: "ref", budget_s=0.2)
+    assert min(info["pairs"].values()) >= timing.MIN_PAIRS and not info["hard_budget"]
+    assert info["seconds"] > 0.2 + 0.15  # two pairs each cost more than the budget: the contrast is real
+
+
 BUSY = "import time\nt = time.time() + 120\nwhile time.time() < t:\n    pass\n"
 
 
@@ -244,39 +277,6 @@ def test_the_protocol_under_load_flags_the_run(tmp_path):
                    for x in info["load_per_round"])
     assert processes(lo) - processes(q) > 0.2, (processes(lo), processes(q))
     assert pq.returncode in (0, 3)  # 3 only if this machine itself was busy: then it said so
-
-
-def test_the_timed_budget_is_split_by_what_a_scenes_renders_cost():
-    from perturbed_brdf.jobs.runner import budget_split
-    q = {"disk": {"20/classic": {"render_s": 1.0}, "20/exact/map": {"render_s": 1.0}, "20/native": {"render_s": 9.0},
-                  "200/classic": {"render_s": 5.0}, "_footprint": {}},
-         "sphere": {"50/classic": {"render_s": 3.0}, "50/exact/map": {"render_s": 3.0}}}
-    exps = {"disk": [20.0, 200.0], "sphere": [50.0]}
-    # the first exponent's rows only (timing runs there), native not timed: costs 2 and 6
-    assert budget_split(80.0, q, exps) == pytest.approx({"disk": 20.0, "sphere": 60.0})
-    q["sphere"]["50/classic"].pop("render_s")  # a cost unknown: shares by what is known ...
-    assert budget_split(80.0, q, exps) == pytest.approx({"disk": 32.0, "sphere": 48.0})
-    q["sphere"] = {"50/classic": {"status": "error"}}  # ... and none known: equal shares
-    assert budget_split(80.0, q, exps) == pytest.approx({"disk": 40.0, "sphere": 40.0})
-
-
-def test_a_hard_budget_begins_no_pair_past_it_and_says_so():
-    """--quick in EEVEE: the budget is a hard limit, the minimum pairs included; without it
-    every variant gets its two pairs whatever the budget."""
-    rng = np.random.default_rng(7)
-    keys = ["ref", *(f"v{i}" for i in range(6))]
-
-    def measure(key, warm_up):
-        time.sleep(0.02)  # a sweep's cost, on the clock the race reads
-        return _sweep(0.07, 0.01, noise=0.02, rng=rng)
-    ms, info = timing.run_pairs(keys, measure, lambda k: "ref", budget_s=0.2, hard_budget=True)
-    assert info["stopped"] == "hard time budget" and info["hard_budget"]
-    hard_s = info["seconds"]
-    assert hard_s <= 0.2 + 0.15  # at most the pair under way, with room for a busy machine's sleep
-    assert min(info["pairs"].values()) < timing.MIN_PAIRS  # it cut into the minimum
-    ms, info = timing.run_pairs(keys, measure, lambda k: "ref", budget_s=0.2)
-    assert min(info["pairs"].values()) >= timing.MIN_PAIRS and not info["hard_budget"]
-    assert info["seconds"] > 0.2 + 0.15  # two pairs each cost more than the budget: the contrast is real
 
 
 @pytest.mark.alone  # measures the machine's load: no other test beside it
