@@ -15,7 +15,9 @@ from perturbed_brdf.core import imageio
 
 pytestmark = pytest.mark.skipif(not NEWEST, reason="EEVEE under software GL is slow: the newest Blender only")
 
-VARIANTS = ("exact/map cos_dxdy", "exact/map cos_dxdy renormalize", "classic toksvig")
+#: The rows the comparison's checks read (classic toksvig renders in EEVEE in the Closest/Linear
+#: test below: a row more here was a fifth of the fixture, 2 sweeps of 9)
+VARIANTS = ("exact/map cos_dxdy", "exact/map cos_dxdy renormalize")
 
 
 def _rmse_psnr(a, b):

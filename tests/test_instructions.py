@@ -78,20 +78,19 @@ _KW = dict(size=instructions.SIZE, map_size=64, methods=list(brdf.METHODS), sine
 
 def test_two_counts_agree_a_specialized_tree_executes_fewer_than_the_generic_group_and_n_changes_nothing(
         tmp_path: Path):
-    # three counted processes, two at a time (start-up runs uninstrumented), each as compare
-    # counts (one start-up, the rows in turn): the built tree alone, the built tree and then the
-    # generic group, and one OSL row at two exponents
+    # two counted processes side by side (start-up runs uninstrumented; a process counts one
+    # shading system), each as compare counts (one start-up, the rows in turn): the built tree,
+    # then the same at two exponents; the built tree, then the generic group
     spec, generic = "exact/map exr svm", "exact/map exr svm-generic"
-    tasks = {"alone": bench_osl.count_task([(spec, None)], **_KW),
-             "pair": bench_osl.count_task([(spec, None), (generic, None)], **_KW),
-             "exponents": bench_osl.count_task([("exact/map exr", 20.0), ("exact/map exr", 200.0)], **_KW)}
-    names = {"alone": ["alone"], "pair": ["spec", "generic"], "exponents": ["n20", "n200"]}
+    tasks = {"first": bench_osl.count_task([(spec, None), (spec, 20.0), (spec, 200.0)], **_KW),
+             "pair": bench_osl.count_task([(spec, None), (generic, None)], **_KW)}
+    names = {"first": ["alone", "n20", "n200"], "pair": ["spec", "generic"]}
     r = {k: x for by in instructions.many_variants(tasks, names, bench_osl.COUNT_COMMAND, work=tmp_path,
                                                    jobs=2).values() for k, x in by.items()}
     assert all("per_sample" in x for x in r.values()), r
     alone, spec_, generic_, n20, n200 = (r[k]["per_sample"] for k in ("alone", "spec", "generic", "n20", "n200"))
-    # a figure no neighbour moves: the same row in two processes, one with another row's material
-    # in the scene (the generic group goes last: a row after it counted 1.6e-3 more, bench_osl)
+    # a figure no neighbour moves: the same row in two processes whose scenes hold other rows'
+    # materials (the generic group goes last: a row after it counted 1.6e-3 more, bench_osl)
     assert abs(spec_ - alone) / alone < 1e-3, (spec_, alone)
     # the generic group evaluates every switchable branch's nodes; the built tree only its own
     assert generic_ > 1.03 * spec_, (generic_, spec_)  # measured: 21 % more on the plane (48 px), against 1e-5 noise

@@ -21,7 +21,10 @@ from perturbed_brdf.core import imageio
 from perturbed_brdf.harness import tune
 
 SIZE = (128, 96)
-ARGS = ["--quick", "--methods", "isotropic", "--sines", "exact", "cubic", "--resolution", *map(str, SIZE)]
+#: One timed pair a variant (--repeats 1): the choices here are made by the error budget (the
+#: timed phase was two thirds of a run's 27 s, ten sweeps against seven).
+ARGS = ["--quick", "--methods", "isotropic", "--sines", "exact", "cubic", "--resolution", *map(str, SIZE),
+        "--repeats", "1"]
 
 
 def _compare(path, out, *extra):
