@@ -217,20 +217,24 @@ def decode_normals(rgb: np.ndarray, convention: str = "opengl",
         z = v[..., 2]
     else:
         z = 2.0 * v[..., 2] - 1.0
-    n = np.stack([x, y, z], axis=-1)
+    # per component, not np.linalg.norm over a stacked last axis: the same float32 sums in the
+    # same order, a third of the time (a bake decodes every texel twice)
     with np.errstate(all="ignore"):
-        length = np.linalg.norm(n, axis=-1)
+        length = np.sqrt(x * x + y * y + z * z)
         if lengths is not None:
             lengths.append(length)
         bad = ~np.isfinite(length) | (length < 1e-6) | ~(z > 0)  # xy outside the disc: z = 0
         if strength != 1.0:
             s = np.float32(strength)
-            n = np.stack([s * x, s * y, 1.0 + np.float32(min(max(strength, 0.0), 1.0)) * (z - 1.0)], axis=-1)
-            length = np.linalg.norm(n, axis=-1)
+            x, y, z = s * x, s * y, 1.0 + np.float32(min(max(strength, 0.0), 1.0)) * (z - 1.0)
+            length = np.sqrt(x * x + y * y + z * z)
             bad |= ~(length >= 1e-6)
-        n = np.where(bad[..., None], np.array([0.0, 0.0, 1.0], np.float32),
-                     n / np.where(bad, 1.0, length)[..., None])
-    return n.astype(np.float32), bad
+        length = np.where(bad, np.float32(1.0), length)  # a new array: ``lengths`` keeps the old
+        n = np.empty(x.shape + (3,), np.float32)
+        for i, c in enumerate((x, y, z)):
+            np.divide(c, length, out=n[..., i])
+        n[bad] = (0.0, 0.0, 1.0)
+    return n, bad
 
 
 def cos_part(layout: str) -> str:
