@@ -221,6 +221,25 @@ def test_leftovers_are_found_in_one_listing_and_nothing_else_goes(tmp_path):
     assert all(p.exists() for p in keep) and not any(p.exists() for p in gone + [stage, old, probe])
 
 
+def test_a_cancelled_task_tells_its_job_to_end_and_kills_it_only_if_it_will_not(tmp_path, monkeypatch):
+    """A batch cancelled under a task: its job gets SIGTERM first, so the job's own clean-up runs
+    (a compare's temporary copy of the scene goes with it); one that ignores SIGTERM is killed
+    after the grace. Stand-in jobs without bpy: one that writes a file on SIGTERM, one that
+    ignores it. Power: killed at once, the first would write nothing."""
+    ended = tmp_path / "ended"
+    polite = ("import signal, sys, time\n"
+              f"signal.signal(signal.SIGTERM, lambda *a: (open({str(ended)!r}, 'w').write('clean'), sys.exit(143)))\n"
+              "time.sleep(60)\n")
+    stubborn = "import signal, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\ntime.sleep(60)\n"
+    monkeypatch.setattr(batch_tasks, "END_GRACE_S", 1.0)
+    for script in (polite, stubborn):
+        t0 = time.perf_counter()
+        with pytest.raises(batch_tasks._Stopped):
+            batch_tasks._run_child([sys.executable, "-c", script], 300, stop=lambda: time.perf_counter() - t0 > 1.0)
+        assert time.perf_counter() - t0 < 20
+    assert ended.read_text() == "clean"
+
+
 def test_job_args_are_the_jobs_own_and_never_the_batchs(tmp_path):
     words, ns = batch.job_args("bake", "--strength 8 --layout cos")
     assert words == ["--strength", "8", "--layout", "cos"] and ns.strength == 8.0

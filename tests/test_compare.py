@@ -4,6 +4,7 @@ import contextlib
 import io
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -197,6 +198,27 @@ def test_user_map_adds_a_scene_and_bad_arguments_are_refused(tmp_path):
                          (["--no-shadows"], "for --engine eevee")):
         p = subprocess.run(cmd + extra, capture_output=True, text=True, timeout=60, cwd=ROOT)
         assert p.returncode == 2 and words in p.stderr, p.stderr
+
+
+def test_a_worker_ends_with_the_compare_that_is_stopped_under_it(tmp_path):
+    """Ctrl-C or SIGTERM (the CLI's Cancelled) while a worker renders: the worker is killed
+    before the exception goes on, not left rendering (it died only at its next progress line,
+    a render later). Power: the stand-in worker sleeps a minute."""
+    from perturbed_brdf.jobs import runner
+    pid_file = tmp_path / "pid"
+    worker = (sys.executable, "-c", f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid()))\n"
+                                    "print('PROGRESS 1', flush=True); time.sleep(60)")
+
+    class Stopped(runner.Progress):
+        def step(self, n=1):
+            raise KeyboardInterrupt  # as the signal arrives while the worker renders
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        runner.run_worker({"result": str(tmp_path / "r.json")}, Stopped(1, "stop"), command=worker)
+    assert time.perf_counter() - t0 < 30
+    pid = int(pid_file.read_text())
+    with pytest.raises(ProcessLookupError):  # killed and reaped: no such process any more
+        os.kill(pid, 0)
 
 
 def test_a_failed_variant_and_a_crashed_worker_are_results_not_the_end(tmp_path):

@@ -45,6 +45,9 @@ class _Stopped(Exception):
 
 #: How often a running task asks whether its batch was cancelled (a round trip to the scheduler).
 POLL_S = 0.5
+#: How long a job told to end (SIGTERM: its own clean-up runs, its temporary folders go) has
+#: before it is killed. Killed at once, a compare left its scene's copy behind (28 MB).
+END_GRACE_S = 10.0
 
 
 class Cancel:
@@ -223,9 +226,18 @@ def _run_child(cmd: list[str], timeout_s: float, stop) -> subprocess.CompletedPr
             except subprocess.TimeoutExpired:
                 over = time.monotonic() >= deadline
                 if over or stop():
-                    proc.kill()
-                    proc.communicate()
+                    _end(proc)
                     raise subprocess.TimeoutExpired(cmd, timeout_s) if over else _Stopped
+
+
+def _end(proc: subprocess.Popen) -> None:
+    """End a job as a farm does: SIGTERM, then after ``END_GRACE_S`` SIGKILL."""
+    proc.terminate()
+    try:
+        proc.communicate(timeout=END_GRACE_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
 
 
 def child_environment() -> dict:

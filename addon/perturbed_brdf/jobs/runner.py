@@ -131,19 +131,24 @@ def run_worker(task: dict, progress: Progress, *, stall_timeout: float = STALL_T
     for t in threads:
         t.start()
     last, stalled = 0, False
-    while True:
-        try:
-            line = lines.get(timeout=stall_timeout)
-        except queue.Empty:
-            stalled = True
-            p.kill()
-            break
-        if line is None:
-            break
-        if line.startswith("PROGRESS "):
-            done = int(line.split()[1])
-            progress.step(done - last)
-            last = done
+    try:
+        while True:
+            try:
+                line = lines.get(timeout=stall_timeout)
+            except queue.Empty:
+                stalled = True
+                p.kill()
+                break
+            if line is None:
+                break
+            if line.startswith("PROGRESS "):
+                done = int(line.split()[1])
+                progress.step(done - last)
+                last = done
+    except BaseException:  # Ctrl-C or SIGTERM (Cancelled) while it renders: it ends with us
+        p.kill()
+        p.wait()
+        raise
     try:
         rc = p.wait(timeout=stall_timeout)
     except subprocess.TimeoutExpired:  # output closed but the process hangs (e.g. at exit)
