@@ -44,6 +44,7 @@ def test_every_option_is_in_the_manual_and_the_manual_names_no_other():
               "--background", "--python"}                       # build --output-dir, install-file; --python
     known |= {"--nworkers", "--nthreads", "--death-timeout"}  # Dask's own: dask worker ADDRESS --nworkers 1 ...
     known |= {"--inclusive"}  # callgrind_annotate's own: callgrind_annotate --inclusive=yes DUMP
+    known |= {"--dist", "--no-loadscope-reorder"}  # pytest-xdist's own, which run passes (docs/development.md)
     named = set(re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", text))
     assert not named - known, f"the manual names options no command or script has: {sorted(named - known)}"
 

@@ -76,9 +76,11 @@ def test_auto_reads_an_artists_8_bit_normal_map_itself_and_equals_classic_in_eev
     layout, renormalized) and is within 2 display levels of classic at p99, with at most 1 % of
     the pixels more than one level off. The power check: the offset map baked to float
     (cos_dxdy, renormalized: Auto's choice before) is more than 10 levels off on every model,
-    what EEVEE's 8-bit reads cost a float copy of the same map."""
+    what EEVEE's 8-bit reads cost a float copy of the same map. At 160 x 120 and 4 samples
+    (measured, 2026-12-24: auto at most 1 level and 0.34 %, float 128 and 77 levels; at 8
+    samples 0 / 1 level and 119 / 79, a third more CPU)."""
     models = [str(ROOT / "tests" / "data" / "gltf" / f"{m}.glb") for m in ("NormalTangentMirrorTest", "NormalTangentTest")]
-    r = call_in_blender("scene_file_cases.auto_in_eevee", models, str(tmp_path), 160, 120, 8)
+    r = call_in_blender("scene_file_cases.auto_in_eevee", models, str(tmp_path), 160, 120, 4)
     for model, got in r.items():
         for m, c in got["chosen"].items():  # the models' maps and the floor's are 8-bit PNGs
             assert c["layout"] == "normal" and c["reads"] == c["normal_map"] and c["filtered"] == "renormalize", c
