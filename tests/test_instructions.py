@@ -1,5 +1,5 @@
 """Instructions executed per pixel sample (harness.instructions, Valgrind's callgrind): a cost
-figure that does not move, used where a cost relation must hold without flakiness. Slow (five
+figure that does not move, used where a cost relation must hold without flakiness. Slow (three
 counted Blender processes) and version-independent: newest only."""
 import sys
 from pathlib import Path

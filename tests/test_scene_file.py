@@ -21,8 +21,8 @@ from perturbed_brdf.core import imageio
 from perturbed_brdf.harness import tune
 
 SIZE = (128, 96)
-#: One timed pair a variant (--repeats 1): the choices here are made by the error budget (the
-#: timed phase was two thirds of a run's 27 s, ten sweeps against seven).
+#: One timed pair a variant (--repeats 1): the choices here are made by the error budget (with
+#: two, the timed phase was 17 s of a run's 27 s, alone).
 ARGS = ["--quick", "--methods", "isotropic", "--sines", "exact", "cubic", "--resolution", *map(str, SIZE),
         "--repeats", "1"]
 
