@@ -207,6 +207,40 @@ def test_an_interrupt_is_its_own_line_and_leaves_nothing(tmp_path, sig, status, 
     assert files_in(tmp_path) == ["big.exr", "out.exr"]  # no map, no temporaries
 
 
+#: A stand-in job (no bpy) whose interrupt lands inside a weakref callback, as a SIGTERM once
+#: landed in Dask's WeakSet: Python swallows an exception raised there ("Exception ignored in").
+_LOST_INTERRUPT = """
+import argparse, signal, sys, time, weakref
+from perturbed_brdf import cli
+signal.signal(signal.SIGINT, signal.default_int_handler)  # as a terminal's job has it
+def job(args):
+    class A:
+        pass
+    def callback(ref):
+        signal.raise_signal(getattr(signal, sys.argv[1]))
+        for _ in range(1000):  # the handler runs here, inside the callback
+            pass
+    a = A()
+    r = weakref.ref(a, callback)
+    del a
+    time.sleep(30)  # the lost interrupt: the job runs on
+    return 0
+cli._parse = lambda argv: argparse.Namespace(command="stand-in", func=job)
+sys.exit(cli.main([]))
+"""
+
+
+@pytest.mark.parametrize("sig,status,said", [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "cancelled (SIGTERM)")],
+                         ids=["ctrl-c", "sigterm"])
+def test_an_interrupt_that_lands_in_a_finalizer_still_stops_the_job(sig, status, said):
+    """The CLI delivers again an interrupt whose exception Python swallowed: the job stops at
+    once with its status and line. Power: without it the stand-in sleeps its 30 s and exits 0."""
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-c", _LOST_INTERRUPT, sig], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert p.returncode == status and time.perf_counter() - t0 < 20, (p.returncode, p.stderr[-2000:])
+    assert p.stderr.strip() == f"perturbed-brdf stand-in: {said}", p.stderr[-2000:]
+
+
 # ---------------------------------------------------------------- warnings a map-maker expects
 
 def _warnings(tmp_path, name, *args):

@@ -163,6 +163,24 @@ def _cancel(signum, frame):
     raise Cancelled()
 
 
+def _lost_interrupt(hook):
+    """An unraisable-exception hook that delivers again a Ctrl-C or SIGTERM whose exception
+    Python swallowed: raised inside a finalizer or a weakref callback ("Exception ignored in"),
+    it stopped nothing (a batch ran on to its end and exited 0). Delivered from a thread a
+    moment later, when the main thread is out of the finalizer (from within, it would be
+    swallowed again). Others go to ``hook``."""
+    import threading
+
+    def unraisable(u):
+        if isinstance(u.exc_value, KeyboardInterrupt):  # Cancelled is one
+            sig = signal.SIGTERM if isinstance(u.exc_value, Cancelled) else signal.SIGINT
+            # to the main thread itself, so that a wait it is in is interrupted as by the first
+            threading.Timer(0.05, signal.pthread_kill, (threading.main_thread().ident, sig)).start()
+        else:
+            hook(u)
+    return unraisable
+
+
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     """The arguments; an unknown option is the subcommand's error, named by its own parser."""
     ap = build_parser()
@@ -175,8 +193,16 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; its exit status follows ``jobs.refusal``'s rule."""
     args = _parse(argv)
-    prog = f"perturbed-brdf {args.command}"
     signal.signal(signal.SIGTERM, _cancel)
+    hook, sys.unraisablehook = sys.unraisablehook, _lost_interrupt(sys.unraisablehook)
+    try:
+        return _run(args, f"perturbed-brdf {args.command}")
+    finally:
+        sys.unraisablehook = hook
+
+
+def _run(args: argparse.Namespace, prog: str) -> int:
+    """The subcommand's exit status, its exceptions turned into ``jobs.refusal``'s statuses."""
     try:
         return int(args.func(args) or 0)
     except Refused as e:
