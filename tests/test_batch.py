@@ -226,17 +226,18 @@ def test_a_cancelled_task_tells_its_job_to_end_and_kills_it_only_if_it_will_not(
     (a compare's temporary copy of the scene goes with it); one that ignores SIGTERM is killed
     after the grace. Stand-in jobs without bpy: one that writes a file on SIGTERM, one that
     ignores it. Power: killed at once, the first would write nothing."""
-    ended = tmp_path / "ended"
+    ended, ready = tmp_path / "ended", tmp_path / "ready"
     polite = ("import signal, sys, time\n"
-              f"signal.signal(signal.SIGTERM, lambda *a: (open({str(ended)!r}, 'w').write('clean'), sys.exit(143)))\n"
-              "time.sleep(60)\n")
-    stubborn = "import signal, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\ntime.sleep(60)\n"
+              f"signal.signal(signal.SIGTERM, lambda *a: (open({str(ended)!r}, 'w').write('clean'), sys.exit(143)))\n")
+    stubborn = "import signal, time\nsignal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
     monkeypatch.setattr(batch_tasks, "END_GRACE_S", 1.0)
     for script in (polite, stubborn):
+        ready.unlink(missing_ok=True)
+        script += f"open({str(ready)!r}, 'w').close()\ntime.sleep(60)\n"  # cancelled once its handler is set
         t0 = time.perf_counter()
         with pytest.raises(batch_tasks._Stopped):
-            batch_tasks._run_child([sys.executable, "-c", script], 300, stop=lambda: time.perf_counter() - t0 > 1.0)
-        assert time.perf_counter() - t0 < 20
+            batch_tasks._run_child([sys.executable, "-c", script], 300, stop=ready.exists)
+        assert time.perf_counter() - t0 < 30
     assert ended.read_text() == "clean"
 
 
