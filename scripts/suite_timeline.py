@@ -73,4 +73,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except BrokenPipeError:  # read through head: what it wanted was printed
+        sys.stdout = None
+        sys.exit(0)
