@@ -236,17 +236,16 @@ def _baked(plan, opts, folder: Path, normal_out: bool, pack: bool, progress, bak
     """(offset map, classic image, the bake's warnings), baked once per key in ``bakes``. A
     normal-layout offset map is a normal map: it serves classic too, with no second file.
     ``neighbours``: the source's, measured already (the bake then skips its first pass)."""
-    own_normal, wants_normal = opts.layout == bake.NORMAL_LAYOUT, normal_out
-    if own_normal:  # the offset map is then classic's image too: no second file
-        normal_out = False
+    own_normal = opts.layout == bake.NORMAL_LAYOUT  # then the offset map is classic's image too
+    write_normal = normal_out and not own_normal
     stem = bpy.path.clean_name(f"{Path(plan.image.name).stem}")
-    key = (plan.image.name, repr(opts), normal_out, str(folder), bool(pack))
+    key = (plan.image.name, repr(opts), write_normal, str(folder), bool(pack))
     if bakes is not None and key in bakes:
         offset, normal, _ = bakes[key]
         return offset, normal, []
-    result = baking.bake_image(plan.image, opts, folder, normal_out, progress, stem=stem, neighbours=neighbours)
+    result = baking.bake_image(plan.image, opts, folder, write_normal, progress, stem=stem, neighbours=neighbours)
     offset = baking.load_map(result.output, pack, opts.layout)
-    if own_normal and wants_normal:
+    if own_normal and normal_out:
         normal = offset
     else:
         normal = baking.load_map(result.normal_output, pack) if result.normal_output else plan.image
