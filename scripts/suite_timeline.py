@@ -2,8 +2,8 @@
 (``tests/conftest.py``: one line a test: worker, wall clock at its turn, past the turnstile and
 at its end, CPU seconds with its waited-for children's, node id).
 
-    PB_TEST_TIMELINE=/tmp/timeline.txt ./run test
-    .venv/bin/python scripts/suite_timeline.py /tmp/timeline.txt
+    T=$(mktemp); PB_TEST_TIMELINE=$T ./run test
+    .venv/bin/python scripts/suite_timeline.py $T
 
 Prints how long 0, 1, 2, ... workers were running a test, the seconds spent waiting at the
 ``alone`` turnstile, and per worker its modules in order with their spans and CPU seconds.
