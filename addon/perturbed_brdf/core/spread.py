@@ -31,11 +31,14 @@ def pair_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The angles (radians) between the normals ``a`` and ``b`` (... x 3, any length):
     atan2(|a x b|, a . b), exact at small angles, where acos(a . b) keeps half its digits. In
     float32: within 1e-5 degrees, a thousandth of a bin, at a third of float64's cost (a bake
-    measures every texel twice)."""
+    measures every texel twice). Component by component: the products ``np.cross`` and
+    ``einsum`` form, in their order, at half their cost."""
     a = np.asarray(a, dtype=np.float32)
     b = np.asarray(b, dtype=np.float32)
-    c = np.cross(a, b)
-    return np.arctan2(np.sqrt(np.einsum("...i,...i->...", c, c)), np.einsum("...i,...i->...", a, b))
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
+    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
 
 
 class Spread:
